@@ -1,0 +1,45 @@
+"""ament_python package finger_driver: installs with colcon and with plain pip.
+
+Besides the Python modules, the install carries what the ROS tools look for:
+the ament index marker, package.xml and the `ros2 run` executables in
+`lib/finger_driver/` (pip ignores setup.cfg's `install_scripts`, so those are shipped
+as data files too).
+"""
+
+from __future__ import annotations
+
+from glob import glob
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+package_name = "finger_driver"
+here = Path(__file__).resolve().parent
+
+
+data_files = [
+    ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+    ("share/" + package_name, ["package.xml"]),
+    ("lib/" + package_name, sorted(glob("scripts/*"))),
+]
+
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={package_name: ["py.typed"]},
+    data_files=data_files,
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="Five-bar finger maintainers",
+    maintainer_email="finger@localhost",
+    description="Actuator driver and F/T sensor reader nodes for the five-bar finger CAN/VME bridge.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "finger-actuator-driver = finger_driver.actuator_driver_node:main",
+            "finger-ft-sensor = finger_driver.ft_sensor_node:main",
+        ],
+    },
+)
