@@ -42,6 +42,7 @@ setup(
             "finger-record = finger_sim.recorder_node:main",
             "finger-replay = finger_sim.replay_node:main",
             "finger-bag = finger_sim.bag_cli:main",
+            "finger-stack = finger_sim.stack:main",
         ],
     },
 )

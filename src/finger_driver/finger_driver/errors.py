@@ -5,7 +5,11 @@ Every error raised on purpose by this package derives from
 
     try:
         frame = decode(can_id, data)
-    except CanFrameError as err:     # also a ValueError
+    except CrcError:                 # a CanFrameError, also a ValueError
+        counters.crc_errors += 1
+    except UnknownFrameIdError:
+        counters.unknown_ids += 1
+    except CanFrameError:
         counters.bad_frames += 1
 """
 
@@ -21,12 +25,32 @@ class CanFrameError(FingerDriverError, ValueError):
 
 
 class CrcError(CanFrameError):
-    """A frame's CRC-8 does not match its payload."""
+    """A frame's CRC-8 does not match its identifier and payload."""
 
 
 class UnknownFrameIdError(CanFrameError, KeyError):
     """The CAN identifier is not part of the bridge protocol."""
 
+    # KeyError would quote the message; print it as the other frame errors do.
+    __str__ = Exception.__str__
+
+
+class FrameLengthError(CanFrameError):
+    """A frame's data length (DLC) is not the one its identifier requires."""
+
+
+class FieldRangeError(CanFrameError):
+    """A field value cannot be represented on the wire (encoding), or a decoded
+    field holds a value the protocol does not define (e.g. an unknown bridge state)."""
+
 
 class CanBusError(FingerDriverError, OSError):
     """The CAN bus could not be opened, or sending on it failed."""
+
+
+class CanBusConfigError(CanBusError, ValueError):
+    """The CAN bus parameters (interface, channel, extra kwargs) are malformed."""
+
+
+class CalibrationError(FingerDriverError, ValueError):
+    """A pot or F/T calibration is malformed (wrong shape, zero gain, not finite)."""

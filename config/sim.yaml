@@ -1,0 +1,65 @@
+# The simulated finger (finger_sim plant): masses, friction, actuator and
+# sensor models, the wall. Read together with config/finger.yaml (geometry)
+# and config/hardware.yaml (gear ratios, pot and F/T calibration).
+# SI units; angles in rad; torques at the joint side of the gears.
+sim:
+  ros__parameters:
+    seed: 1                      # seed of the plant's noise generator (tests are reproducible)
+    integrator_rate: 2000.0      # [Hz] fixed internal RK4 step (>= 2 kHz); step(dt) is cut into
+                                 # ceil(dt * rate) equal substeps. The stiffest modes (gear mesh
+                                 # ~1.6e3 rad/s, wall ~1e3 rad/s) keep |omega h| < 1, well inside
+                                 # RK4's stability bound of 2.8.
+    max_condition: 1000.0        # cond(d(x,y)/d(theta1,theta3)) beyond which the plant stops with
+                                 # PlantSingularityError (the controller's bound is tighter)
+    gravity: [0.0, 9.81, 0.0]    # [m/s^2] base frame. Default: finger plane vertical, pressing down
+                                 # onto a horizontal surface (gravity along +y, into the wall).
+                                 # Finger plane horizontal: [0.0, 0.0, -9.81] (z is carried by the
+                                 # bearings and does not enter the planar dynamics).
+    initial:
+      tip: [0.035, 0.010]        # [m] base frame, start pose (inverse kinematics), at rest
+    links:
+      # Links 1, 2 (joint 2 to the tip, incl. its outer part l5), 3, 4. The floating
+      # actuators' stators are lumped in: motor 4 on link 3, motor 5 on link 4.
+      mass: [0.020, 0.025, 0.028, 0.022]          # [kg]
+      com_x: [0.025, 0.030, 0.030, 0.022]         # [m] along the link from its proximal joint
+      com_y: [0.0, 0.002, 0.0, -0.001]            # [m] across the link (to its left)
+      inertia: [4.5e-6, 1.1e-5, 6.0e-6, 3.5e-6]   # [kg*m^2] about the centre of mass, about z
+    friction:
+      # Joints 1..5. Small enough that a 500 N/m tip stiffness is measurable: 2 mN*m of
+      # Coulomb friction is ~0.04 N at the tip, 1 % of the 3 N of the wall experiment.
+      viscous: [2.0e-4, 1.0e-4, 2.0e-4, 1.0e-4, 1.0e-4]   # [N*m*s/rad]
+      coulomb: [2.0e-3, 1.0e-3, 2.0e-3, 1.0e-3, 1.0e-3]   # [N*m]
+      coulomb_speed: 0.05        # [rad/s] tanh smoothing of the Coulomb term (no joint stiction)
+    actuator_model:
+      # Ultrasonic motors (actuator order: joints 1, 3, 4, 5), joint side of the ~15:1
+      # gears (ratios in config/hardware.yaml).
+      time_constant: [0.003, 0.003, 0.003, 0.003]  # [s] first-order lag of the drive torque
+      max_torque: [1.8, 1.8, 1.2, 1.2]             # [N*m] motor saturation (the bridge clamps
+                                                   # earlier, hardware.yaml actuators.torque_limit)
+      dead_band: [0.02, 0.02, 0.02, 0.02]          # [N*m] command dead zone
+      hold_torque: [1.5, 1.5, 1.5, 1.5]            # [N*m] holding torque of a disabled USM (brake)
+      slip_ratio: [0.8, 0.8, 0.8, 0.8]             # sliding / holding friction when it gives way
+      rotor_inertia: [1.0e-7, 1.0e-7, 1.0e-7, 1.0e-7]  # [kg*m^2] motor side (x ratio^2 at the joint)
+      rotor_viscous: [1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4]  # [N*m*s/rad] driven rotor
+      backlash: [0.002, 0.002, 0.002, 0.002]       # [rad] total gap at the joint: ~0.1 mm at the
+                                                   # tip, against the 6 mm of a 500 N/m, 3 N test
+      gear_stiffness: [60.0, 60.0, 60.0, 60.0]     # [N*m/rad] mesh (>= 20x stiffer at the tip than 500 N/m)
+      gear_damping: [0.01, 0.01, 0.01, 0.01]       # [N*m*s/rad] mesh
+      efficiency: [0.9, 0.9, 0.9, 0.9]             # gear efficiency (load-dependent Coulomb loss)
+      efficiency_speed: 0.05                       # [rad/s] smoothing of the efficiency loss
+      ambient: 25.0                                # [degC]
+      thermal_resistance: 8.0                      # [K/W] motor to ambient
+      thermal_time_constant: 300.0                 # [s]
+      loss_per_torque: 2.0                         # [W/(N*m)] heat per drive torque
+      standby_power: 0.5                           # [W] heat while enabled
+    pot_model:
+      noise: 0.8                 # [counts] std of the ADC noise
+    ft_model:
+      noise_force: 0.02          # [N] std per force axis
+      noise_torque: 0.0005       # [N*m] std per torque axis
+      bias: [0.05, -0.08, 0.02, 0.001, -0.001, 0.0005]  # [N, N*m] zero offset (the driver tares it)
+      origin: [0.035, 0.027, 0.0]  # [m] sensor origin in the base frame (behind the wall)
+    wall:
+      y: 0.017                   # [m] wall surface, the wall occupies y >= wall.y
+      stiffness: 20000.0         # [N/m] contact stiffness (3 N: 0.15 mm penetration)
+      damping: 20.0              # [N*s/m] contact damping

@@ -1,0 +1,494 @@
+"""Settings of the compliance controller, validated as a whole.
+
+One frozen dataclass holds everything the controller core needs; the ROS
+node's parameters map one to one onto its fields (:data:`PARAMETERS` names
+them, with units and ranges, so the node's descriptors and this module never
+disagree). A candidate is built from the current settings plus the changed
+parameters and either constructs (it is valid as a whole) or raises
+:class:`ControllerConfigError` with the reason; building one has no side
+effect, which is what the node's on-set callback needs.
+
+Whether a stiffness is *realisable* depends on the pose, so it is checked by
+:meth:`ControllerSettings.check_stiffness` against the kinematics, at the
+current pose and along the active trajectory (the paper's wall slide,
+seed 000 section 5). The tip stiffnesses bounded joint springs realise at one
+pose form a convex set (see :mod:`finger_control.stiffness_ramp`), so the
+nearest value realisable at *every* checked pose is found by alternating
+projections: project on the set of the first pose that fails, re-check,
+repeat.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from enum import Enum
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from finger_control.errors import FingerControlError, FingerKinematicsError, StiffnessInfeasibleError
+from finger_control.estimation import EstimationSettings
+from finger_control.hybrid_task import ForceSettings, TaskConfigError, TaskMode, TaskSettings
+from finger_control.kinematics import ACTUATED_JOINTS, FiveBar
+from finger_control.stiffness import synthesize_joint_stiffness
+from finger_control.stiffness_ramp import Stiffness2
+
+Quad = tuple[float, float, float, float]
+
+
+class ControllerConfigError(FingerControlError, ValueError):
+    """A controller setting, or the settings as a whole, are invalid."""
+
+
+class Scheme(str, Enum):
+    """How the tip stiffness is produced.
+
+    ``joint_based``: the paper's proposal, four independent joint springs
+    (eqs 34-40). ``operational``: the former scheme of section 2, the tip
+    stiffness mapped to the two base joints through the Jacobian (eqs 1-3),
+    joints 4 and 5 idle.
+    """
+
+    JOINT_BASED = "joint_based"
+    OPERATIONAL = "operational"
+
+
+def _quad(value: Any, name: str) -> Quad:
+    try:
+        items = [float(v) for v in value]
+    except (TypeError, ValueError) as err:
+        raise ControllerConfigError(f"{name} must be four numbers, got {value!r}") from err
+    if len(items) != 4 or not all(math.isfinite(v) for v in items):
+        raise ControllerConfigError(f"{name} must be four finite numbers, got {value!r}")
+    return (items[0], items[1], items[2], items[3])
+
+
+def _num(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
+        raise ControllerConfigError(f"{name} must be a finite number, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Everything the compliance controller core is configured with.
+
+    Attributes:
+        stiffness: desired tip stiffness (k_xx, k_xy, k_yy) [N/m], base frame;
+            symmetric positive definite (eq 32).
+        ramp_time: time over which stiffness, force target, scheme and gain
+            changes are blended [s], > 0.
+        scheme: ``joint_based`` or ``operational``.
+        preload_correction: include the ``T_phi . H`` term of eq 34 with the
+            torques actually applied (joint_based only; Figs 6/7).
+        weights: diagonal of W in eq 40, joints 1, 3, 4, 5, > 0.
+        k_min: lower bound of each joint stiffness [N*m/rad], >= 0.
+        k_max: upper bound of each joint stiffness [N*m/rad], > k_min.
+        damping: joint damping, joints 1, 3, 4, 5 [N*m*s/rad], >= 0.
+        torque_limit: torque bound per actuator, joints 1, 3, 4, 5 [N*m], > 0.
+        task: the fingertip trajectory.
+        force: the force along y and its optional correction.
+        estimation: tolerances of the pot fusion.
+        check_samples: poses along the slide at which a stiffness is checked
+            for realisability, >= 2.
+
+    Raises:
+        ControllerConfigError: a value is out of range or the stiffness is not
+            finite, symmetric positive definite.
+    """
+
+    stiffness: Stiffness2 = Stiffness2(5000.0, 0.0, 500.0)
+    ramp_time: float = 0.5
+    scheme: Scheme = Scheme.JOINT_BASED
+    preload_correction: bool = True
+    weights: Quad = (1.0, 1.0, 1.0, 1.0)
+    k_min: float = 0.05
+    k_max: float = 50.0
+    damping: Quad = (0.01, 0.01, 0.01, 0.01)
+    torque_limit: Quad = (1.4, 1.4, 0.9, 0.9)
+    task: TaskSettings = field(default_factory=TaskSettings)
+    force: ForceSettings = field(default_factory=ForceSettings)
+    estimation: EstimationSettings = field(default_factory=EstimationSettings)
+    check_samples: int = 7
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "scheme", Scheme(self.scheme))
+        except ValueError as err:
+            raise ControllerConfigError(
+                f"scheme must be one of {[s.value for s in Scheme]}, got {self.scheme!r}"
+            ) from err
+        k = Stiffness2(*(_num(v, f"stiffness.{n}") for v, n in zip(self.stiffness, ("k_xx", "k_xy", "k_yy"), strict=True)))
+        object.__setattr__(self, "stiffness", k)
+        if not k.is_positive_definite():
+            raise ControllerConfigError(
+                f"stiffness K = [[{k.xx:g}, {k.xy:g}], [{k.xy:g}, {k.yy:g}]] N/m is not positive definite "
+                f"(smallest eigenvalue {k.min_eigenvalue():.6g} N/m); nearest positive definite: "
+                f"{_fmt(_nearest_pd(k))} N/m"
+            )
+        ramp = _num(self.ramp_time, "stiffness.ramp_time")
+        if ramp <= 0.0:
+            raise ControllerConfigError(f"stiffness.ramp_time must be > 0 s (a change is never a step), got {ramp}")
+        object.__setattr__(self, "ramp_time", ramp)
+        if not isinstance(self.preload_correction, bool):
+            raise ControllerConfigError(f"preload_correction must be a bool, got {self.preload_correction!r}")
+        w = _quad(self.weights, "weights")
+        if min(w) <= 0.0:
+            raise ControllerConfigError(f"weights must be positive, got {list(w)}")
+        object.__setattr__(self, "weights", w)
+        lo, hi = _num(self.k_min, "k_min"), _num(self.k_max, "k_max")
+        if lo < 0.0 or hi <= lo:
+            raise ControllerConfigError(f"need 0 <= k_min < k_max [N*m/rad], got k_min={lo}, k_max={hi}")
+        object.__setattr__(self, "k_min", lo)
+        object.__setattr__(self, "k_max", hi)
+        d = _quad(self.damping, "damping")
+        if min(d) < 0.0:
+            raise ControllerConfigError(f"damping must be >= 0 N*m*s/rad, got {list(d)}")
+        object.__setattr__(self, "damping", d)
+        lim = _quad(self.torque_limit, "torque_limit")
+        if min(lim) <= 0.0:
+            raise ControllerConfigError(f"torque_limit must be > 0 N*m, got {list(lim)}")
+        object.__setattr__(self, "torque_limit", lim)
+        for name, kind in (("task", TaskSettings), ("force", ForceSettings), ("estimation", EstimationSettings)):
+            if not isinstance(getattr(self, name), kind):
+                raise ControllerConfigError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
+        if isinstance(self.check_samples, bool) or int(self.check_samples) != self.check_samples or self.check_samples < 2:
+            raise ControllerConfigError(f"check_samples must be an integer >= 2, got {self.check_samples!r}")
+        object.__setattr__(self, "check_samples", int(self.check_samples))
+
+    # ------------------------------------------------------------ conversion
+    def stiffness_matrix(self) -> np.ndarray:
+        """The desired K as a (2, 2) array [N/m]."""
+        k = self.stiffness
+        return np.array([[k.xx, k.xy], [k.xy, k.yy]])
+
+    def to_params(self) -> dict[str, Any]:
+        """The flat parameter names of :data:`PARAMETERS` and their values."""
+        out: dict[str, Any] = {
+            "scheme": self.scheme.value,
+            "preload_correction": self.preload_correction,
+            "stiffness.k_xx": self.stiffness.xx,
+            "stiffness.k_xy": self.stiffness.xy,
+            "stiffness.k_yy": self.stiffness.yy,
+            "stiffness.ramp_time": self.ramp_time,
+            "weights": list(self.weights),
+            "k_min": self.k_min,
+            "k_max": self.k_max,
+            "damping": list(self.damping),
+            "torque_limit": list(self.torque_limit),
+            "check_samples": self.check_samples,
+            "estimation.residual_threshold": self.estimation.residual_threshold,
+        }
+        for f in fields(TaskSettings):
+            value = getattr(self.task, f.name)
+            out[f"task.{f.name}"] = value.value if isinstance(value, Enum) else value
+        for f in fields(ForceSettings):
+            out[f"force.{f.name}"] = getattr(self.force, f.name)
+        return out
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any], base: ControllerSettings | None = None) -> ControllerSettings:
+        """Settings from flat parameter names (those of :data:`PARAMETERS`).
+
+        Names missing from ``params`` keep their value in ``base``; without a
+        ``base`` they default to the shared ``experiment.*`` values when
+        ``params`` has them (``config/finger.yaml``), else to the dataclass
+        defaults. Other names are ignored.
+
+        Raises:
+            ControllerConfigError: a value is invalid or the whole is.
+        """
+        if base is None:
+            base = cls()
+            merged = {**base.to_params(), **_from_experiment(params)}
+        else:
+            merged = base.to_params()
+        merged.update({k: v for k, v in params.items() if k in merged})
+        try:
+            task = TaskSettings(**{f.name: merged[f"task.{f.name}"] for f in fields(TaskSettings)})
+            force = ForceSettings(**{f.name: merged[f"force.{f.name}"] for f in fields(ForceSettings)})
+            estimation = replace(base.estimation, residual_threshold=_num(
+                merged["estimation.residual_threshold"], "estimation.residual_threshold"))
+        except (TaskConfigError, ValueError, TypeError) as err:
+            raise ControllerConfigError(str(err)) from err
+        return cls(
+            stiffness=Stiffness2(
+                _num(merged["stiffness.k_xx"], "stiffness.k_xx"),
+                _num(merged["stiffness.k_xy"], "stiffness.k_xy"),
+                _num(merged["stiffness.k_yy"], "stiffness.k_yy"),
+            ),
+            ramp_time=merged["stiffness.ramp_time"],
+            scheme=merged["scheme"],
+            preload_correction=merged["preload_correction"],
+            weights=merged["weights"],
+            k_min=merged["k_min"],
+            k_max=merged["k_max"],
+            damping=merged["damping"],
+            torque_limit=merged["torque_limit"],
+            task=task,
+            force=force,
+            estimation=estimation,
+            check_samples=merged["check_samples"],
+        )
+
+    # -------------------------------------------------------- realisability
+    def check_stiffness(
+        self,
+        finger: FiveBar,
+        stiffness: Stiffness2 | None = None,
+        q_current: ArrayLike | None = None,
+        tau_current: ArrayLike | None = None,
+        q_target: ArrayLike | None = None,
+    ) -> StiffnessCheck:
+        """Is ``stiffness`` realisable at the current pose and along the active task?
+
+        For the ``operational`` scheme every symmetric positive definite K
+        maps through the Jacobian (eq 1), so only the matrix itself is
+        checked. For ``joint_based`` the joint stiffnesses of eq 34 must lie
+        in ``[k_min, k_max]``: at the current pose with the torques applied
+        now (when given), and at every pose the task rests at (the wall
+        slide's contact points from ``x_start`` to ``x_end``, the desired tip
+        ``F_target / K_yy`` inside the wall, with the torques the springs
+        then apply; or the hold point, unloaded).
+
+        Args:
+            finger: the kinematics.
+            stiffness: the candidate K [N/m]; ``None`` checks ``self.stiffness``.
+            q_current: the present pose (5,) [rad], if known.
+            tau_current: the torques applied at it (4,) [N*m], if known.
+            q_target: the present joint targets (5,) [rad], if known (with
+                ``tau_current`` unknown, the spring torques at ``q_current``
+                follow from it).
+
+        Returns:
+            ``ok`` and, when not ok, the nearest achievable K and the reason.
+        """
+        k = stiffness if stiffness is not None else self.stiffness
+        if not k.is_finite():
+            return StiffnessCheck(False, self.stiffness, f"K {_fmt(k)} N/m is not finite; keeping {_fmt(self.stiffness)}")
+        if not k.is_positive_definite():
+            near = _nearest_pd(k)
+            return StiffnessCheck(
+                False, near,
+                f"K {_fmt(k)} N/m is not positive definite (smallest eigenvalue {k.min_eigenvalue():.6g} N/m); "
+                f"nearest achievable {_fmt(near)} N/m",
+            )
+        if self.scheme is Scheme.OPERATIONAL:
+            return StiffnessCheck(True, k, "")
+        poses = self._check_poses(finger, q_current, tau_current, q_target)
+        if isinstance(poses, str):
+            return StiffnessCheck(False, k, poses)
+        candidate = k
+        first_reason = ""
+        for _ in range(8):
+            failure = self._first_failure(poses, candidate)
+            if failure is None:
+                if candidate == k:
+                    return StiffnessCheck(True, k, "")
+                return StiffnessCheck(False, candidate, f"{first_reason}; nearest achievable along the task "
+                                      f"{_fmt(candidate)} N/m")
+            where, nearest = failure
+            if not first_reason:
+                first_reason = (f"K {_fmt(k)} N/m needs a joint stiffness outside [{self.k_min:g}, {self.k_max:g}] "
+                                f"N*m/rad at {where}")
+            candidate = nearest
+        return StiffnessCheck(False, candidate, f"{first_reason}; nearest achievable (approximately) {_fmt(candidate)} N/m")
+
+    def _check_poses(
+        self,
+        finger: FiveBar,
+        q_current: ArrayLike | None,
+        tau_current: ArrayLike | None,
+        q_target: ArrayLike | None,
+    ) -> list[_CheckPose] | str:
+        poses: list[_CheckPose] = []
+        if q_current is not None:
+            q = np.asarray(q_current, dtype=float)
+            tau = None if tau_current is None else np.asarray(tau_current, dtype=float)
+            err = None
+            if tau is None and q_target is not None:
+                qt = np.asarray(q_target, dtype=float)
+                err = np.array([_wrap(float(qt[j] - q[j])) for j in ACTUATED_JOINTS])
+            try:
+                poses.append(_CheckPose("the current pose", finger.actuated_jacobian(q),
+                                        finger.actuated_hessian(q), tau, err))
+            except FingerKinematicsError as exc:
+                return f"the current pose is singular: {exc}"
+        task = self.task
+        dy = self.force.target / self.stiffness.yy if task.presses() else 0.0
+        for x, y in task.contact_points(self.check_samples):
+            try:
+                q = finger.inverse((x, y))
+                err = None
+                if task.presses():
+                    qd = finger.inverse((x, y + dy))
+                    err = np.array([_wrap(float(qd[j] - q[j])) for j in ACTUATED_JOINTS])
+                poses.append(_CheckPose(f"the task pose ({x * 1e3:.1f}, {y * 1e3:.1f}) mm",
+                                        finger.actuated_jacobian(q), finger.actuated_hessian(q), None, err))
+            except FingerKinematicsError as exc:
+                return f"the task passes through an unreachable or singular pose ({x:.4g}, {y:.4g}) m: {exc}"
+        return poses
+
+    def _first_failure(self, poses: Sequence[_CheckPose], k: Stiffness2) -> tuple[str, Stiffness2] | None:
+        K = np.array([[k.xx, k.xy], [k.xy, k.yy]])
+        for pose in poses:
+            try:
+                self.joint_stiffness(pose.G, pose.H, K, pose.tau, pose.err)
+            except StiffnessInfeasibleError as exc:
+                n = np.asarray(exc.nearest, dtype=float)
+                return pose.where, Stiffness2(float(n[0, 0]), 0.5 * float(n[0, 1] + n[1, 0]), float(n[1, 1]))
+        return None
+
+    def joint_stiffness(
+        self,
+        G: np.ndarray,
+        H: np.ndarray,
+        K: np.ndarray,
+        tau: np.ndarray | None = None,
+        err: np.ndarray | None = None,
+        iterations: int = 3,
+    ) -> np.ndarray:
+        """Joint stiffnesses realising K at one pose, with these settings' bounds and weights.
+
+        Args:
+            G: actuated Jacobian (4, 2) [rad/m].
+            H: actuated Hessian (4, 2, 2) [rad/m^2].
+            K: desired tip stiffness (2, 2) [N/m].
+            tau: torques applied at the pose (4,) [N*m]; ``None`` derives them.
+            err: joint-target minus joint angle (4,) [rad] when the torques are
+                those of the springs themselves (``tau = k * err``, solved by
+                fixed-point iteration); ``None`` with ``tau`` None is unloaded.
+            iterations: fixed-point iterations for ``err``.
+
+        Returns:
+            k (4,) [N*m/rad].
+
+        Raises:
+            StiffnessInfeasibleError: not realisable within the bounds.
+        """
+        use_tau = self.preload_correction
+        if tau is not None or err is None or not use_tau:
+            t = tau if (tau is not None and use_tau) else np.zeros(4)
+            return synthesize_joint_stiffness(G, H, K, t, self.weights, self.k_min, self.k_max)
+        k = synthesize_joint_stiffness(G, H, K, np.zeros(4), self.weights, self.k_min, self.k_max)
+        for _ in range(iterations):
+            k = synthesize_joint_stiffness(G, H, K, k * err, self.weights, self.k_min, self.k_max)
+        return k
+
+
+class StiffnessCheck(NamedTuple):
+    """Outcome of a realisability check.
+
+    Attributes:
+        ok: the candidate is realisable everywhere checked.
+        nearest: the nearest achievable K [N/m] (the candidate itself when ok).
+        reason: why not, naming the nearest achievable value; empty when ok.
+    """
+
+    ok: bool
+    nearest: Stiffness2
+    reason: str
+
+
+class _CheckPose(NamedTuple):
+    where: str
+    G: np.ndarray
+    H: np.ndarray
+    tau: np.ndarray | None
+    err: np.ndarray | None
+
+
+def _wrap(a: float) -> float:
+    return math.remainder(a, 2.0 * math.pi)
+
+
+def _fmt(k: Stiffness2) -> str:
+    return f"[[{k.xx:.6g}, {k.xy:.6g}], [{k.xy:.6g}, {k.yy:.6g}]]"
+
+
+def _nearest_pd(k: Stiffness2) -> Stiffness2:
+    """Eigenvalues clipped to a small positive floor (Frobenius-nearest PD up to the floor)."""
+    m = np.array([[k.xx, k.xy], [k.xy, k.yy]]) if k.is_finite() else np.eye(2)
+    eig, vec = np.linalg.eigh(m)
+    floor = max(1e-3 * float(np.abs(eig).max()), 1.0)
+    n = (vec * np.maximum(eig, floor)) @ vec.T
+    return Stiffness2(float(n[0, 0]), float(n[0, 1]), float(n[1, 1]))
+
+
+_EXPERIMENT_KEYS = {
+    "stiffness.k_xx": "experiment.k_xx",
+    "stiffness.k_xy": "experiment.k_xy",
+    "stiffness.k_yy": "experiment.k_yy",
+    "task.wall_y": "experiment.wall_y",
+    "task.x_start": "experiment.x_start",
+    "task.x_end": "experiment.x_end",
+    "force.target": "experiment.force",
+    "k_min": "experiment.k_min",
+    "k_max": "experiment.k_max",
+}
+
+
+def _from_experiment(params: Mapping[str, Any]) -> dict[str, Any]:
+    return {ours: params[theirs] for ours, theirs in _EXPERIMENT_KEYS.items() if theirs in params}
+
+
+class ParamSpec(NamedTuple):
+    """One parameter of the controller node.
+
+    Attributes:
+        name: dotted ROS parameter name.
+        kind: ``double``, ``double_array``, ``integer``, ``bool`` or ``string``.
+        description: what it is, with its unit.
+        lo: lower bound (numbers; per element for arrays), or None.
+        hi: upper bound, or None.
+        choices: allowed strings, or None.
+        read_only: set only at start-up.
+    """
+
+    name: str
+    kind: str
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] | None = None
+    read_only: bool = False
+
+
+#: The core's parameters (the node adds its own: rates, timeouts, topics).
+PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("scheme", "string", "stiffness scheme: joint_based (seed 000 eqs 34-40, four joint springs) or "
+              "operational (the former scheme, eqs 1-3, two base joints)", choices=tuple(s.value for s in Scheme)),
+    ParamSpec("preload_correction", "bool", "include the T_phi . H term of eq 34 with the applied torques"),
+    ParamSpec("stiffness.k_xx", "double", "desired tip stiffness K_xx [N/m] (base frame, x along the wall)", 1.0, 1e5),
+    ParamSpec("stiffness.k_xy", "double", "desired tip stiffness K_xy = K_yx [N/m]", -1e5, 1e5),
+    ParamSpec("stiffness.k_yy", "double", "desired tip stiffness K_yy [N/m] (y into the wall)", 1.0, 1e5),
+    ParamSpec("stiffness.ramp_time", "double", "time over which a change of K, force target, scheme or gains "
+              "is blended [s]", 0.01, 60.0),
+    ParamSpec("weights", "double_array", "diagonal of W in eq 40 for joints 1, 3, 4, 5 [1] (> 0)", 1e-6, 1e6),
+    ParamSpec("k_min", "double", "lower bound of each joint stiffness [N*m/rad]", 0.0, 1e4),
+    ParamSpec("k_max", "double", "upper bound of each joint stiffness [N*m/rad]", 0.0, 1e4),
+    ParamSpec("damping", "double_array", "joint damping of joints 1, 3, 4, 5 [N*m*s/rad]", 0.0, 10.0),
+    ParamSpec("torque_limit", "double_array", "torque bound of actuators 1, 3, 4, 5 [N*m]", 1e-3, 2.0),
+    ParamSpec("check_samples", "integer", "poses along the slide where a stiffness is checked [1]", 2, 200),
+    ParamSpec("estimation.residual_threshold", "double", "largest pot deviation from the closure fit "
+              "before a pot is flagged [rad]", 1e-4, 0.5),
+    ParamSpec("task.mode", "string", "task: wall_slide (seed 000 section 5) or hold",
+              choices=tuple(m.value for m in TaskMode)),
+    ParamSpec("task.wall_y", "double", "wall surface y [m] (the wall occupies y >= wall_y)", -1.0, 1.0),
+    ParamSpec("task.x_start", "double", "slide start x [m]", -1.0, 1.0),
+    ParamSpec("task.x_end", "double", "slide end x [m]", -1.0, 1.0),
+    ParamSpec("task.speed", "double", "mean slide speed [m/s] (used when task.duration is 0)", 1e-5, 1.0),
+    ParamSpec("task.duration", "double", "slide time [s]; 0 derives it from task.speed", 0.0, 3600.0),
+    ParamSpec("task.approach_time", "double", "time to reach the start point [s]", 1e-3, 600.0),
+    ParamSpec("task.dwell_time", "double", "time at each end before sliding [s]", 0.0, 600.0),
+    ParamSpec("task.back_and_forth", "bool", "slide back and forth between the ends for ever"),
+    ParamSpec("task.hold_x", "double", "hold mode target x [m]", -1.0, 1.0),
+    ParamSpec("task.hold_y", "double", "hold mode target y [m]", -1.0, 1.0),
+    ParamSpec("force.target", "double", "force the tip applies to the wall along +y [N] (eq 41)", 0.0, 30.0),
+    ParamSpec("force.feedback_gain", "double", "integral gain of the closed-loop force correction of the "
+              "penetration [m/(N*s)]; 0 is the paper's open-loop force", 0.0, 1.0),
+    ParamSpec("force.correction_limit", "double", "bound on the force correction of the penetration [m]", 0.0, 0.05),
+)

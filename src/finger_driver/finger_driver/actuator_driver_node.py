@@ -1,0 +1,494 @@
+"""``ros2 run finger_driver actuator_driver``: the managed (lifecycle) actuator driver.
+
+Wires parameters, topics, services and the CAN bus to
+:class:`~finger_driver.actuator_core.ActuatorDriverCore`; decides nothing itself.
+
+Lifecycle (``rclpy.lifecycle``):
+
+* ``configure``: read the parameters, open the bus (``interface``, ``channel``,
+  ``bitrate``, ``bus_kwargs``), start the receive thread and wait up to
+  ``configure_timeout`` [s] for the bridge heartbeat and feedback from all four
+  actuators; fails (back to unconfigured, bus closed) if they do not answer.
+* ``activate``: enable torque (one all-clear command, then the effort commands);
+  refused while a fault or the estop is latched.
+* ``deactivate``: torque off (all enable flags clear); the bus stays open and
+  ``/joint_states`` keeps flowing.
+* ``cleanup`` / ``shutdown``: torque off, stop the receive thread, close the bus.
+
+While configured, one command frame answers every feedback cycle and ``/joint_states``
+is published once per complete cycle, both from the receive thread (the 1 kHz path
+does not go through the executor). Any fault latches the safe state (torque off; the
+ultrasonic motors hold by friction) without leaving the lifecycle state; ``~/reset``
+clears it when nothing is wrong any more.
+
+Topics: ``/joint_states`` (sensor_msgs/JointState, sensor-data QoS, joint1..joint5),
+``/finger/effort_command`` (std_msgs/Float64MultiArray, 4 torques [N*m] in actuator
+order 1, 3, 4, 5, reliable depth 10), ``/diagnostics`` (1 Hz). Services: ``~/estop``,
+``~/reset`` (std_srvs/Trigger).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from finger_control.ros_env import ensure_local_ros_env
+from finger_driver.actuator_core import (
+    JOINT_NAMES,
+    ActuatorDriverConfig,
+    ActuatorDriverCore,
+    CycleOutput,
+    DriverConfigError,
+    DriverMode,
+    JointSample,
+)
+from finger_driver.can_bus import open_bus, send_frame
+from finger_driver.diagnostics_msg import to_diagnostic_array
+from finger_driver.driver_reports import FrameTiming, Report, actuator_reports
+from finger_driver.errors import CanBusError, FingerDriverError
+from finger_driver.frame_pump import FramePump
+from finger_driver.node_params import BUS_PARAMS, ParamSpec, declare, install_callbacks, values
+from finger_driver.protocol import TorqueCommand, encode
+
+NODE_NAME = "actuator_driver"
+
+CAN_ERR_BUSOFF = 0x40
+"""SocketCAN error class bit of a bus-off error frame (``linux/can/error.h``)."""
+
+
+HARDWARE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("can.cycle_rate", "double", None, "[Hz] bridge feedback / command cycle (hardware.yaml)"),
+    ParamSpec(
+        "actuators.torque_limit", "double[]", None, "[N*m] per actuator, commands clamped (hardware.yaml)"
+    ),
+    ParamSpec(
+        "pots.offset", "double[]", None, "[counts] pot reading at theta = 0, actuator order (hardware.yaml)"
+    ),
+    ParamSpec("pots.gain", "double[]", None, "[counts/rad] pot gain, actuator order (hardware.yaml)"),
+    ParamSpec("pots.min_counts", "int[]", None, "[counts] lowest valid pot reading (hardware.yaml)"),
+    ParamSpec("pots.max_counts", "int[]", None, "[counts] highest valid pot reading (hardware.yaml)"),
+)
+"""Shared hardware values (``config/hardware.yaml``, ``/**``)."""
+
+_GEOMETRY_NOTE = "(finger.yaml; closure check only)"
+GEOMETRY_PARAMS: tuple[ParamSpec, ...] = (
+    *(
+        ParamSpec(f"geometry.{name}", "double", None, f"[m] {name} {_GEOMETRY_NOTE}")
+        for name in ("l1", "l2", "l3", "l4", "l5", "base3_x", "base3_y")
+    ),
+    ParamSpec("geometry.left_elbow", "int", None, f"left chain mode +-1 {_GEOMETRY_NOTE}"),
+    ParamSpec("geometry.right_elbow", "int", None, f"right chain mode +-1 {_GEOMETRY_NOTE}"),
+)
+"""The finger geometry (``config/finger.yaml``); optional, for the closure residual only."""
+
+DRIVER_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("autostart", "bool", False, "configure and activate at start-up (demo)"),
+    ParamSpec(
+        "configure_timeout",
+        "double",
+        1.0,
+        "[s] wait for heartbeat and all actuators on configure",
+        0.01,
+        60.0,
+    ),
+    ParamSpec(
+        "command_timeout", "double", 0.05, "[s] a command older than this ramps to zero torque", 0.001, 10.0
+    ),
+    ParamSpec("ramp_time", "double", 0.05, "[s] duration of that ramp (0 = immediate zero)", 0.0, 10.0),
+    ParamSpec(
+        "velocity_cutoff", "double", 50.0, "[Hz] joint velocity low-pass cutoff (0 = none)", 0.0, 500.0
+    ),
+    ParamSpec(
+        "max_joint_speed", "double", 10.0, "[rad/s] fastest plausible joint speed (jump check)", 0.01, 1000.0
+    ),
+    ParamSpec("jump_tolerance", "double", 0.02, "[rad] pot noise allowance of the jump check", 0.0, 1.0),
+    ParamSpec("bad_frame_limit", "int", 3, "consecutive bad feedback frames that fault an actuator", 1, 100),
+    ParamSpec(
+        "missed_cycle_limit", "int", 3, "consecutive cycles without feedback that fault an actuator", 1, 100
+    ),
+    ParamSpec(
+        "feedback_timeout", "double", 0.01, "[s] total feedback silence that faults the actuators", 0.001, 1.0
+    ),
+    ParamSpec("heartbeat_timeout", "double", 0.5, "[s] heartbeat age reported as lost (warning)", 0.01, 10.0),
+    ParamSpec("diagnostics_period", "double", 1.0, "[s] /diagnostics period", 0.05, 60.0),
+    ParamSpec(
+        "closure_tolerance", "double", 0.002, "[m] loop-closure residual reported as a warning", 0.0, 1.0
+    ),
+    ParamSpec(
+        "idle_period", "double", 0.001, "[s] receive timeout and period of the time checks", 0.0001, 0.1
+    ),
+)
+"""The node's own parameters (``config/driver.yaml``, ``actuator_driver:``)."""
+
+ALL_PARAMS = BUS_PARAMS + HARDWARE_PARAMS + GEOMETRY_PARAMS + DRIVER_PARAMS
+
+
+def _residual_function(params: Mapping[str, Any]) -> Any:
+    """``FiveBar.closure_residual`` for the configured geometry, or ``None`` without one."""
+    if not all(spec.name in params for spec in GEOMETRY_PARAMS):
+        return None
+    from finger_control.kinematics import FiveBar, FiveBarGeometry
+
+    try:
+        return FiveBar(FiveBarGeometry.from_params(params)).closure_residual
+    except (ValueError, TypeError):
+        return None
+
+
+def validate_params(params: Mapping[str, Any]) -> str | None:
+    """Why a full parameter set is unacceptable, or ``None`` (no side effects)."""
+    try:
+        ActuatorDriverConfig.from_params(params)
+    except DriverConfigError as err:
+        return str(err)
+    return None
+
+
+class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyped
+    """The lifecycle node; see the module docstring.
+
+    Args:
+        **kwargs: passed to ``LifecycleNode`` (``context``, ``parameter_overrides``, ...).
+    """
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        declare(self, ALL_PARAMS)
+        install_callbacks(self, ALL_PARAMS, validate_params, self._apply_params)
+        self._lock = threading.Lock()
+        self._core: ActuatorDriverCore | None = None
+        self._bus: Any = None
+        self._bus_name = ""
+        self._pump: FramePump | None = None
+        self._ready = threading.Event()
+        self._lifecycle = "unconfigured"
+        self._frame_time_mean = 0.0
+        self._frame_time_max = 0.0
+        self._last_error_log = 0.0
+        self._joint_pub = self.create_publisher(JointState, "/joint_states", qos_profile_sensor_data)
+        self._diag_pub = self.create_publisher(
+            DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        )
+        self.create_subscription(
+            Float64MultiArray,
+            "/finger/effort_command",
+            self._on_command,
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+        )
+        self.create_service(Trigger, "~/estop", self._on_estop)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self._diag_timer = self.create_timer(
+            float(self.get_parameter("diagnostics_period").value), self._publish_diag
+        )
+        self._autostart_timer = None
+        if self.get_parameter("autostart").value:
+            self._autostart_timer = self.create_timer(0.0, self._autostart)
+
+    # ------------------------------------------------------------ lifecycle
+    def _autostart(self) -> None:
+        if self._autostart_timer is not None:
+            self._autostart_timer.cancel()
+            self.destroy_timer(self._autostart_timer)
+            self._autostart_timer = None
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            self.get_logger().error("autostart: configure failed")
+            return
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            self.get_logger().error("autostart: activate failed")
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the bus and wait for the bridge and all four actuators."""
+        params = values(self, ALL_PARAMS)
+        try:
+            config = ActuatorDriverConfig.from_params(params)
+        except DriverConfigError as err:
+            self.get_logger().error(f"configure: {err} (pass config/hardware.yaml as a params file)")
+            return TransitionCallbackReturn.FAILURE
+        interface = str(params["interface"])
+        channel = str(params["channel"])
+        bitrate = int(params["bitrate"]) or None
+        try:
+            bus = open_bus(interface, channel, bitrate, str(params["bus_kwargs"]))
+        except CanBusError as err:
+            self.get_logger().error(f"configure: {err}")
+            return TransitionCallbackReturn.FAILURE
+        core = ActuatorDriverCore(config, residual=_residual_function(params))
+        with self._lock:
+            self._bus, self._core, self._bus_name = bus, core, f"{interface}:{channel}"
+            self._ready.clear()
+        self._pump = FramePump(
+            bus,
+            on_message=self._on_message,
+            on_idle=self._on_idle,
+            on_error=self._on_pump_error,
+            idle_period=float(params["idle_period"]),
+            name="actuator-driver-rx",
+        ).start()
+        timeout = float(params["configure_timeout"])
+        if not self._ready.wait(timeout):
+            with self._lock:
+                reason = core.check_ready(time.monotonic()).reason
+            self.get_logger().error(f"configure: bridge not ready within {timeout} s: {reason}")
+            self._close()
+            return TransitionCallbackReturn.FAILURE
+        self._lifecycle = "inactive"
+        self.get_logger().info(f"configured on {self._bus_name}: bridge and four actuators answer")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Enable torque (refused while a fault or the estop is latched)."""
+        with self._lock:
+            if self._core is None:
+                return TransitionCallbackReturn.FAILURE
+            result = self._core.enable()
+        if not result.ok:
+            self.get_logger().error(f"activate refused: {result.reason}")
+            return TransitionCallbackReturn.FAILURE
+        self._lifecycle = "active"
+        self.get_logger().info("active: torque enabled")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Torque off; the bus stays open."""
+        self._safe_stop(disable=True)
+        self._lifecycle = "inactive"
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Torque off and close the bus."""
+        self._close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Torque off and close the bus."""
+        self._close()
+        self._lifecycle = "finalized"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Torque off and close the bus; back to unconfigured."""
+        self._close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _safe_stop(self, disable: bool) -> None:
+        with self._lock:
+            if self._core is None:
+                return
+            if disable:
+                self._core.disable()
+            self._send(self._core.safe_command(), time.monotonic())
+
+    def _close(self) -> None:
+        """Torque off, stop the receive thread, close the bus (idempotent)."""
+        self._safe_stop(disable=True)
+        pump, self._pump = self._pump, None
+        if pump is not None:
+            pump.shutdown()
+        with self._lock:
+            bus, self._bus = self._bus, None
+            self._core = None
+        if bus is not None:
+            bus.shutdown()
+        self._lifecycle = "unconfigured"
+
+    def destroy_node(self) -> None:
+        """Close the bus, then destroy the node."""
+        self._close()
+        super().destroy_node()
+
+    # ----------------------------------------------------------- parameters
+    def _apply_params(self, params: Mapping[str, Any]) -> None:
+        """Post-set: the driver limits apply at once; bus parameters at the next configure."""
+        config = ActuatorDriverConfig.from_params(params)
+        with self._lock:
+            if self._core is not None:
+                self._core.config = config
+
+    # ----------------------------------------------------------- bus (rx thread)
+    def _send(self, command: TorqueCommand, now: float) -> None:
+        """Send a command frame; a failure latches the safe state. Lock held."""
+        assert self._core is not None
+        if self._bus is None:
+            return
+        can_id, data = encode(command)
+        try:
+            send_frame(self._bus, can_id, data, timeout=0.005)
+        except CanBusError as err:
+            self._core.on_send_failed(now, str(err))
+            return
+        self._core.on_sent()
+
+    def _after(self, before: DriverMode, now: float) -> None:
+        """Send the all-clear frame at once when the mode just fell into FAULT. Lock held."""
+        core = self._core
+        if core is not None and core.mode is DriverMode.FAULT and before is not DriverMode.FAULT:
+            self._send(core.safe_command(), now)
+
+    def _on_message(self, message: Any, now: float) -> None:
+        start = time.perf_counter()
+        sample: JointSample | None = None
+        with self._lock:
+            core = self._core
+            if core is None:
+                return
+            before = core.mode
+            if message.is_error_frame:
+                core.on_error_frame(now, bus_off=bool(message.arbitration_id & CAN_ERR_BUSOFF))
+            elif message.is_extended_id or message.is_remote_frame:
+                core.on_frame(0x800, b"", now)  # not a protocol identifier: counted as unknown
+            else:
+                out: CycleOutput | None = core.on_frame(message.arbitration_id, message.data, now)
+                if out is not None:
+                    if out.command is not None:
+                        self._send(out.command, now)
+                    sample = out.sample
+                    if sample is not None and not self._ready.is_set() and core.check_ready(now).ok:
+                        self._ready.set()
+            self._after(before, now)
+        if sample is not None:
+            self._publish_joints(sample)
+        elapsed = time.perf_counter() - start
+        self._frame_time_mean += 0.001 * (elapsed - self._frame_time_mean)
+        self._frame_time_max = max(self._frame_time_max, elapsed)
+
+    def _on_idle(self, now: float) -> None:
+        with self._lock:
+            core = self._core
+            if core is None:
+                return
+            before = core.mode
+            command = core.on_tick(now)
+            if command is not None:
+                self._send(command, now)
+            self._after(before, now)
+
+    def _on_pump_error(self, exc: BaseException, where: str) -> None:
+        now = time.monotonic()
+        if where == "recv":
+            with self._lock:
+                if self._core is not None:
+                    before = self._core.mode
+                    self._core.on_bus_error(now, f"receive failed: {exc}")
+                    self._after(before, now)
+        if now - self._last_error_log > 1.0:
+            self._last_error_log = now
+            self.get_logger().error(f"receive thread: {where} raised {type(exc).__name__}: {exc}")
+
+    def _publish_joints(self, sample: JointSample) -> None:
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = list(JOINT_NAMES)
+        msg.position = list(sample.position)
+        msg.velocity = list(sample.velocity)
+        msg.effort = list(sample.effort)
+        self._joint_pub.publish(msg)
+
+    # ----------------------------------------------------------- executor side
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if self._core is None:
+                return
+            result = self._core.set_command(list(msg.data), now)
+        if not result.verdict.accepted:
+            self.get_logger().warning(
+                f"effort command rejected: {result.verdict.value}", throttle_duration_sec=1.0
+            )
+
+    def _on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        now = time.monotonic()
+        with self._lock:
+            if self._core is None:
+                response.success, response.message = False, "not configured (no bus)"
+                return response
+            response.message = self._core.estop()
+            self._send(self._core.safe_command(), now)
+        response.success = True
+        self.get_logger().warning(response.message)
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        now = time.monotonic()
+        with self._lock:
+            if self._core is None:
+                response.success, response.message = False, "not configured (no bus)"
+                return response
+            result = self._core.reset(now, enable=self._lifecycle == "active")
+        response.success, response.message = result.ok, result.reason
+        return response
+
+    def snapshot(self) -> Any:
+        """The core's snapshot now (``None`` when unconfigured); for tests and tools."""
+        with self._lock:
+            return None if self._core is None else self._core.snapshot(time.monotonic())
+
+    @property
+    def lifecycle_label(self) -> str:
+        """``unconfigured``, ``inactive``, ``active`` or ``finalized``."""
+        return self._lifecycle
+
+    def reports(self) -> list[Report]:
+        """The diagnostics content now."""
+        now = time.monotonic()
+        with self._lock:
+            core = self._core
+            snap = None if core is None else core.snapshot(now)
+            residual = math.nan if core is None else core.closure_residual()
+        pump = self._pump
+        timing = FrameTiming(
+            self._frame_time_mean,
+            self._frame_time_max,
+            0 if pump is None else pump.handler_errors,
+            0 if pump is None else pump.recv_errors,
+        )
+        self._frame_time_max = 0.0
+        return actuator_reports(
+            self.get_name(),
+            self._lifecycle,
+            snap,
+            timing,
+            self._bus_name,
+            closure_residual=residual,
+            closure_tolerance=float(self.get_parameter("closure_tolerance").value),
+            heartbeat_timeout=float(self.get_parameter("heartbeat_timeout").value),
+        )
+
+    def _publish_diag(self) -> None:
+        self._diag_pub.publish(
+            to_diagnostic_array(self.reports(), self.get_clock().now().to_msg(), "finger_bridge")
+        )
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: ``ros2 run finger_driver actuator_driver [--ros-args ...]``."""
+    ensure_local_ros_env()
+    rclpy.init(args=args)
+    node: ActuatorDriverNode | None = None
+    try:
+        node = ActuatorDriverNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except FingerDriverError as err:
+        print(f"actuator_driver: {err}")
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,243 @@
+"""``ros2 run finger_driver ft_sensor``: the 6-axis F/T sensor reader.
+
+Wires parameters, the bus, topics and services to :class:`~finger_driver.ft_core.FtCore`.
+It has its own bus connection (a second client of the simulator's hub, another
+``virtual`` bus client, or ``socketcan``); the bus opens at start-up and, when that
+fails, again every ``reconnect_period`` [s], the status reporting ERROR meanwhile.
+
+Topics: ``/ft_sensor/wrench`` (geometry_msgs/WrenchStamped, sensor-data QoS, frame
+``frame_id``), published from the receive thread for every complete sample (the sensor
+rate); ``/diagnostics`` (1 Hz). Services: ``~/tare`` and ``~/reset`` (clear the
+latched saturation / sensor fault), std_srvs/Trigger.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from std_srvs.srv import Trigger
+
+from finger_control.ros_env import ensure_local_ros_env
+from finger_driver.can_bus import open_bus
+from finger_driver.diagnostics_msg import to_diagnostic_array
+from finger_driver.driver_reports import Report, ft_reports
+from finger_driver.errors import CanBusError
+from finger_driver.frame_pump import FramePump
+from finger_driver.ft_core import FtConfig, FtConfigError, FtCore, WrenchSample
+from finger_driver.node_params import BUS_PARAMS, ParamSpec, declare, install_callbacks, values
+
+NODE_NAME = "ft_sensor"
+
+HARDWARE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("can.ft_rate", "double", None, "[Hz] F/T sample rate of the bridge (hardware.yaml)"),
+    ParamSpec("ft.calibration", "double[]", None, "6x6 calibration matrix, row-major (hardware.yaml)"),
+    ParamSpec("ft.counts_per_force", "double", None, "[counts/N] (hardware.yaml)"),
+    ParamSpec("ft.counts_per_torque", "double", None, "[counts/(N*m)] (hardware.yaml)"),
+    ParamSpec("ft.rated_force", "double", None, "[N] per axis, beyond it: saturated (hardware.yaml)"),
+    ParamSpec("ft.rated_torque", "double", None, "[N*m] per axis, beyond it: saturated (hardware.yaml)"),
+)
+"""Shared hardware values (``config/hardware.yaml``, ``/**``)."""
+
+FT_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("frame_id", "string", "ft_sensor", "frame of the published wrench"),
+    ParamSpec("cutoff", "double", 0.0, "[Hz] first-order low-pass cutoff, 0 = none", 0.0, 1000.0),
+    ParamSpec(
+        "stale_timeout", "double", 0.05, "[s] no sample for this long: stop and report ERROR", 0.001, 10.0
+    ),
+    ParamSpec("tare_window", "double", 0.1, "[s] window a tare averages", 0.004, 10.0),
+    ParamSpec("tare_max_std_force", "double", 0.05, "[N] largest force std for a tare (steady)", 1e-6, 100.0),
+    ParamSpec("tare_max_std_torque", "double", 0.005, "[N*m] largest torque std for a tare", 1e-7, 10.0),
+    ParamSpec("diagnostics_period", "double", 1.0, "[s] /diagnostics period", 0.05, 60.0),
+    ParamSpec(
+        "reconnect_period", "double", 1.0, "[s] retry period when the bus cannot be opened", 0.05, 60.0
+    ),
+    ParamSpec(
+        "idle_period", "double", 0.005, "[s] receive timeout and period of the stale check", 0.0001, 0.1
+    ),
+)
+"""The node's own parameters (``config/driver.yaml``, ``ft_sensor:``)."""
+
+ALL_PARAMS = BUS_PARAMS + HARDWARE_PARAMS + FT_PARAMS
+
+
+def validate_params(params: Mapping[str, Any]) -> str | None:
+    """Why a full parameter set is unacceptable, or ``None`` (no side effects)."""
+    try:
+        FtConfig.from_params(params)
+    except FtConfigError as err:
+        return str(err)
+    return None
+
+
+class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
+    """The F/T reader node; see the module docstring.
+
+    Args:
+        node_name: the node's name.
+        **kwargs: passed to ``Node`` (``context``, ``parameter_overrides``, ...).
+
+    Raises:
+        FtConfigError: the calibration parameters are missing or invalid.
+    """
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        declare(self, ALL_PARAMS)
+        params = values(self, ALL_PARAMS)
+        self._core = FtCore(FtConfig.from_params(params))
+        install_callbacks(self, ALL_PARAMS, validate_params, self._apply_params)
+        self._lock = threading.Lock()
+        self._frame_id = str(params["frame_id"])
+        self._bus: Any = None
+        self._pump: FramePump | None = None
+        self._bus_name = f"{params['interface']}:{params['channel']}"
+        self._last_error = ""
+        self._pub = self.create_publisher(WrenchStamped, "/ft_sensor/wrench", qos_profile_sensor_data)
+        self._diag_pub = self.create_publisher(
+            DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        )
+        self.create_service(Trigger, "~/tare", self._on_tare)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_timer(float(params["diagnostics_period"]), self._publish_diag)
+        self._reconnect_timer = self.create_timer(float(params["reconnect_period"]), self._connect)
+        self._connect()
+
+    # ------------------------------------------------------------------ bus
+    def _connect(self) -> None:
+        if self._bus is not None:
+            self._reconnect_timer.cancel()
+            return
+        params = values(self, ALL_PARAMS)
+        try:
+            bus = open_bus(
+                str(params["interface"]),
+                str(params["channel"]),
+                int(params["bitrate"]) or None,
+                str(params["bus_kwargs"]),
+            )
+        except CanBusError as err:
+            if str(err) != self._last_error:
+                self.get_logger().error(f"cannot open the bus (retrying): {err}")
+            self._last_error = str(err)
+            return
+        self._bus = bus
+        self._pump = FramePump(
+            bus,
+            on_message=self._on_message,
+            on_idle=self._on_idle,
+            on_error=self._on_pump_error,
+            idle_period=float(params["idle_period"]),
+            name="ft-sensor-rx",
+        ).start()
+        self._reconnect_timer.cancel()
+        self.get_logger().info(f"reading F/T frames on {self._bus_name}")
+
+    def shutdown(self) -> None:
+        """Stop the receive thread and close the bus (idempotent)."""
+        pump, self._pump = self._pump, None
+        if pump is not None:
+            pump.shutdown()
+        bus, self._bus = self._bus, None
+        if bus is not None:
+            bus.shutdown()
+
+    def destroy_node(self) -> None:
+        """Close the bus, then destroy the node."""
+        self.shutdown()
+        super().destroy_node()
+
+    def _apply_params(self, params: Mapping[str, Any]) -> None:
+        config = FtConfig.from_params(params)
+        with self._lock:
+            if config != self._core.config:
+                self._core = FtCore(config)  # new calibration or filter: start afresh
+            self._frame_id = str(params["frame_id"])
+
+    # ------------------------------------------------------------ rx thread
+    def _on_message(self, message: Any, now: float) -> None:
+        if message.is_error_frame or message.is_extended_id or message.is_remote_frame:
+            return
+        with self._lock:
+            sample = self._core.on_frame(message.arbitration_id, message.data, now)
+            frame_id = self._frame_id
+        if sample is not None:
+            self._publish(sample, frame_id)
+
+    def _on_idle(self, now: float) -> None:
+        with self._lock:
+            went_stale = self._core.on_tick(now)
+        if went_stale:
+            self.get_logger().error("F/T data stale: publishing stopped", throttle_duration_sec=1.0)
+
+    def _on_pump_error(self, exc: BaseException, where: str) -> None:
+        self.get_logger().error(
+            f"receive thread: {where} raised {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
+        )
+
+    def _publish(self, sample: WrenchSample, frame_id: str) -> None:
+        msg = WrenchStamped()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = frame_id
+        fx, fy, fz, tx, ty, tz = sample.wrench
+        msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = fx, fy, fz
+        msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = tx, ty, tz
+        self._pub.publish(msg)
+
+    # ------------------------------------------------------------- services
+    def _on_tare(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            result = self._core.tare()
+        response.success, response.message = result.ok, result.message
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            result = self._core.reset()
+        response.success, response.message = result.ok, result.message
+        return response
+
+    def snapshot(self) -> Any:
+        """The core's snapshot now; for tests and tools."""
+        with self._lock:
+            return self._core.snapshot(time.monotonic())
+
+    def reports(self) -> list[Report]:
+        """The diagnostics content now."""
+        return ft_reports(self.get_name(), self.snapshot(), self._bus_name, self._bus is not None)
+
+    def _publish_diag(self) -> None:
+        self._diag_pub.publish(
+            to_diagnostic_array(self.reports(), self.get_clock().now().to_msg(), "ft_sensor")
+        )
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: ``ros2 run finger_driver ft_sensor [--ros-args ...]``."""
+    ensure_local_ros_env()
+    rclpy.init(args=args)
+    node: FtSensorNode | None = None
+    try:
+        node = FtSensorNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except FtConfigError as err:
+        print(f"ft_sensor: {err} (pass config/hardware.yaml as a params file)")
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,328 @@
+"""``ros2 run finger_sim record`` (``finger-record``): record topics into a rosbag2 bag.
+
+Node name ``record``; parameters in ``config/recorder.yaml`` (section ``record``):
+
+* ``output`` (string): bag folder; empty: ``finger_YYYY_MM_DD-HH_MM_SS`` in the working
+  directory. Must not exist.
+* ``storage`` (string): ``mcap`` (default) or ``sqlite3``.
+* ``topics`` (string[]): topics to record; ``all`` (bool): every discovered topic
+  instead; ``exclude`` (string[]): never these.
+* ``discovery_period`` [s]: how often new topics are looked for (topics that appear
+  later are picked up).
+* ``max_bagfile_size`` [bytes], ``max_bagfile_duration`` [s]: split limits, 0 = off.
+* ``chunk_size`` [bytes], ``flush_interval`` [s]: pending messages are written to the
+  file (MCAP chunk / sqlite3 commit) at this size or age; a SIGKILL loses at most that.
+* ``fsync`` (bool): fsync each write-out (power-loss safe).
+* ``queue_size`` [messages]: writer queue bound; beyond it messages are dropped and
+  counted. ``subscription_depth`` [messages]: keep-last depth of the subscriptions.
+* ``diagnostics_period`` [s]: period of the counts on ``/diagnostics``.
+* ``start_paused`` (bool).
+
+Services: ``~/pause`` and ``~/resume`` (std_srvs/Trigger).
+Messages are taken serialized (``raw=True``) and stamped with the receive time
+(system clock, ns). SIGINT/SIGTERM close the bag (summary and metadata.yaml written);
+the per-topic counts are logged and printed at close.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+
+from finger_control.ros_env import ensure_local_ros_env
+from finger_sim.bag_recorder import RecorderCore, TopicCounts
+from finger_sim.bag_ros import message_class, profile_from_choice, qos_from_profile
+from finger_sim.bag_types import BagTypeError, TypeResolver, subscription_qos
+from finger_sim.bag_writer import StorageId, TopicSpec, WriterSettings
+from finger_sim.errors import BagError
+
+NODE_NAME = "record"
+
+DEFAULT_TOPICS = [
+    "/joint_states",
+    "/finger/effort_command",
+    "/ft_sensor/wrench",
+    "/compliance_controller/tip",
+    "/compliance_controller/tip_force",
+    "/compliance_controller/stiffness",
+    "/sim/joint_states",
+    "/sim/tip",
+    "/sim/contact_wrench",
+    "/diagnostics",
+    "/parameter_events",
+    "/rosout",
+]
+
+
+def default_output(now: float | None = None) -> str:
+    """``finger_YYYY_MM_DD-HH_MM_SS`` (local time)."""
+    return time.strftime("finger_%Y_%m_%d-%H_%M_%S", time.localtime(now))
+
+
+def format_counts(counts: Sequence[TopicCounts]) -> list[str]:
+    """One line per topic: ``topic received=.. written=.. flushed=.. dropped=.. paused=..``."""
+    return [
+        f"{c.topic} received={c.received} written={c.written} flushed={c.flushed} "
+        f"dropped={c.dropped} paused={c.paused}"
+        for c in counts
+    ]
+
+
+def _float(desc: str, lo: float, hi: float, read_only: bool = True) -> ParameterDescriptor:
+    return ParameterDescriptor(
+        description=desc,
+        read_only=read_only,
+        floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)],
+    )
+
+
+def _int(desc: str, lo: int, hi: int) -> ParameterDescriptor:
+    return ParameterDescriptor(
+        description=desc, read_only=True, integer_range=[IntegerRange(from_value=lo, to_value=hi)]
+    )
+
+
+def _callback(core: RecorderCore, topic_id: int) -> Callable[[bytes], None]:
+    """The subscription callback of one topic: hand the raw bytes to the core."""
+    offer = core.offer
+
+    def on_message(data: bytes) -> None:
+        offer(topic_id, data)
+
+    return on_message
+
+
+class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
+    """Subscribes (raw) to the wanted topics and feeds a :class:`RecorderCore`."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        text = ParameterDescriptor
+        self.declare_parameter(
+            "output", "", text(description="bag folder (created; must not exist)", read_only=True)
+        )
+        self.declare_parameter("storage", "mcap", text(description="mcap or sqlite3", read_only=True))
+        self.declare_parameter("topics", DEFAULT_TOPICS, text(description="topics to record"))
+        self.declare_parameter("all", False, text(description="record every discovered topic"))
+        self.declare_parameter("exclude", [""], text(description="topics never recorded"))
+        self.declare_parameter(
+            "discovery_period", 1.0, _float("topic discovery period [s]", 0.05, 60.0, False)
+        )
+        self.declare_parameter(
+            "max_bagfile_size", 0, _int("split at this file size [bytes], 0 = off", 0, 2**62)
+        )
+        self.declare_parameter(
+            "max_bagfile_duration", 0.0, _float("split at this file duration [s], 0 = off", 0.0, 1e9)
+        )
+        self.declare_parameter("chunk_size", 262_144, _int("write out at this many pending bytes", 1, 2**30))
+        self.declare_parameter(
+            "flush_interval", 0.5, _float("write out at least this often [s]", 0.001, 60.0)
+        )
+        self.declare_parameter("fsync", False, text(description="fsync every write-out", read_only=True))
+        self.declare_parameter("queue_size", 100_000, _int("writer queue bound [messages]", 1, 10**8))
+        self.declare_parameter("subscription_depth", 1000, _int("subscription keep-last depth", 1, 10**6))
+        self.declare_parameter(
+            "diagnostics_period", 1.0, _float("counts on /diagnostics [s]", 0.05, 60.0, False)
+        )
+        self.declare_parameter("start_paused", False, text(description="start paused", read_only=True))
+
+        p = self.get_parameter
+        output = str(p("output").value) or default_output()
+        settings = WriterSettings(
+            storage=StorageId.parse(str(p("storage").value)),
+            max_bagfile_size=int(p("max_bagfile_size").value),
+            max_bagfile_duration=float(p("max_bagfile_duration").value),
+            chunk_size=int(p("chunk_size").value),
+            flush_interval=float(p("flush_interval").value),
+            fsync=bool(p("fsync").value),
+        )
+        self.bag_path = Path(output).absolute()
+        self.core = RecorderCore(self.bag_path, settings, queue_size=int(p("queue_size").value)).start()
+        if bool(p("start_paused").value):
+            self.core.pause()
+        self._resolver = TypeResolver()
+        self._subscribed: dict[str, int] = {}
+        self._skipped: set[str] = set()
+        self._closed = False
+        self._diag_pub = self.create_publisher(
+            DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        )
+        self.create_service(Trigger, "~/pause", self._on_pause)
+        self.create_service(Trigger, "~/resume", self._on_resume)
+        self._discovery_timer = self.create_timer(float(p("discovery_period").value), self.discover)
+        self._diag_timer = self.create_timer(float(p("diagnostics_period").value), self.publish_diagnostics)
+        self.get_logger().info(f"recording into {self.bag_path} ({settings.storage.value})")
+        self.discover()
+
+    # -- parameters -------------------------------------------------------------------
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        for param in params:
+            if param.name == "storage":
+                try:
+                    StorageId.parse(str(param.value))
+                except BagError as err:
+                    return SetParametersResult(successful=False, reason=str(err))
+            if param.name in {"topics", "exclude"} and any(
+                t and not str(t).startswith("/") for t in (param.value or [])
+            ):
+                return SetParametersResult(
+                    successful=False, reason=f"{param.name}: topic names must be absolute"
+                )
+        return SetParametersResult(successful=True)
+
+    def _apply(self, params: list[Parameter]) -> None:
+        for param in params:
+            if param.name == "discovery_period" and hasattr(self, "_discovery_timer"):
+                self._discovery_timer.timer_period_ns = int(float(param.value) * 1e9)
+            elif param.name == "diagnostics_period" and hasattr(self, "_diag_timer"):
+                self._diag_timer.timer_period_ns = int(float(param.value) * 1e9)
+
+    # -- topics ---------------------------------------------------------------------
+
+    def _wanted(self, topic: str) -> bool:
+        exclude = set(self.get_parameter("exclude").value or [])
+        if topic in exclude:
+            return False
+        if bool(self.get_parameter("all").value):
+            return True
+        return topic in set(self.get_parameter("topics").value or [])
+
+    def discover(self) -> None:
+        """Subscribe to wanted topics that have a publisher and are not recorded yet."""
+        if self._closed:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subscribed or topic in self._skipped or not types or not self._wanted(topic):
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            msgtype = types[0]
+            try:
+                info = self._resolver.resolve(msgtype)
+                cls = message_class(msgtype)
+            except BagTypeError as err:
+                self._skipped.add(topic)
+                self.get_logger().warning(f"not recording {topic}: {err}")
+                continue
+            offered = tuple(qos_from_profile(i.qos_profile) for i in infos if i.topic_type == msgtype)
+            tid = self.core.add_topic(TopicSpec(topic, info, offered))
+            depth = int(self.get_parameter("subscription_depth").value)
+            qos = profile_from_choice(subscription_qos(offered, depth))
+            self.create_subscription(cls, topic, _callback(self.core, tid), qos, raw=True)
+            self._subscribed[topic] = tid
+            self.get_logger().info(f"recording {topic} [{msgtype}]")
+
+    # -- services, diagnostics ---------------------------------------------------------
+
+    def _on_pause(self, _req: Any, res: Any) -> Any:
+        self.core.pause()
+        res.success, res.message = True, "paused"
+        return res
+
+    def _on_resume(self, _req: Any, res: Any) -> Any:
+        self.core.resume()
+        res.success, res.message = True, "recording"
+        return res
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """The recorder's counts as one DiagnosticStatus (name ``record: <bag folder>``)."""
+        counts = self.core.counts()
+        total = {
+            k: sum(getattr(c, k) for c in counts)
+            for k in ("received", "written", "flushed", "dropped", "paused")
+        }
+        status = DiagnosticStatus()
+        status.name = f"{NODE_NAME}: {self.bag_path}"
+        status.hardware_id = "bag"
+        if self.core.error is not None:
+            status.level, status.message = DiagnosticStatus.ERROR, f"writer failed: {self.core.error}"
+        elif total["dropped"]:
+            status.level, status.message = DiagnosticStatus.WARN, f"{total['dropped']} messages dropped"
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = "paused" if self.core.paused else "recording"
+        values = [KeyValue(key=k, value=str(v)) for k, v in total.items()]
+        values.append(KeyValue(key="queued", value=str(self.core.queued)))
+        values += [
+            KeyValue(key=c.topic, value=line.split(" ", 1)[1])
+            for c, line in zip(counts, format_counts(counts), strict=True)
+        ]
+        status.values = values
+        return status
+
+    def publish_diagnostics(self) -> None:
+        """Publish :meth:`diagnostic_status` on ``/diagnostics``."""
+        if self._closed:
+            return
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [self.diagnostic_status()]
+        self._diag_pub.publish(msg)
+
+    def close(self) -> list[TopicCounts]:
+        """Stop recording and close the bag; logs the counts. Idempotent."""
+        first = not self._closed
+        self._closed = True
+        try:
+            counts = self.core.close()
+        except BagError as err:
+            self.get_logger().error(str(err))
+            counts = self.core.counts()
+        if first and self.context.ok():
+            lines = format_counts(counts)
+            self.get_logger().info(f"closed {self.bag_path}:\n  " + "\n  ".join(lines))
+        return counts
+
+    def destroy_node(self) -> None:
+        """Close the bag, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the recorder until SIGINT/SIGTERM; prints the per-topic counts at close."""
+    ensure_local_ros_env()
+    rclpy.init(args=args)
+    node: RecorderNode | None = None
+    try:
+        node = RecorderNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            counts = node.close()
+            print(f"finger-record: closed {node.bag_path}", flush=True)
+            for line in format_counts(counts):
+                print(f"finger-record:   {line}", flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,220 @@
+"""``ros2 run finger_sim replay`` (``finger-replay``): publish a bag's messages.
+
+Node name ``replay``; parameters in ``config/recorder.yaml`` (section ``replay``):
+
+* ``bag`` (string, required): the bag folder.
+* ``rate`` (factor, > 0): playback speed; ``loop`` (bool): start again at the end.
+* ``topics`` (string[]): topics to replay (empty: all); ``exclude`` (string[]).
+* ``remap`` (string[]): ``/from:=/to`` pairs (recorded name to published name).
+* ``start_offset`` [s]: skip this much of the bag's beginning.
+* ``clock`` [Hz]: publish ``/clock`` (rosgraph_msgs/Clock, the playback bag time) at
+  this rate; 0 = off.
+* ``delay`` [s]: wait this long before the first message, so subscribers are matched
+  (discovery takes a few hundred ms).
+* ``start_paused`` (bool); ``tick_period`` [s]: publishing timer period;
+  ``exit_at_end`` (bool): the executable exits after the last message.
+* ``min_depth`` [messages]: smallest keep-last depth of the publishers.
+
+Services ``~/pause``, ``~/resume`` (std_srvs/Trigger). Messages are published as
+recorded (serialized bytes, header stamps untouched) with the recorded timing (receive
+times), on publishers whose reliability and durability are the recorded publishers'
+(:func:`finger_sim.bag_types.publisher_qos`), so a controller subscribed with the
+sensor-data profile gets replayed ``/joint_states`` and ``/ft_sensor/wrench`` exactly
+as live ones.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
+
+from finger_control.ros_env import ensure_local_ros_env
+from finger_sim.bag_replay import NS, BagSource, ReplayCore, ReplayError, parse_remaps, select_topics
+from finger_sim.bag_ros import message_class, profile_from_choice
+from finger_sim.bag_types import publisher_qos
+from finger_sim.errors import BagError
+
+NODE_NAME = "replay"
+LINGER = 0.5  # [s] spun after the last message before exiting
+
+
+def _float(desc: str, lo: float, hi: float) -> ParameterDescriptor:
+    return ParameterDescriptor(
+        description=desc,
+        read_only=True,
+        floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)],
+    )
+
+
+class ReplayNode(Node):  # type: ignore[misc]  # rclpy is untyped
+    """Publishes a bag through a :class:`ReplayCore` on a timer."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        text = ParameterDescriptor
+        self.declare_parameter("bag", "", text(description="bag folder to replay", read_only=True))
+        self.declare_parameter("rate", 1.0, _float("playback speed factor", 1e-3, 1e3))
+        self.declare_parameter("loop", False, text(description="start again at the end", read_only=True))
+        self.declare_parameter(
+            "topics", [""], text(description="topics to replay (empty: all)", read_only=True)
+        )
+        self.declare_parameter("exclude", [""], text(description="topics not replayed", read_only=True))
+        self.declare_parameter("remap", [""], text(description="'/from:=/to' topic renames", read_only=True))
+        self.declare_parameter("start_offset", 0.0, _float("skip the bag's first seconds [s]", 0.0, 1e9))
+        self.declare_parameter("clock", 0.0, _float("/clock rate [Hz], 0 = off", 0.0, 1e4))
+        self.declare_parameter("start_paused", False, text(description="start paused", read_only=True))
+        self.declare_parameter(
+            "delay", 1.0, _float("wait before the first message (discovery) [s]", 0.0, 3600.0)
+        )
+        self.declare_parameter("tick_period", 0.001, _float("publishing timer period [s]", 1e-4, 1.0))
+        self.declare_parameter(
+            "exit_at_end", True, text(description="exit after the last message", read_only=True)
+        )
+        self.declare_parameter(
+            "min_depth",
+            10,
+            ParameterDescriptor(
+                description="smallest publisher keep-last depth [messages]",
+                read_only=True,
+                integer_range=[IntegerRange(from_value=1, to_value=100_000)],
+            ),
+        )
+
+        p = self.get_parameter
+        bag = str(p("bag").value)
+        if not bag:
+            raise ReplayError("parameter 'bag' (the bag folder) is required")
+        self.source = BagSource(Path(bag))
+        remaps = parse_remaps(p("remap").value or [])
+        names = select_topics(self.source.topics, p("topics").value or [], p("exclude").value or [])
+        self._bag_publishers: dict[str, Any] = {}
+        min_depth = int(p("min_depth").value)
+        for name in names:
+            topic = self.source.topics[name]
+            qos = profile_from_choice(publisher_qos(topic.qos, min_depth))
+            cls = message_class(topic.msgtype)
+            self._bag_publishers[name] = self.create_publisher(cls, remaps.get(name, name), qos)
+        offset_ns = int(float(p("start_offset").value) * NS)
+        first = self.source.start_ns + offset_ns
+
+        def stream() -> Any:
+            return self.source.messages(names, first)
+
+        self.core = ReplayCore(
+            stream,
+            first,
+            rate=float(p("rate").value),
+            loop=bool(p("loop").value),
+            now=time.monotonic() + float(p("delay").value),
+            paused=bool(p("start_paused").value),
+        )
+        self.exit_at_end = bool(p("exit_at_end").value)
+        self._clock_pub = None
+        clock_hz = float(p("clock").value)
+        if clock_hz > 0:
+            self._clock_pub = self.create_publisher(
+                Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+            )
+            self.create_timer(1.0 / clock_hz, self._publish_clock)
+        self.create_service(Trigger, "~/pause", self._on_pause)
+        self.create_service(Trigger, "~/resume", self._on_resume)
+        self._timer = self.create_timer(float(p("tick_period").value), self.tick)
+        self.get_logger().info(
+            f"replaying {len(names)} topics of {bag} at rate {self.core.rate}"
+            + (f", remapped {remaps}" if remaps else "")
+        )
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        for param in params:
+            if param.name == "remap":
+                try:
+                    parse_remaps(param.value or [])
+                except ReplayError as err:
+                    return SetParametersResult(successful=False, reason=str(err))
+            if param.name == "rate" and not float(param.value) > 0:
+                return SetParametersResult(successful=False, reason="rate must be > 0")
+        return SetParametersResult(successful=True)
+
+    def _apply(self, params: list[Parameter]) -> None:
+        """All parameters are read-only after start: nothing to apply at run time."""
+
+    @property
+    def finished(self) -> bool:
+        """Every message has been published (never while looping)."""
+        return self.core.finished
+
+    def tick(self) -> int:
+        """Publish the messages now due; returns how many."""
+        due = self.core.due(time.monotonic())
+        for msg in due:
+            self._bag_publishers[msg.topic].publish(msg.data)
+        return len(due)
+
+    def _publish_clock(self) -> None:
+        assert self._clock_pub is not None
+        ns = self.core.bag_time_ns(time.monotonic())
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(ns, NS)
+        self._clock_pub.publish(msg)
+
+    def _on_pause(self, _req: Any, res: Any) -> Any:
+        self.core.pause(time.monotonic())
+        res.success, res.message = True, "paused"
+        return res
+
+    def _on_resume(self, _req: Any, res: Any) -> Any:
+        self.core.resume(time.monotonic())
+        res.success, res.message = True, "playing"
+        return res
+
+    def destroy_node(self) -> None:
+        """Close the bag, then destroy the node."""
+        self.source.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Replay until the bag ends (``exit_at_end``) or SIGINT/SIGTERM."""
+    ensure_local_ros_env()
+    rclpy.init(args=args)
+    node: ReplayNode | None = None
+    status = 0
+    try:
+        node = ReplayNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        ended: float | None = None
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+            if node.exit_at_end and node.finished:
+                ended = time.monotonic() if ended is None else ended
+                if time.monotonic() - ended > LINGER:  # let the last messages go out
+                    break
+        print(f"finger-replay: published {node.core.published} messages", flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BagError as err:
+        print(f"finger-replay: {err}", file=sys.stderr)
+        status = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,468 @@
+"""The simulated finger behind its bridge, on a python-can bus, without ROS.
+
+:class:`SimBridgeRunner` owns a plant (:class:`finger_sim.plant.FingerPlant`)
+and a :class:`finger_sim.bridge.Bridge` and puts the bridge on any python-can
+bus: a ``virtual`` bus, a :class:`finger_sim.can_hub.HubBus` of the CAN hub, or
+any other interface. Tests and the drivers' tests use it in-process::
+
+    with can.Bus(interface="virtual", channel="t") as bus, \\
+         SimBridgeRunner.from_config_dir(config_dir, bus) as sim:
+        sim.start()                       # real time, in its own thread
+        ...                               # talk to it on another virtual bus "t"
+
+or step it by hand (``sim.step_cycles(n)``: as fast as the CPU goes, frames
+exchanged between cycles).
+
+The real-time loop steps one bridge cycle (``1 / can.cycle_rate``) per tick on a
+monotonic schedule and waits for the next deadline *in* ``bus.recv``, so a
+command is applied when it arrives. A tick that starts more than one period late
+is an overrun; when it falls ``max_lag`` behind the loop drops the backlog (the
+simulated time then lags the wall clock, which the real-time factor shows).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import can
+import numpy as np
+from numpy.typing import NDArray
+
+from finger_control.params_file import load_params
+
+from finger_sim.bridge import Bridge, BridgeConfig, BridgeStats, WireFrame
+from finger_sim.dynamics import PlantSingularityError
+from finger_sim.errors import FingerSimError
+from finger_sim.faults import Fault, FaultKind
+
+if TYPE_CHECKING:
+    from finger_sim.plant import FingerPlant
+
+LOG = logging.getLogger(__name__)
+
+CONFIG_FILES = ("finger.yaml", "hardware.yaml", "sim.yaml")
+"""The params files the simulator reads from a config directory, in order."""
+
+FloatArray = NDArray[np.float64]
+
+
+class SimRunnerError(FingerSimError, RuntimeError):
+    """The simulation loop stopped on an error (kept in :attr:`SimBridgeRunner.error`)."""
+
+
+@dataclass(frozen=True, slots=True)
+class GroundTruth:
+    """The plant's true state at one instant (what ``/sim/*`` publishes).
+
+    Attributes:
+        time: simulated time [s].
+        joint_angles: theta1..theta5 [rad].
+        joint_velocities: [rad/s], joints 1..5.
+        joint_torques: torques the gears apply at joints 1, 3, 4, 5 [N*m].
+        tip: fingertip (x, y) [m, base frame].
+        contact_wrench: wrench the tip applies to the wall (Fx, Fy, Fz [N], Tx, Ty, Tz
+            [N*m]), F/T sensor frame.
+    """
+
+    time: float
+    joint_angles: tuple[float, ...]
+    joint_velocities: tuple[float, ...]
+    joint_torques: tuple[float, ...]
+    tip: tuple[float, float]
+    contact_wrench: tuple[float, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class RunnerStats:
+    """Timing of the simulation loop.
+
+    Attributes:
+        cycles: bridge cycles stepped.
+        sim_time: simulated time [s].
+        wall_time: [s] since :meth:`SimBridgeRunner.start` (0 when stepped by hand).
+        real_time_factor: simulated over wall time since start (1.0 = real time).
+        window_rtf: the same over the last ``stats_window`` seconds.
+        overruns: ticks that started more than one period late.
+        slips: times the loop dropped its backlog (fell ``max_lag`` behind).
+        max_lateness: [s] worst tick start delay.
+        mean_cycle_cost: [s] mean wall time to step one cycle (plant + bridge + sends).
+        rx_frames: frames read from the bus.
+        tx_frames: frames written to the bus.
+        send_errors: ``bus.send`` failures (frames lost on our side).
+    """
+
+    cycles: int
+    sim_time: float
+    wall_time: float
+    real_time_factor: float
+    window_rtf: float
+    overruns: int
+    slips: int
+    max_lateness: float
+    mean_cycle_cost: float
+    rx_frames: int
+    tx_frames: int
+    send_errors: int
+
+
+def _to_message(frame: WireFrame) -> can.Message:
+    if frame.is_error:
+        return can.Message(
+            arbitration_id=frame.can_id, is_error_frame=True, is_extended_id=False, data=frame.data
+        )
+    return can.Message(arbitration_id=frame.can_id, is_extended_id=False, data=frame.data)
+
+
+class SimBridgeRunner:
+    """Plant + bridge on a python-can bus, stepped by hand or in a real-time thread.
+
+    Args:
+        plant: the simulated finger.
+        bus: the bus the bridge talks on (not shut down by the runner unless
+            ``own_bus``).
+        config: the bridge's timing and limits.
+        seed: seed of the bridge's fault randomness.
+        own_bus: shut the bus down in :meth:`shutdown`.
+        max_lag: [s] backlog beyond which the real-time loop stops catching up.
+        stats_window: [s] window of :attr:`RunnerStats.window_rtf`.
+    """
+
+    def __init__(
+        self,
+        plant: FingerPlant,
+        bus: can.BusABC,
+        config: BridgeConfig,
+        seed: int = 0,
+        own_bus: bool = False,
+        max_lag: float = 0.05,
+        stats_window: float = 1.0,
+    ) -> None:
+        self.plant = plant
+        self.bus = bus
+        self.bridge = Bridge(plant, config, seed=seed)
+        self.lock = threading.RLock()
+        """Held while the loop steps; hold it to read or change the plant from another thread."""
+        self._own_bus = own_bus
+        self._period = 1.0 / config.cycle_rate
+        self._max_lag = max_lag
+        self._window = stats_window
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._closed = False
+        self.error: BaseException | None = None
+        """The exception that stopped the real-time loop, if any."""
+        self._cycles = 0
+        self._overruns = 0
+        self._slips = 0
+        self._max_late = 0.0
+        self._cost = 0.0
+        self._rx = 0
+        self._tx = 0
+        self._send_errors = 0
+        self._wall_start: float | None = None
+        self._sim_start = 0.0
+        self._samples: list[tuple[float, float]] = []
+        self._hooks: list[Callable[[SimBridgeRunner], None]] = []
+        self.plant_error: PlantSingularityError | None = None
+        """Set when the plant jammed at a singular pose (see :meth:`step_cycle`)."""
+        angles = plant.joint_angles()
+        self._initial_pose = (float(angles[0]), float(angles[2]))
+        self._time = plant.time
+        with self.lock:
+            self.bridge.power_on(self._time)
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def from_params(
+        cls, params: Mapping[str, Any], bus: can.BusABC, seed: int = 0, own_bus: bool = False
+    ) -> SimBridgeRunner:
+        """Build plant and bridge from flat parameters (``geometry.*``, ``can.*``,
+        ``actuators.*``, ``pots.*``, ``ft.*`` and the ``sim`` node's).
+
+        Raises:
+            SimConfigError: a parameter is missing or invalid.
+        """
+        from finger_sim.plant import FingerPlant
+
+        return cls(FingerPlant(params), bus, BridgeConfig.from_params(params), seed=seed, own_bus=own_bus)
+
+    @classmethod
+    def from_config_dir(
+        cls,
+        config_dir: str | Path,
+        bus: can.BusABC,
+        overrides: Mapping[str, Any] | None = None,
+        seed: int = 0,
+        own_bus: bool = False,
+    ) -> SimBridgeRunner:
+        """Build from ``finger.yaml``, ``hardware.yaml`` and ``sim.yaml`` in ``config_dir``,
+        with flat ``overrides`` on top (e.g. ``{"can.cycle_rate": 500.0}``).
+
+        Raises:
+            SimConfigError: a parameter is missing or invalid.
+            ParamsFileError: a file is missing or not a params file.
+        """
+        params = load_params([Path(config_dir) / name for name in CONFIG_FILES], node_name="sim")
+        params.update(overrides or {})
+        return cls.from_params(params, bus, seed=seed, own_bus=own_bus)
+
+    # ------------------------------------------------------------------ stepping
+
+    @property
+    def period(self) -> float:
+        """[s] one bridge cycle."""
+        return self._period
+
+    def add_cycle_hook(self, hook: Callable[[SimBridgeRunner], None]) -> None:
+        """Call ``hook(runner)`` after every cycle, in the loop thread, with the lock held
+        (keep it short)."""
+        self._hooks.append(hook)
+
+    def _handle(self, message: can.Message, now: float) -> None:
+        self._rx += 1
+        self.bridge.receive(
+            message.arbitration_id, bytes(message.data), now, is_error=bool(message.is_error_frame)
+        )
+
+    def _drain(self) -> None:
+        while True:
+            message = self.bus.recv(timeout=0.0)
+            if message is None:
+                return
+            self._handle(message, self._time)
+
+    def _send(self, frames: list[WireFrame]) -> None:
+        for frame in frames:
+            try:
+                self.bus.send(_to_message(frame))
+                self._tx += 1
+            except (can.CanError, OSError, ValueError) as err:
+                self._send_errors += 1
+                if self._send_errors in (1, 10, 100, 1000) or self._send_errors % 10000 == 0:
+                    LOG.warning("bridge: sending 0x%X failed (%d so far): %s", frame.can_id, self._send_errors, err)
+
+    @property
+    def time(self) -> float:
+        """[s] the simulated time of the bridge (the plant's, while it is not jammed)."""
+        return self._time
+
+    def step_cycle(self) -> None:
+        """One bridge cycle: read what the bus holds, step the plant by one period,
+        send the bridge's frames.
+
+        If the plant reaches a singular pose (:class:`PlantSingularityError`) it stays
+        there (:attr:`plant_error` set) and the bridge reports ``FAULT`` with every
+        drive off, as a jammed mechanism would; :meth:`reset_plant` recovers.
+        """
+        start = time.perf_counter()
+        with self.lock:
+            self._drain()
+            if self.plant_error is None:
+                try:
+                    self.plant.step(self._period)
+                except PlantSingularityError as err:
+                    self.plant_error = err
+                    LOG.error("plant jammed: %s; the bridge reports FAULT until reset_plant()", err)
+                    self.bridge.inject(Fault(FaultKind.BRIDGE_FAULT), self._time)
+            self._time += self._period
+            self._send(self.bridge.tick(self._time))
+            self._cycles += 1
+            for hook in self._hooks:
+                hook(self)
+        self._cost += time.perf_counter() - start
+
+    def reset_plant(self) -> None:
+        """Put the links back at the start pose at rest, clear every fault (plant and
+        bridge) and the jam; the bridge then needs an all-clear command to enable."""
+        with self.lock:
+            self.bridge.clear()
+            self.plant.set_state(self._initial_pose, (0.0, 0.0))
+            self.plant.time = self._time
+            self.plant_error = None
+
+    def step_cycles(self, count: int) -> None:
+        """``count`` cycles back to back (faster than real time)."""
+        for _ in range(count):
+            self.step_cycle()
+
+    def step_until(self, predicate: Callable[[], bool], timeout: float, max_cycles: int = 1_000_000) -> bool:
+        """Step cycles as fast as possible until ``predicate()`` holds, or ``timeout``
+        [s] of simulated time passed.
+
+        Returns:
+            Whether the predicate holds.
+        """
+        deadline = self._time + timeout
+        for _ in range(max_cycles):
+            if predicate():
+                return True
+            if self._time >= deadline:
+                break
+            self.step_cycle()
+        return bool(predicate())
+
+    # ------------------------------------------------------------------ real time
+
+    def start(self) -> SimBridgeRunner:
+        """Run in real time in a daemon thread until :meth:`stop`.
+
+        Raises:
+            SimRunnerError: already shut down.
+        """
+        if self._closed:
+            raise SimRunnerError("the runner was shut down")
+        if self._thread is not None and self._thread.is_alive():
+            return self
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, name="sim-bridge", daemon=True)
+        self._thread.start()
+        return self
+
+    @property
+    def running(self) -> bool:
+        """Whether the real-time thread runs."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def _loop(self) -> None:
+        period = self._period
+        clock = time.monotonic
+        self._wall_start = clock()
+        self._sim_start = self._time
+        self._samples = [(self._wall_start, self._time)]
+        deadline = self._wall_start
+        try:
+            while not self._stop.is_set():
+                now = clock()
+                late = now - deadline
+                self._max_late = max(self._max_late, late)
+                if late > period:
+                    self._overruns += 1
+                if late > self._max_lag:
+                    self._slips += 1
+                    deadline = now
+                self.step_cycle()
+                self._sample(clock())
+                deadline += period
+                while True:
+                    remaining = deadline - clock()
+                    if remaining <= 0.0 or self._stop.is_set():
+                        break
+                    message = self.bus.recv(timeout=remaining)
+                    if message is not None:
+                        with self.lock:
+                            self._handle(message, self._time)
+        except Exception as err:  # the loop must not die silently
+            self.error = err
+            LOG.exception("simulation loop stopped")
+
+    def _sample(self, wall: float) -> None:
+        samples = self._samples
+        samples.append((wall, self._time))
+        if wall - samples[0][0] > 2.0 * self._window:
+            cut = 0
+            while cut < len(samples) - 2 and wall - samples[cut + 1][0] > self._window:
+                cut += 1
+            del samples[:cut]
+
+    def stop(self) -> None:
+        """Stop the real-time thread (idempotent); the runner can be started again.
+        An error that stopped the loop stays in :attr:`error`."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+
+    def shutdown(self) -> None:
+        """Stop and, if it owns it, shut the bus down (idempotent)."""
+        if self._closed:
+            return
+        self.stop()
+        self._closed = True
+        if self._own_bus:
+            self.bus.shutdown()
+
+    def __enter__(self) -> SimBridgeRunner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
+    # ------------------------------------------------------------------ access
+
+    def stats(self) -> RunnerStats:
+        """Loop timing and traffic so far."""
+        wall = 0.0 if self._wall_start is None else time.monotonic() - self._wall_start
+        sim_elapsed = self._time - self._sim_start
+        samples = list(self._samples)
+        window_rtf = math.nan
+        if len(samples) >= 2 and samples[-1][0] > samples[0][0]:
+            window_rtf = (samples[-1][1] - samples[0][1]) / (samples[-1][0] - samples[0][0])
+        return RunnerStats(
+            cycles=self._cycles,
+            sim_time=self._time,
+            wall_time=wall,
+            real_time_factor=sim_elapsed / wall if wall > 0.0 else math.nan,
+            window_rtf=window_rtf,
+            overruns=self._overruns,
+            slips=self._slips,
+            max_lateness=self._max_late,
+            mean_cycle_cost=self._cost / self._cycles if self._cycles else math.nan,
+            rx_frames=self._rx,
+            tx_frames=self._tx,
+            send_errors=self._send_errors,
+        )
+
+    def bridge_stats(self) -> BridgeStats:
+        """The bridge's counters."""
+        with self.lock:
+            return self.bridge.stats()
+
+    def ground_truth(self) -> GroundTruth:
+        """The plant's true state now."""
+        with self.lock:
+            plant = self.plant
+            tip = plant.tip()
+            return GroundTruth(
+                time=plant.time,
+                joint_angles=tuple(float(v) for v in plant.joint_angles()),
+                joint_velocities=tuple(float(v) for v in plant.joint_velocities()),
+                joint_torques=tuple(float(v) for v in plant.applied_torques()),
+                tip=(float(tip[0]), float(tip[1])),
+                contact_wrench=tuple(float(v) for v in plant.contact_wrench()),
+            )
+
+    def set_external_force(self, fx: float, fy: float) -> None:
+        """Force on the fingertip (fx, fy) [N, base frame], held until changed.
+
+        Raises:
+            SimConfigError: not finite.
+        """
+        with self.lock:
+            self.plant.set_external_force((fx, fy))
+
+    def inject(self, fault: Fault) -> None:
+        """Inject a fault now (simulated time).
+
+        Raises:
+            SimConfigError: the plant rejects its values.
+        """
+        with self.lock:
+            self.bridge.inject(fault, self._time)
+
+    def clear_faults(self, fault: Fault | FaultKind | None = None) -> None:
+        """Clear one fault, every fault of a kind, or (``None``) all."""
+        with self.lock:
+            self.bridge.clear(fault)
+
+    def faults(self) -> tuple[Fault, ...]:
+        """The faults in force."""
+        with self.lock:
+            return self.bridge.faults

@@ -1,0 +1,628 @@
+"""Plain-pytest tests of the actuator driver's pure core, frame by frame with the codec."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import pytest
+
+from finger_control.params_file import load_params
+from finger_driver.actuator_core import (
+    POT_DATA_FAULTS,
+    ActuatorDriverConfig,
+    ActuatorDriverCore,
+    ActuatorFault,
+    CommandVerdict,
+    CycleOutput,
+    DriverConfigError,
+    DriverMode,
+    SystemFault,
+    passive_theta2,
+)
+from finger_driver.protocol import (
+    FEEDBACK_IDS,
+    ActuatorFeedback,
+    ActuatorStatus,
+    BridgeState,
+    FtForce,
+    Heartbeat,
+    PotCalibration,
+    TorqueCommand,
+    decode,
+    encode,
+)
+
+DT = 0.001  # [s] one bridge cycle at 1 kHz
+ANGLES = (0.3, 1.2, -0.4, 0.5)  # [rad] actuator order (joints 1, 3, 4, 5)
+
+
+@pytest.fixture
+def config(config_dir: Path) -> ActuatorDriverConfig:
+    return ActuatorDriverConfig.from_params(load_params(config_dir / "hardware.yaml"))
+
+
+class Bridge:
+    """A test-side bridge: builds wire frames with the codec and feeds the core."""
+
+    def __init__(self, core: ActuatorDriverCore) -> None:
+        self.core = core
+        self.now = 0.0
+        self.counters = [0, 0]
+        self.hb_counter = 0
+        self.angles = list(ANGLES)
+        self.status = [ActuatorStatus.NONE] * 4
+        self.counts_override: dict[int, int] = {}
+        self.outputs: list[CycleOutput] = []
+
+    def counts(self, index: int) -> int:
+        if index in self.counts_override:
+            return self.counts_override[index]
+        return self.core.config.pots[index].to_adc(self.angles[index])
+
+    def feedback(self, pair: int, counter: int | None = None) -> tuple[int, bytes]:
+        a, b = 2 * pair, 2 * pair + 1
+        frame = ActuatorFeedback(
+            pair,
+            (self.counts(a), self.counts(b)),
+            (self.status[a], self.status[b]),
+            (30 + a, 30 + b),
+            self.counters[pair] if counter is None else counter,
+        )
+        return encode(frame)
+
+    def send(self, can_id: int, data: bytes) -> CycleOutput | None:
+        out = self.core.on_frame(can_id, data, self.now)
+        if out is not None:
+            self.outputs.append(out)
+        return out
+
+    def pair(self, pair: int) -> CycleOutput | None:
+        out = self.send(*self.feedback(pair))
+        self.counters[pair] = (self.counters[pair] + 1) % 256
+        return out
+
+    def cycle(self, pairs: Sequence[int] = (0, 1)) -> CycleOutput | None:
+        self.now += DT
+        out = None
+        for pair in pairs:
+            out = self.pair(pair) or out
+        return out
+
+    def heartbeat(self, state: BridgeState, boot: int = 1) -> None:
+        self.send(*encode(Heartbeat(state, 0, 0, boot, self.hb_counter)))
+        self.hb_counter = (self.hb_counter + 1) % 256
+
+    def run(self, cycles: int) -> CycleOutput | None:
+        out = None
+        for _ in range(cycles):
+            out = self.cycle() or out
+        return out
+
+
+@pytest.fixture
+def bridge(config: ActuatorDriverConfig) -> Bridge:
+    core = ActuatorDriverCore(config)
+    b = Bridge(core)
+    b.heartbeat(BridgeState.READY)
+    b.run(3)
+    return b
+
+
+def enabled_bridge(bridge: Bridge) -> Bridge:
+    assert bridge.core.enable().ok
+    bridge.run(2)
+    assert bridge.core.mode is DriverMode.ENABLED
+    return bridge
+
+
+# ---------------------------------------------------------------- config
+
+
+def test_config_from_hardware_yaml(config: ActuatorDriverConfig) -> None:
+    assert config.cycle_rate == 1000.0
+    assert config.torque_limit == (1.5, 1.5, 1.0, 1.0)
+    assert config.pots[0].gain == pytest.approx(651.9)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("command_timeout", 0.0), ("velocity_cutoff", -1.0), ("bad_frame_limit", 0), ("cycle_rate", math.nan)],
+)
+def test_config_rejects_bad_values(config: ActuatorDriverConfig, field: str, value: float) -> None:
+    kwargs = {f: getattr(config, f) for f in config.__dataclass_fields__}
+    kwargs[field] = value
+    with pytest.raises(DriverConfigError):
+        ActuatorDriverConfig(**kwargs)
+
+
+def test_config_from_params_missing_key() -> None:
+    with pytest.raises(DriverConfigError, match="pots"):
+        ActuatorDriverConfig.from_params({"actuators.torque_limit": [1, 1, 1, 1]})
+
+
+# ---------------------------------------------------------------- joint states
+
+
+def test_cycle_publishes_calibrated_angles_and_closure(bridge: Bridge) -> None:
+    out = bridge.cycle()
+    assert out is not None and out.sample is not None and out.command is not None
+    q = out.sample.position
+    lsb = 1.0 / 651.9  # [rad] one pot count
+    for joint, angle in zip((0, 2, 3, 4), ANGLES, strict=True):
+        assert q[joint] == pytest.approx(angle, abs=lsb)
+    t1, t3, t4, t5 = ANGLES
+    assert q[1] == pytest.approx(t3 + t4 + t5 - t1, abs=4 * lsb)  # eq (7)
+    assert bridge.core.snapshot(bridge.now).cycles == 4
+
+
+def test_passive_theta2_wraps() -> None:
+    assert passive_theta2(-3.0, 1.0, 1.0, 1.0) == pytest.approx(6.0 - 2 * math.pi)
+
+
+def test_only_complete_cycles_publish(bridge: Bridge) -> None:
+    bridge.now += DT
+    assert bridge.pair(0) is None  # waiting for 0x181
+    out = bridge.pair(1)
+    assert out is not None and out.sample is not None
+
+
+def test_velocity_filter_converges_to_ramp_rate(config: ActuatorDriverConfig, bridge: Bridge) -> None:
+    speed = 3.0  # [rad/s] on joint 1: ~2 pot counts per cycle
+    velocities = []
+    for _ in range(300):
+        bridge.angles[0] += speed * DT
+        out = bridge.cycle()
+        assert out is not None and out.sample is not None
+        velocities.append(out.sample.velocity)
+    tail = velocities[-100:]  # the pot quantisation ripples around the mean
+    assert sum(v[0] for v in tail) / len(tail) == pytest.approx(speed, rel=0.05)
+    assert all(v[2] == 0.0 for v in tail)
+    assert sum(v[1] for v in tail) / len(tail) == pytest.approx(-speed, rel=0.05)  # d/dt of eq (7)
+
+
+def test_velocity_filter_step_response_matches_first_order(config: ActuatorDriverConfig) -> None:
+    """alpha = 1 - exp(-2 pi fc dt): after one step the filter holds alpha * rate."""
+    core = ActuatorDriverCore(config)
+    b = Bridge(core)
+    b.run(2)
+    b.angles[0] += 0.01  # 6.5 counts: a rate of ~10 rad/s for one cycle
+    out = b.cycle()
+    assert out is not None and out.sample is not None
+    rate = (round(config.pots[0].to_counts(b.angles[0])) - config.pots[0].to_adc(ANGLES[0])) / 651.9 / DT
+    alpha = 1.0 - math.exp(-2 * math.pi * config.velocity_cutoff * DT)
+    assert out.sample.velocity[0] == pytest.approx(alpha * rate, rel=1e-6)
+
+
+# ---------------------------------------------------------------- commands
+
+
+def test_command_applied_when_enabled(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    result = bridge.core.set_command([0.1, -0.2, 0.3, -0.4], bridge.now)
+    assert result.verdict is CommandVerdict.ACCEPTED
+    out = bridge.cycle()
+    assert out is not None and out.command is not None and out.sample is not None
+    assert out.command.enabled == (True, True, True, True)
+    assert out.command.torques == (0.1, -0.2, 0.3, -0.4)
+    assert out.sample.effort == (0.1, 0.0, -0.2, 0.3, -0.4)
+
+
+def test_enable_sends_one_all_clear_frame_first(bridge: Bridge) -> None:
+    bridge.core.set_command([0.1, 0.1, 0.1, 0.1], bridge.now)
+    assert bridge.core.enable().ok
+    first = bridge.cycle()
+    second = bridge.cycle()
+    assert first is not None and first.command is not None and not any(first.command.enabled)
+    assert second is not None and second.command is not None and all(second.command.enabled)
+
+
+def test_disabled_sends_zero_torque(bridge: Bridge) -> None:
+    bridge.core.set_command([0.5, 0.5, 0.5, 0.5], bridge.now)
+    out = bridge.cycle()
+    assert out is not None and out.command is not None
+    assert out.command.torques == (0.0,) * 4 and not any(out.command.enabled)
+
+
+@pytest.mark.parametrize(
+    ("torques", "verdict"),
+    [
+        ([0.1, 0.2, 0.3], CommandVerdict.WRONG_LENGTH),
+        ([0.1, math.nan, 0.0, 0.0], CommandVerdict.NOT_FINITE),
+        ([0.1, math.inf, 0.0, 0.0], CommandVerdict.NOT_FINITE),
+        ([0.0] * 5, CommandVerdict.WRONG_LENGTH),
+    ],
+)
+def test_bad_commands_rejected_and_counted(
+    bridge: Bridge, torques: list[float], verdict: CommandVerdict
+) -> None:
+    enabled_bridge(bridge)
+    bridge.core.set_command([0.1, 0.1, 0.1, 0.1], bridge.now)
+    result = bridge.core.set_command(torques, bridge.now)
+    assert result.verdict is verdict and not result.verdict.accepted and result.torques is None
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.commands_rejected == {verdict.value: 1}
+    out = bridge.cycle()
+    assert out is not None and out.command is not None
+    assert out.command.torques == (0.1,) * 4  # the previous command stays
+
+
+def test_commands_clamped_to_limits_and_reported(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    result = bridge.core.set_command([2.0, -0.5, -3.0, 0.99], bridge.now)
+    assert result.verdict is CommandVerdict.CLAMPED
+    assert result.clamped == (True, False, True, False)
+    assert result.torques == (1.5, -0.5, -1.0, 0.99)
+    out = bridge.cycle()
+    assert out is not None and out.command is not None
+    assert out.command.torques == (1.5, -0.5, -1.0, 0.99)
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.commands_clamped == 1
+    assert [a.clamp_count for a in snap.actuators] == [1, 0, 1, 0]
+
+
+def test_command_timeout_ramps_to_zero(bridge: Bridge, config: ActuatorDriverConfig) -> None:
+    enabled_bridge(bridge)
+    bridge.core.set_command([1.0, 1.0, 1.0, 1.0], bridge.now)
+    torques = []
+    for _ in range(round((config.command_timeout + config.ramp_time) / DT) + 5):
+        out = bridge.cycle()
+        assert out is not None and out.command is not None
+        torques.append(out.command.torques[0])
+    fresh = round(config.command_timeout / DT)
+    assert torques[: fresh - 1] == [1.0] * (fresh - 1)
+    ramp = torques[fresh + 1 : -6]
+    assert all(b < a for a, b in itertools.pairwise(ramp))  # strictly decreasing
+    assert torques[-1] == 0.0
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.command_timeouts == 1 and snap.command_stale
+    assert bridge.core.mode is DriverMode.ENABLED  # a timeout is not a fault
+    bridge.core.set_command([0.2, 0.2, 0.2, 0.2], bridge.now)
+    out = bridge.cycle()
+    assert out is not None and out.command is not None and out.command.torques[0] == 0.2
+
+
+# ---------------------------------------------------------------- estop / reset
+
+
+def test_estop_latches_until_reset(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.core.set_command([0.3, 0.3, 0.3, 0.3], bridge.now)
+    bridge.core.estop()
+    assert bridge.core.mode is DriverMode.ESTOP
+    out = bridge.run(5)
+    assert out is not None and out.command is not None and not any(out.command.enabled)
+    assert not bridge.core.enable().ok  # activate does not clear an estop
+    result = bridge.core.reset(bridge.now, enable=True)
+    assert result.ok, result.reason
+    bridge.core.set_command([0.3, 0.3, 0.3, 0.3], bridge.now)
+    bridge.run(2)
+    assert bridge.core.mode is DriverMode.ENABLED
+
+
+def test_safe_command_is_all_clear(bridge: Bridge) -> None:
+    command = bridge.core.safe_command()
+    assert command.torques == (0.0,) * 4 and command.enabled == (False,) * 4
+    assert decode(*encode(command)) == command
+
+
+# ---------------------------------------------------------------- frame faults
+
+
+def test_unknown_ids_ignored_and_counted(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    assert bridge.send(0x123, b"\x00" * 8) is None
+    assert bridge.send(0x7FF, b"") is None
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.unknown_ids == 2 and bridge.core.mode is DriverMode.ENABLED
+
+
+def test_ft_frames_are_not_unknown(bridge: Bridge) -> None:
+    bridge.send(*encode(FtForce((1, 2, 3), 0)))
+    assert bridge.core.snapshot(bridge.now).unknown_ids == 0
+
+
+def _corrupt(data: bytes) -> bytes:
+    return data[:-1] + bytes(((data[-1] ^ 0x5A),))
+
+
+def test_single_bad_crc_dropped_and_counted(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.now += DT
+    can_id, data = bridge.feedback(0)
+    bridge.send(can_id, _corrupt(data))
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.crc_errors == 1 and bridge.core.mode is DriverMode.ENABLED
+    bridge.run(3)
+    assert bridge.core.mode is DriverMode.ENABLED
+
+
+def test_three_bad_crc_in_a_row_fault_the_pair(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    for _ in range(3):
+        bridge.now += DT
+        can_id, data = bridge.feedback(1)
+        bridge.send(can_id, _corrupt(data))
+        bridge.counters[1] += 1
+    assert bridge.core.mode is DriverMode.FAULT
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.crc_errors == 3
+    assert [bool(a.faults & ActuatorFault.BAD_FRAMES) for a in snap.actuators] == [False, False, True, True]
+    assert "BAD_FRAMES" in snap.fault_reason
+
+
+def test_bad_length_counts_as_bad_frame(bridge: Bridge) -> None:
+    can_id, data = bridge.feedback(0)
+    bridge.send(can_id, data[:6])
+    assert bridge.core.snapshot(bridge.now).malformed == 1
+
+
+def test_repeated_counter_dropped_three_in_a_row_fault(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    frozen = (bridge.counters[0] - 1) % 256
+    bridge.now += DT
+    bridge.send(*bridge.feedback(0, counter=frozen))
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.counter_errors == 1 and bridge.core.mode is DriverMode.ENABLED
+    bridge.send(*bridge.feedback(0, counter=frozen))
+    bridge.send(*bridge.feedback(0, counter=frozen))
+    assert bridge.core.mode is DriverMode.FAULT
+    faults = [a.faults for a in bridge.core.snapshot(bridge.now).actuators]
+    assert faults[0] & ActuatorFault.BAD_FRAMES and faults[1] & ActuatorFault.BAD_FRAMES
+    assert not faults[2]
+
+
+def test_good_frame_breaks_the_bad_run(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    for _ in range(4):
+        can_id, data = bridge.feedback(0)
+        bridge.send(can_id, _corrupt(data))
+        bridge.send(can_id, _corrupt(data))
+        bridge.cycle()
+    assert bridge.core.mode is DriverMode.ENABLED
+    assert bridge.core.snapshot(bridge.now).crc_errors == 8
+
+
+def test_missing_pair_for_three_cycles_is_fault(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    outs = [bridge.cycle(pairs=(0,)) for _ in range(3)]
+    assert bridge.core.mode is DriverMode.ENABLED  # first 0x180 only waits for its partner
+    outs.append(bridge.cycle(pairs=(0,)))
+    # every closed-incomplete cycle still sends a command, but publishes nothing
+    assert all(o is not None and o.sample is None and o.command is not None for o in outs[1:])
+    assert bridge.core.mode is DriverMode.FAULT
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.incomplete_cycles == 3
+    assert [bool(a.faults & ActuatorFault.NO_FEEDBACK) for a in snap.actuators] == [False, False, True, True]
+
+
+def test_two_missed_cycles_recover(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.cycle(pairs=(0,))
+    bridge.cycle(pairs=(0,))
+    bridge.cycle(pairs=(0,))  # closes two incomplete cycles, then waits
+    bridge.pair(1)
+    bridge.run(3)
+    assert bridge.core.mode is DriverMode.ENABLED
+
+
+def test_counter_gap_of_three_is_fault(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.counters = [(c + 3) % 256 for c in bridge.counters]
+    bridge.cycle()
+    assert bridge.core.mode is DriverMode.FAULT
+    assert bridge.core.snapshot(bridge.now).counter_gaps >= 2
+
+
+def test_counter_gap_of_one_is_counted_only(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.counters = [(c + 1) % 256 for c in bridge.counters]
+    bridge.cycle()
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.counter_gaps == 2 and bridge.core.mode is DriverMode.ENABLED
+
+
+def test_silence_times_out_into_fault(bridge: Bridge, config: ActuatorDriverConfig) -> None:
+    enabled_bridge(bridge)
+    assert bridge.core.on_tick(bridge.now + 0.5 / config.cycle_rate) is None  # not overdue yet
+    overdue = bridge.core.on_tick(bridge.now + 0.5 * config.feedback_timeout)
+    assert overdue is not None and all(overdue.enabled)  # feedback late: the host still commands
+    assert bridge.core.mode is DriverMode.ENABLED
+    command = bridge.core.on_tick(bridge.now + 1.1 * config.feedback_timeout)
+    assert bridge.core.mode is DriverMode.FAULT
+    assert command is not None and not any(command.enabled)  # the host keeps talking, drives off
+    assert all(a.faults & ActuatorFault.NO_FEEDBACK for a in bridge.core.snapshot(bridge.now).actuators)
+
+
+# ---------------------------------------------------------------- pot faults
+
+
+@pytest.mark.parametrize("counts", [0, 4095, 39, 4056])
+def test_pot_out_of_range_faults_joint_and_publishes_nan(bridge: Bridge, counts: int) -> None:
+    enabled_bridge(bridge)
+    bridge.counts_override[2] = counts
+    out = bridge.cycle()
+    assert bridge.core.mode is DriverMode.FAULT
+    assert out is not None and out.sample is not None and out.command is not None
+    assert not any(out.command.enabled)
+    q = out.sample.position
+    assert math.isnan(q[3]) and math.isnan(q[1])  # joint 4 and the closure joint 2
+    assert math.isfinite(q[0]) and math.isfinite(q[2]) and math.isfinite(q[4])
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.actuators[2].faults == ActuatorFault.OUT_OF_RANGE
+    assert snap.actuators[2].pot_counts == counts
+    # reset refused while the reading is still bad
+    result = bridge.core.reset(bridge.now, enable=True)
+    assert not result.ok and "joint4" in result.reason
+
+
+def test_pot_recovers_after_reset(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.counts_override[0] = 0
+    bridge.cycle()
+    del bridge.counts_override[0]
+    out = bridge.cycle()
+    assert out is not None and out.sample is not None and math.isnan(out.sample.position[0])  # latched
+    assert bridge.core.reset(bridge.now, enable=False).ok
+    bridge.cycle()
+    out = bridge.cycle()
+    assert out is not None and out.sample is not None and math.isfinite(out.sample.position[0])
+    assert bridge.core.mode is DriverMode.DISABLED
+
+
+def test_impossible_jump_faults_joint(bridge: Bridge, config: ActuatorDriverConfig) -> None:
+    enabled_bridge(bridge)
+    bridge.angles[1] += config.max_joint_speed * DT + config.jump_tolerance + 0.01
+    out = bridge.cycle()
+    assert bridge.core.mode is DriverMode.FAULT
+    assert bridge.core.snapshot(bridge.now).actuators[1].faults == ActuatorFault.JUMP
+    assert out is not None and out.sample is not None and math.isnan(out.sample.position[2])
+
+
+def test_plausible_motion_is_no_jump(bridge: Bridge, config: ActuatorDriverConfig) -> None:
+    enabled_bridge(bridge)
+    for _ in range(50):
+        bridge.angles[1] += 0.9 * config.max_joint_speed * DT
+        bridge.cycle()
+    assert bridge.core.mode is DriverMode.ENABLED
+
+
+def test_non_finite_angle_faults_joint() -> None:
+    pots = (PotCalibration(2048.0, 651.9, 40, 4055),) * 3 + (PotCalibration(1e308, -1e-308, 0, 4095),)
+    core = ActuatorDriverCore(ActuatorDriverConfig(pots=pots, torque_limit=(1.0, 1.0, 1.0, 1.0)))
+    b = Bridge(core)
+    b.counts_override[3] = 2000
+    b.run(2)
+    assert core.snapshot(b.now).actuators[3].faults & ActuatorFault.NOT_FINITE
+    assert core.mode is DriverMode.FAULT
+
+
+@pytest.mark.parametrize(
+    ("bit", "fault"),
+    [
+        (ActuatorStatus.FAULT, ActuatorFault.MOTOR_FAULT),
+        (ActuatorStatus.NO_RESPONSE, ActuatorFault.NO_RESPONSE),
+    ],
+)
+def test_bridge_status_bits_fault_actuator(bridge: Bridge, bit: ActuatorStatus, fault: ActuatorFault) -> None:
+    enabled_bridge(bridge)
+    bridge.status[3] = bit
+    out = bridge.cycle()
+    assert bridge.core.mode is DriverMode.FAULT
+    assert bridge.core.snapshot(bridge.now).actuators[3].faults == fault
+    assert out is not None and out.sample is not None
+    assert math.isnan(out.sample.position[4]) == bool(fault & POT_DATA_FAULTS)
+    assert not bridge.core.check_ready(bridge.now).ok
+
+
+# ---------------------------------------------------------------- bus and bridge faults
+
+
+def test_send_failure_is_safe_state(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.core.on_send_failed(bridge.now, "bus-off")
+    assert bridge.core.mode is DriverMode.FAULT
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.send_failures == 1 and snap.system_faults == SystemFault.SEND_FAILED
+    out = bridge.cycle()
+    assert out is not None and out.command is not None and not any(out.command.enabled)
+    assert bridge.core.reset(bridge.now, enable=True).ok  # nothing is wrong any more
+
+
+def test_bus_off_error_frame(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.core.on_error_frame(bridge.now, bus_off=False)
+    assert bridge.core.mode is DriverMode.ENABLED
+    bridge.core.on_error_frame(bridge.now, bus_off=True)
+    assert bridge.core.mode is DriverMode.FAULT
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.error_frames == 2 and snap.system_faults == SystemFault.BUS_ERROR
+
+
+def test_bridge_fault_state(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.heartbeat(BridgeState.FAULT)
+    assert bridge.core.mode is DriverMode.FAULT
+    assert bridge.core.snapshot(bridge.now).system_faults == SystemFault.BRIDGE_FAULT
+    assert not bridge.core.reset(bridge.now, enable=True).ok
+    bridge.heartbeat(BridgeState.READY)
+    assert bridge.core.reset(bridge.now, enable=True).ok
+
+
+def test_bridge_reboot_is_fault(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.heartbeat(BridgeState.READY, boot=2)
+    assert bridge.core.mode is DriverMode.FAULT
+    assert bridge.core.snapshot(bridge.now).system_faults == SystemFault.BRIDGE_REBOOT
+    bridge.counters = [0, 0]  # the rebooted bridge restarts its counters: not "repeated"
+    bridge.run(2)
+    assert bridge.core.snapshot(bridge.now).counter_errors == 0
+
+
+def test_watchdog_after_active_is_fault(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.heartbeat(BridgeState.WATCHDOG)  # left over from before enabling: tolerated
+    assert bridge.core.mode is DriverMode.ENABLED
+    bridge.heartbeat(BridgeState.ACTIVE)
+    bridge.heartbeat(BridgeState.WATCHDOG)
+    assert bridge.core.mode is DriverMode.FAULT
+    assert bridge.core.snapshot(bridge.now).system_faults == SystemFault.BRIDGE_WATCHDOG
+
+
+def test_first_fault_reason_kept(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.core.on_send_failed(bridge.now, "first")
+    bridge.core.on_bus_error(bridge.now, "second")
+    snap = bridge.core.snapshot(bridge.now)
+    assert "first" in snap.fault_reason
+    assert snap.system_faults == SystemFault.SEND_FAILED | SystemFault.BUS_ERROR
+
+
+# ---------------------------------------------------------------- readiness and reporting
+
+
+def test_check_ready(config: ActuatorDriverConfig) -> None:
+    core = ActuatorDriverCore(config)
+    b = Bridge(core)
+    assert "heartbeat" in core.check_ready(0.0).reason
+    b.heartbeat(BridgeState.BOOT)
+    assert "BOOT" in core.check_ready(0.0).reason
+    b.heartbeat(BridgeState.READY)
+    assert "0x180" in core.check_ready(0.0).reason
+    b.run(2)
+    assert core.check_ready(b.now).ok
+
+
+def test_snapshot_counts_frames_and_bridge_fields(bridge: Bridge) -> None:
+    bridge.core.on_sent()
+    snap = bridge.core.snapshot(bridge.now + 0.2)
+    assert snap.frames_received == 7 and snap.frames_sent == 1
+    assert snap.bridge_state is BridgeState.READY and snap.boot_count == 1
+    assert snap.heartbeat_age == pytest.approx(0.2 + 3 * DT)
+    assert snap.actuators[0].temperature_c == 30 and snap.actuators[0].joint == 1
+    assert snap.cycle_period_mean == pytest.approx(DT)
+
+
+def test_closure_residual_uses_given_function(config: ActuatorDriverConfig) -> None:
+    seen = []
+
+    def residual(q: tuple[float, ...]) -> float:
+        seen.append(q)
+        return 0.001
+
+    core = ActuatorDriverCore(config, residual=residual)
+    assert math.isnan(core.closure_residual())
+    Bridge(core).run(2)
+    assert core.closure_residual() == 0.001 and len(seen[0]) == 5
+
+
+def test_torque_command_frame_round_trip(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.core.set_command([0.123, -0.5, 0.0, 1.0], bridge.now)
+    out = bridge.cycle()
+    assert out is not None and isinstance(out.command, TorqueCommand)
+    can_id, data = encode(out.command)
+    assert decode(can_id, data) == out.command and can_id == 0x100
+    assert FEEDBACK_IDS == (0x180, 0x181)
