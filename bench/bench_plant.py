@@ -7,7 +7,9 @@ simulated time while a pressing torque holds the tip against the wall (the
 wall experiment's working point) and the bridge-side reads (pots, F/T) run
 once per outer step, as the bridge emulation does. Real-time factor =
 simulated time / wall-clock time; CPU use = process CPU time / simulated time
-(the share of one core the plant needs to keep up with real time).
+(the share of one core the plant needs to keep up with real time; its
+inverse is the real-time factor an idle core would give). The load average
+is printed too: on a shared machine the wall-clock factor drops with it.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ def _machine() -> str:
 def _plant() -> FingerPlant:
     config = REPO / "config"
     plant = FingerPlant.from_params_files([config / n for n in ("finger.yaml", "hardware.yaml", "sim.yaml")])
-    q = plant.kinematics.inverse((0.035, 0.0165))
+    q = plant.kinematics.inverse((float(plant.tip()[0]), plant.wall.wall_y - 0.0005))
     plant.set_state((q[0], q[2]), (0.0, 0.0))
     A = plant.kinematics.closure_jacobian(q)[[0, 2, 3, 4]]
     c = np.linalg.pinv(A.T) @ plant.kinematics.forward_jacobian(q).T @ np.array([0.0, 2.0])
@@ -75,12 +77,15 @@ def main() -> int:
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
     print(f"machine: {_machine()}")
     print(f"internal integrator: RK4 at {plant.integrator_rate:.0f} Hz")
+    if hasattr(os, "getloadavg"):
+        print("load average: " + ", ".join(f"{v:.2f}" for v in os.getloadavg()))
     for rate in (500.0, 1000.0):
         rtf, cpu, per_step = run(rate, args.seconds)
         substeps = int(np.ceil(plant.integrator_rate / rate - 1e-9))
         print(
             f"outer {rate:6.0f} Hz ({substeps} substeps): real-time factor {rtf:5.2f}, "
-            f"CPU {100 * cpu:5.1f} % of one core, {per_step:7.1f} us per outer step"
+            f"CPU {100 * cpu:5.1f} % of one core (real-time factor on an idle core {1.0 / cpu:4.2f}), "
+            f"{per_step:7.1f} us per outer step"
         )
     return 0
 

@@ -21,8 +21,11 @@ actuator_driver:
     jump_tolerance: 0.02         # [rad] pot-noise allowance on top of max_joint_speed * dt
     bad_frame_limit: 3           # consecutive bad-CRC / repeated-counter feedback frames: actuator fault
     missed_cycle_limit: 3        # consecutive cycles without an actuator's feedback: actuator fault
-    feedback_timeout: 0.01       # [s] total feedback silence: fault (the 3-cycle rule needs frames to count)
+    feedback_timeout: 0.05       # [s] total feedback silence: fault. One pair missing for 3 cycles is caught
+                                 # frame by frame; this covers silence, sized above the simulator's stalls
     heartbeat_timeout: 0.5       # [s] heartbeat age reported as lost (warning)
+    enable_timeout: 0.2          # [s] after enabling, the feedback must show all four drives on this soon;
+                                 # once it has, a drive reported off is a fault (the bridge stopped obeying)
     diagnostics_period: 1.0      # [s] /diagnostics period
     closure_tolerance: 0.002     # [m] loop-closure residual of the pots reported as a warning
     idle_period: 0.001           # [s] receive timeout = period of the time-based checks

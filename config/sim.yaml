@@ -11,12 +11,14 @@ sim:
                                  # RK4's stability bound of 2.8.
     max_condition: 1000.0        # cond(d(x,y)/d(theta1,theta3)) beyond which the plant stops with
                                  # PlantSingularityError (the controller's bound is tighter)
-    gravity: [0.0, 9.81, 0.0]    # [m/s^2] base frame. Default: finger plane vertical, pressing down
-                                 # onto a horizontal surface (gravity along +y, into the wall).
-                                 # Finger plane horizontal: [0.0, 0.0, -9.81] (z is carried by the
-                                 # bearings and does not enter the planar dynamics).
+    gravity: [0.0, 0.0, -9.81]   # [m/s^2] base frame. Default: finger plane horizontal (z is carried
+                                 # by the bearings and does not enter the planar dynamics), so the
+                                 # open-loop wall force is not biased by the link weights.
+                                 # Finger plane vertical, pressing down onto a horizontal surface:
+                                 # [0.0, 9.81, 0.0] (gravity along +y, into the wall).
     initial:
-      tip: [0.035, 0.010]        # [m] base frame, start pose (inverse kinematics), at rest
+      tip: [-0.010, 0.085]       # [m] base frame, start pose (inverse kinematics), at rest:
+                                 # mid-slide of the wall experiment, 5 mm short of the wall
     links:
       # Links 1, 2 (joint 2 to the tip, incl. its outer part l5), 3, 4. The floating
       # actuators' stators are lumped in: motor 4 on link 3, motor 5 on link 4.
@@ -29,7 +31,19 @@ sim:
       # Coulomb friction is ~0.04 N at the tip, 1 % of the 3 N of the wall experiment.
       viscous: [2.0e-4, 1.0e-4, 2.0e-4, 1.0e-4, 1.0e-4]   # [N*m*s/rad]
       coulomb: [2.0e-3, 1.0e-3, 2.0e-3, 1.0e-3, 1.0e-3]   # [N*m]
-      coulomb_speed: 0.05        # [rad/s] tanh smoothing of the Coulomb term (no joint stiction)
+      coulomb_speed: 0.2         # [rad/s] tanh smoothing of the Coulomb term (no joint stiction).
+                                 # Its low-speed slope coulomb/speed is a stiff damping for the
+                                 # explicit RK4: at 2 kHz 0.05 rad/s (with efficiency_speed 0.05)
+                                 # went unstable in contact (a spurious mode, rates no longer
+                                 # matching the angles); 0.1 was stable, 0.2 keeps a 2x margin.
+    joint_limits:
+      # Mechanical end stops of the passive-side joints 2, 4, 5: `margin` inside the
+      # working mode of config/finger.yaml (theta2 in left_elbow * [m, pi - m], theta4 in
+      # right_elbow * [m, pi - m], theta5 in coupler * [m, pi - m]), where an unstabilised
+      # finger would otherwise run into a singularity (sin theta = 0). Joints 1, 3: none.
+      margin: 0.2                # [rad]
+      stiffness: 50.0            # [N*m/rad] (1.5 N*m: 0.03 rad into the stop)
+      damping: 0.03              # [N*m*s/rad]
     actuator_model:
       # Ultrasonic motors (actuator order: joints 1, 3, 4, 5), joint side of the ~15:1
       # gears (ratios in config/hardware.yaml).
@@ -46,7 +60,8 @@ sim:
       gear_stiffness: [60.0, 60.0, 60.0, 60.0]     # [N*m/rad] mesh (>= 20x stiffer at the tip than 500 N/m)
       gear_damping: [0.01, 0.01, 0.01, 0.01]       # [N*m*s/rad] mesh
       efficiency: [0.9, 0.9, 0.9, 0.9]             # gear efficiency (load-dependent Coulomb loss)
-      efficiency_speed: 0.05                       # [rad/s] smoothing of the efficiency loss
+      efficiency_speed: 0.2                        # [rad/s] smoothing of the efficiency loss (see
+                                                   # friction.coulomb_speed for the bound)
       ambient: 25.0                                # [degC]
       thermal_resistance: 8.0                      # [K/W] motor to ambient
       thermal_time_constant: 300.0                 # [s]
@@ -58,8 +73,10 @@ sim:
       noise_force: 0.02          # [N] std per force axis
       noise_torque: 0.0005       # [N*m] std per torque axis
       bias: [0.05, -0.08, 0.02, 0.001, -0.001, 0.0005]  # [N, N*m] zero offset (the driver tares it)
-      origin: [0.035, 0.027, 0.0]  # [m] sensor origin in the base frame (behind the wall)
+      origin_offset: [-0.010, 0.010, 0.0]  # [m] sensor origin: x and z in the base frame, y behind
+                                           # the wall surface (origin y = experiment.wall_y + 0.010)
     wall:
-      y: 0.017                   # [m] wall surface, the wall occupies y >= wall.y
+      # The wall surface is experiment.wall_y of config/finger.yaml (the wall occupies
+      # y >= wall_y, the finger presses in +y).
       stiffness: 20000.0         # [N/m] contact stiffness (3 N: 0.15 mm penetration)
       damping: 20.0              # [N*s/m] contact damping

@@ -8,8 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
-from hypothesis import strategies as st
 
 from finger_control.errors import FingerKinematicsError, ParamsFileError
 from finger_control.kinematics import ACTUATED_JOINTS, FiveBar, FiveBarGeometry, wrap_angle
@@ -27,6 +25,11 @@ def geometry() -> FiveBarGeometry:
 @pytest.fixture(scope="module")
 def finger(geometry: FiveBarGeometry) -> FiveBar:
     return FiveBar(geometry)
+
+
+def angle_diff(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest difference between two joint vectors, modulo 2 pi [rad]."""
+    return max(abs(math.remainder(x - y, 2 * math.pi)) for x, y in zip(a, b, strict=True))
 
 
 def workspace_grid(finger: FiveBar, step: float = 0.004) -> list[np.ndarray]:
@@ -108,7 +111,7 @@ def test_from_params_file_errors(tmp_path: Path) -> None:
         FiveBarGeometry.from_params_file(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("/**:\n  ros__parameters:\n    geometry:\n      l1: 0.05\n", encoding="utf-8")
-    with pytest.raises(FingerKinematicsError, match="bad.yaml"):
+    with pytest.raises(FingerKinematicsError, match=r"bad\.yaml"):
         FiveBarGeometry.from_params_file(bad)
 
 
@@ -169,19 +172,22 @@ def test_closure_residual_detects_open_loop(finger: FiveBar, grid: list[np.ndarr
     assert finger.closure_residual(bent) > 1e-3 * finger.geometry.l4 * 0.5
 
 
-@settings(max_examples=150, deadline=None)
-@given(st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi))
-def test_forward_then_inverse_round_trip(theta1: float, theta3: float) -> None:
-    finger = FiveBar(FiveBarGeometry.from_params_file(CONFIG))
-    try:
-        q = finger.forward((theta1, theta3))
-    except FingerKinematicsError:
-        assume(False)
-        return
-    assert math.isclose(q[0], wrap_angle(theta1), abs_tol=1e-12)
-    assert math.isclose(q[2], wrap_angle(theta3), abs_tol=1e-12)
-    assert finger.closure_residual(q) < 1e-12
-    assert np.allclose(finger.inverse(finger.tip(q)), q, atol=1e-9)
+def test_forward_then_inverse_round_trip(finger: FiveBar) -> None:
+    """Over a grid of (theta1, theta3): every pose forward finds closes and inverts back to itself."""
+    solved = 0
+    for theta1 in np.linspace(-math.pi, math.pi, 91):
+        for theta3 in np.linspace(-math.pi, math.pi, 91):
+            try:
+                q = finger.forward((theta1, theta3))
+            except FingerKinematicsError:
+                continue
+            solved += 1
+            assert math.isclose(q[0], wrap_angle(theta1), abs_tol=1e-12)
+            assert math.isclose(q[2], wrap_angle(theta3), abs_tol=1e-12)
+            assert finger.closure_residual(q) < 1e-12
+            # the same pose (equal modulo 2 pi: a wrapped angle may land on either side of +-pi)
+            assert angle_diff(finger.inverse(finger.tip(q)), q) < 1e-9
+    assert solved > 300
 
 
 # ------------------------------------------------------------------ errors
@@ -189,7 +195,7 @@ def test_forward_then_inverse_round_trip(theta1: float, theta3: float) -> None:
 
 @pytest.mark.parametrize("target", [(0.5, 0.0), (0.0, 0.0), (-0.3, -0.3)])
 def test_unreachable_targets_raise(finger: FiveBar, target: tuple[float, float]) -> None:
-    with pytest.raises(FingerKinematicsError, match="out of reach|mode|singular"):
+    with pytest.raises(FingerKinematicsError, match=r"out of reach|mode|singular"):
         finger.inverse(target)
 
 
@@ -247,7 +253,12 @@ def test_near_singular_poses_raise_never_nan(finger: FiveBar) -> None:
     q = finger.inverse(workspace_grid(finger, 0.01)[0])
     stretched = q.copy()
     stretched[1] = 0.0
-    for method in (finger.forward_jacobian, finger.actuated_jacobian, finger.actuated_hessian, finger.closure_jacobian):
+    for method in (
+        finger.forward_jacobian,
+        finger.actuated_jacobian,
+        finger.actuated_hessian,
+        finger.closure_jacobian,
+    ):
         with pytest.raises(FingerKinematicsError, match="singular"):
             method(stretched)
     assert finger.condition_number(stretched) == math.inf
@@ -330,7 +341,9 @@ def interior(finger: FiveBar, grid: list[np.ndarray], h: float) -> list[np.ndarr
     return out
 
 
-def test_actuated_jacobian_and_hessian_match_finite_differences(finger: FiveBar, grid: list[np.ndarray]) -> None:
+def test_actuated_jacobian_and_hessian_match_finite_differences(
+    finger: FiveBar, grid: list[np.ndarray]
+) -> None:
     h = 1e-6
     points = interior(finger, grid, h)
     assert len(points) > 0.9 * len(grid)
@@ -344,7 +357,9 @@ def test_actuated_jacobian_and_hessian_match_finite_differences(finger: FiveBar,
         assert np.allclose(H, np.swapaxes(H, 1, 2), rtol=1e-12, atol=1e-12 * np.abs(H).max())
 
 
-def test_forward_and_closure_jacobians_match_finite_differences(finger: FiveBar, grid: list[np.ndarray]) -> None:
+def test_forward_and_closure_jacobians_match_finite_differences(
+    finger: FiveBar, grid: list[np.ndarray]
+) -> None:
     h = 1e-7
     for tip in grid[::3]:
         q = finger.inverse(tip)
@@ -357,7 +372,9 @@ def test_forward_and_closure_jacobians_match_finite_differences(finger: FiveBar,
                 e[j] = h
                 qp, qm = finger.forward(qa + e), finger.forward(qa - e)
                 J_fd[:, j] = (finger.tip(qp) - finger.tip(qm)) / (2 * h)
-                C_fd[:, j] = [math.remainder(a - b, 2 * math.pi) / (2 * h) for a, b in zip(qp, qm, strict=True)]
+                C_fd[:, j] = [
+                    math.remainder(a - b, 2 * math.pi) / (2 * h) for a, b in zip(qp, qm, strict=True)
+                ]
         except FingerKinematicsError:
             continue
         J = finger.forward_jacobian(q)

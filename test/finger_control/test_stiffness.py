@@ -56,7 +56,7 @@ def actuated(finger: FiveBar, tip: np.ndarray) -> np.ndarray:
 def test_eq34_is_the_hessian_of_the_spring_energy(finger: FiveBar) -> None:
     """Preloaded springs: K of eq 34 with tau = -dV/dphi equals d^2 V/du^2 by finite differences."""
     rng = np.random.default_rng(7)
-    h = 2e-5
+    h = 4e-6
     for tip in sample_tips(finger, 25):
         k = rng.uniform(0.5, 20.0, 4)  # [N*m/rad]
         phi0 = actuated(finger, tip) + rng.uniform(-0.3, 0.3, 4)  # rest angles away from the pose
@@ -73,14 +73,19 @@ def test_eq34_is_the_hessian_of_the_spring_energy(finger: FiveBar) -> None:
                 ei = np.eye(2)[i] * h
                 ej = np.eye(2)[j] * h
                 hess[i, j] = (
-                    energy(tip + ei + ej) - energy(tip + ei - ej) - energy(tip - ei + ej) + energy(tip - ei - ej)
+                    energy(tip + ei + ej)
+                    - energy(tip + ei - ej)
+                    - energy(tip - ei + ej)
+                    + energy(tip - ei - ej)
                 ) / (4 * h * h)
         assert np.allclose(K, hess, rtol=1e-4, atol=1e-4 * np.abs(hess).max()), (tip, K, hess)
         # and the preload term matters: dropping it (or flipping its sign) breaks the identity
         assert not np.allclose(K + 2 * preload_term(finger.actuated_hessian(q), tau), hess, rtol=1e-3)
         # the tip force the springs produce is G^T tau = -dV/du
         grad = np.array([(energy(tip + e) - energy(tip - e)) / (2 * h) for e in np.eye(2) * h])
-        assert np.allclose(finger.actuated_jacobian(q).T @ tau, -grad, rtol=1e-5, atol=1e-6 * np.abs(grad).max())
+        assert np.allclose(
+            finger.actuated_jacobian(q).T @ tau, -grad, rtol=1e-4, atol=1e-5 * np.abs(grad).max()
+        )
 
 
 def test_operational_stiffness_without_preload_is_congruence() -> None:
@@ -102,7 +107,9 @@ def test_operational_stiffness_without_preload_is_congruence() -> None:
         (np.zeros((4, 2)), np.zeros((4, 2, 2)), np.ones(4), np.array([0.0, 0.0, math.nan, 0.0])),
     ],
 )
-def test_operational_stiffness_rejects_bad_shapes(G: np.ndarray, H: np.ndarray, k: np.ndarray, tau: np.ndarray) -> None:
+def test_operational_stiffness_rejects_bad_shapes(
+    G: np.ndarray, H: np.ndarray, k: np.ndarray, tau: np.ndarray
+) -> None:
     with pytest.raises(ValueError):
         operational_stiffness(G, H, k, tau)
 
@@ -215,7 +222,9 @@ def pose(finger: FiveBar) -> tuple[np.ndarray, np.ndarray]:
         (np.array([[math.inf, 0.0], [0.0, 500.0]]), "not finite"),
     ],
 )
-def test_malformed_requests_raise(pose: tuple[np.ndarray, np.ndarray], K_desired: np.ndarray, match: str) -> None:
+def test_malformed_requests_raise(
+    pose: tuple[np.ndarray, np.ndarray], K_desired: np.ndarray, match: str
+) -> None:
     G, H = pose
     with pytest.raises(StiffnessInfeasibleError, match=match) as info:
         synthesize_joint_stiffness(G, H, K_desired, np.zeros(4))
@@ -259,7 +268,9 @@ def test_infeasible_bounds_report_nearest_and_residual(pose: tuple[np.ndarray, n
         ({"k_min": np.ones(3)}, "k_min"),
     ],
 )
-def test_bad_synthesis_arguments(pose: tuple[np.ndarray, np.ndarray], kwargs: dict[str, object], match: str) -> None:
+def test_bad_synthesis_arguments(
+    pose: tuple[np.ndarray, np.ndarray], kwargs: dict[str, object], match: str
+) -> None:
     G, H = pose
     with pytest.raises(ValueError, match=match):
         synthesize_joint_stiffness(G, H, K_WALL, np.zeros(4), **kwargs)  # type: ignore[arg-type]

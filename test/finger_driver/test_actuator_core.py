@@ -626,3 +626,35 @@ def test_torque_command_frame_round_trip(bridge: Bridge) -> None:
     can_id, data = encode(out.command)
     assert decode(can_id, data) == out.command and can_id == 0x100
     assert FEEDBACK_IDS == (0x180, 0x181)
+
+
+def test_frames_lost_before_a_reset_are_no_gap_after_it(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.counters = [(c + 10) % 256 for c in bridge.counters]
+    bridge.cycle()
+    assert bridge.core.mode is DriverMode.FAULT
+    assert bridge.core.reset(bridge.now, enable=True).ok
+    bridge.counters = [(c + 10) % 256 for c in bridge.counters]
+    bridge.run(3)
+    assert bridge.core.mode is DriverMode.ENABLED
+
+
+def test_drive_reported_off_after_all_were_on_is_fault(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.status = [ActuatorStatus.ENABLED] * 4
+    bridge.run(3)
+    assert bridge.core.mode is DriverMode.ENABLED
+    bridge.status[2] = ActuatorStatus.NONE  # e.g. the bridge's watchdog turned it off
+    bridge.cycle()
+    assert bridge.core.mode is DriverMode.FAULT
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.system_faults == SystemFault.DRIVE_OFF and "joint4" in snap.fault_reason
+
+
+def test_drives_not_on_within_enable_timeout_is_fault(bridge: Bridge, config: ActuatorDriverConfig) -> None:
+    enabled_bridge(bridge)  # the test bridge never reports ENABLED
+    bridge.run(2)
+    assert bridge.core.on_tick(bridge.now) is None and bridge.core.mode is DriverMode.ENABLED
+    bridge.core.on_tick(bridge.now + config.enable_timeout + 0.01)
+    assert bridge.core.mode is DriverMode.FAULT
+    assert bridge.core.snapshot(bridge.now).system_faults & SystemFault.DRIVE_OFF

@@ -275,3 +275,13 @@ def test_snapshot_counts(sensor: Sensor) -> None:
     assert snap.last_wrench == pytest.approx(tuple(sensor.wrench), abs=1e-3)
     assert FT_FORCE_ID == 0x1C0
     assert isinstance(sensor.core.config.calibration, FtCalibration)
+
+
+def test_reconfigure_keeps_tare_and_resizes_window(params: dict[str, object], sensor: Sensor) -> None:
+    sensor.run(60)
+    assert sensor.core.tare().ok
+    offset = sensor.core.snapshot(sensor.now).tare_offset
+    sensor.core.reconfigure(FtConfig.from_params({**params, "tare_window": 0.02, "cutoff": 20.0}))
+    assert sensor.core.snapshot(sensor.now).tare_offset == offset
+    assert sensor.core.config.tare_samples == 10
+    assert sensor.core.tare().ok  # the newest 10 samples are still in the window

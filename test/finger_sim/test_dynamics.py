@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from finger_control.kinematics import FiveBar, FiveBarGeometry
+from finger_control.params_file import load_params
 from finger_sim.dynamics import FiveBarDynamics, FiveBarTerms, LinkInertia, RigidBodyParams, Rk4
 from finger_sim.plant import FingerPlant
 
@@ -21,6 +22,17 @@ LINKS = (
 )
 
 
+KS = 200.0  # [N/m] conservative spring at the tip for the energy test
+
+
+def _pose(config_dir: Path, along: float, below: float) -> tuple[float, float]:
+    """A tip position on the wall experiment's slide (config/finger.yaml):
+    ``along`` in [0, 1] from x_start to x_end, ``below`` [m] short of the wall."""
+    p = load_params(config_dir / "finger.yaml")
+    x0, x1 = p["experiment.x_start"], p["experiment.x_end"]
+    return x0 + along * (x1 - x0), p["experiment.wall_y"] - below
+
+
 def _kin(config_dir: Path) -> FiveBar:
     g = FiveBarGeometry.from_params_file(config_dir / "finger.yaml")
     return FiveBar(replace(g, max_condition=1e4))
@@ -30,10 +42,11 @@ def _dyn(kin: FiveBar, gravity: tuple[float, float] = (0.0, -9.81)) -> FiveBarDy
     return FiveBarDynamics(kin, RigidBodyParams(LINKS, gravity, (0.0,) * 5, (0.0,) * 5, 0.05))
 
 
-@pytest.mark.parametrize("tip", [(0.035, 0.010), (0.025, 0.0), (0.05, 0.005)])
+@pytest.mark.parametrize(("along", "below"), [(0.0, 0.0), (0.5, 0.005), (1.0, 0.015)])
 def test_complement_and_tip_jacobian_match_kinematics_and_finite_differences(
-    config_dir: Path, tip: tuple[float, float]
+    config_dir: Path, along: float, below: float
 ) -> None:
+    tip = _pose(config_dir, along, below)
     kin = _kin(config_dir)
     dyn = _dyn(kin)
     q = kin.inverse(tip)
@@ -60,7 +73,7 @@ def test_velocity_product_terms_match_finite_differences(config_dir: Path) -> No
     """d/dt (F q2') with q2'' = 0 equals the analytic F' q2' (checked on joint 2's rate)."""
     kin = _kin(config_dir)
     dyn = _dyn(kin, gravity=(0.0, 0.0))
-    q = kin.inverse((0.035, 0.010))
+    q = kin.inverse(_pose(config_dir, 0.5, 0.005))
     v = np.array([0.7, -0.4])
     # With no forces, q2'' = G^-1 (-C q2'); joint accelerations follow from F and F' q2'.
     terms = dyn.evaluate(q[0], q[2], v[0], v[1], FiveBarTerms())
@@ -83,13 +96,13 @@ def test_velocity_product_terms_match_finite_differences(config_dir: Path) -> No
 
 def test_energy_drift_frictionless_unactuated_with_gravity(config_dir: Path) -> None:
     """10 s of free motion at 2 kHz RK4, gravity on. A conservative tip spring
-    (50 N/m) keeps the unactuated loop away from its stretched singularity,
-    where gravity alone would pull it."""
+    (KS) keeps the unactuated loop away from its singularities, where gravity
+    alone would pull it."""
     kin = _kin(config_dir)
     dyn = _dyn(kin, gravity=(0.0, -9.81))
-    rest = (0.035, 0.010)
-    ks = 50.0
-    q = kin.inverse((0.030, 0.013))
+    rest = _pose(config_dir, 0.5, 0.010)
+    ks = KS
+    q = kin.inverse((rest[0] - 0.004, rest[1] + 0.003))
     x = [float(q[0]), float(q[2]), 0.0, 0.0]
     terms = FiveBarTerms()
 
@@ -122,40 +135,66 @@ def test_energy_drift_frictionless_unactuated_with_gravity(config_dir: Path) -> 
     drift = worst / kin_max
     print(f"energy drift over 10 s: {worst:.3e} J, {drift:.3e} of the peak kinetic energy {kin_max:.3e} J")
     assert kin_max > 1e-4  # it did move
-    assert drift < 2e-3
+    assert drift < 1e-3  # the issue asks for < 0.1 %
     assert closure_worst < 1e-14
+
+
+def _load_hessian(kin: FiveBar, q2: np.ndarray, c: np.ndarray, f: np.ndarray, eps: float = 1e-4) -> np.ndarray:
+    """Hessian [N*m/rad] of the load potential V(q2) = -c . theta_a(q2) - f . tip(q2)
+    (constant actuator torques c, constant tip force f), by central differences."""
+
+    def potential(v: np.ndarray) -> float:
+        q = kin.forward(v)
+        return float(-c @ q[[0, 2, 3, 4]] - f @ kin.tip(q))
+
+    hess = np.zeros((2, 2))
+    for i in range(2):
+        for j in range(2):
+            di, dj = np.eye(2)[i] * eps, np.eye(2)[j] * eps
+            hess[i, j] = (potential(q2 + di + dj) - potential(q2 + di - dj) - potential(q2 - di + dj)
+                          + potential(q2 - di - dj)) / (4 * eps * eps)
+    return hess
 
 
 def test_statics_settle_where_actuator_and_tip_forces_balance(config_dir: Path) -> None:
     """Constant torques and a constant tip force: the plant comes to rest where
-    A^T c + J_E^T f = 0 (gravity off; c the torques the gears apply).
+    A^T c + J_E^T f = 0 (c the torques the gears apply, here the minimum-norm
+    ones).
 
-    Under constant loads the equilibrium is only marginally stable (it creeps
-    off at ~1 mrad/s after seconds), so the check is made once the transient
-    of the drive lag and the backlash has died out (0.3 s)."""
+    Gravity off, wall out of reach; lossless gears and viscous-only joint
+    friction, so that it settles within a second (the smoothed Coulomb and
+    gear losses act as a large damping at low speed and make it creep for
+    seconds). Constant loads make a stable equilibrium only where the Hessian
+    of their potential is positive definite: checked for this load (a tip
+    pulled in +y), else it would creep away instead."""
     files = [config_dir / n for n in ("finger.yaml", "hardware.yaml", "sim.yaml")]
-    plant = FingerPlant.from_params_files(files)
-    plant.dynamics = FiveBarDynamics(plant.kinematics, replace(plant.dynamics.params, gravity=(0.0, 0.0)))
-    plant.wall.wall_y = 1.0  # out of reach
+    params = load_params(files, node_name="sim")
+    params.update({
+        "gravity": [0.0, 0.0, -9.81],
+        "experiment.wall_y": 1.0,
+        "actuator_model.efficiency": [1.0] * 4,
+        "friction.coulomb": [0.0] * 5,
+        "friction.viscous": [1e-3] * 5,
+    })
+    plant = FingerPlant(params)
     kin = plant.kinematics
     q = plant.joint_angles()
-    f = np.array([0.4, -0.6])
+    f = np.array([0.0, 3.0])
     A = kin.closure_jacobian(q)[[0, 2, 3, 4]]
     JE = kin.forward_jacobian(q)
-    # Minimum-norm torques balancing f, plus the dead band the motors eat.
     c = -np.linalg.pinv(A.T) @ JE.T @ f
+    assert np.linalg.eigvalsh(_load_hessian(kin, q[[0, 2]], c, f))[0] > 0.0
     db = np.array(plant.actuators.params.dead_band)
-    command = c + np.sign(c) * db
     plant.set_external_force(f)
-    plant.set_motor_commands(command.tolist(), [True] * 4)
-    for _ in range(300):
+    plant.set_motor_commands((c + np.sign(c) * db).tolist(), [True] * 4)
+    for _ in range(1200):
         plant.step(0.001)
     q_end = plant.joint_angles()
-    assert np.max(np.abs(plant.joint_velocities())) < 2e-3
+    assert np.max(np.abs(plant.joint_velocities())) < 1e-3
     applied = plant.applied_torques()
     A_end = kin.closure_jacobian(q_end)[[0, 2, 3, 4]]
     residual = A_end.T @ applied + kin.forward_jacobian(q_end).T @ f
-    assert np.max(np.abs(residual)) < 2e-4  # [N*m], against terms of ~0.03 N*m
-    assert np.max(np.abs(kin.forward_jacobian(q_end).T @ f)) > 0.01
+    assert np.max(np.abs(residual)) < 2e-5  # [N*m], against terms of ~0.1 N*m
+    assert np.max(np.abs(kin.forward_jacobian(q_end).T @ f)) > 0.05
     np.testing.assert_allclose(applied, c, atol=2e-3)
     assert math.isfinite(plant.energy())

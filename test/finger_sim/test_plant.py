@@ -22,18 +22,33 @@ def plant(config_dir: Path) -> FingerPlant:
     return FingerPlant.from_params_files(_files(config_dir))
 
 
-def _press(plant: FingerPlant, force: float) -> np.ndarray:
-    """Torques whose tip force is (0, force) at the current pose (plus dead band)."""
+@pytest.fixture
+def vertical_plant(config_dir: Path) -> FingerPlant:
+    """The finger plane vertical, gravity along +y (into the wall)."""
+    params = load_params(_files(config_dir), node_name="sim")
+    return FingerPlant({**params, "gravity": [0.0, 9.81, 0.0]})
+
+
+def _experiment(config_dir: Path) -> tuple[float, float]:
+    """(x at mid-slide, wall_y) [m] of the wall experiment in config/finger.yaml."""
+    p = load_params(config_dir / "finger.yaml")
+    return 0.5 * (p["experiment.x_start"] + p["experiment.x_end"]), p["experiment.wall_y"]
+
+
+def _press(plant: FingerPlant, force: float, fx: float = 0.0) -> np.ndarray:
+    """Torques whose tip force is (fx, force) at the current pose (plus dead band)."""
     kin = plant.kinematics
     q = plant.joint_angles()
     A = kin.closure_jacobian(q)[[0, 2, 3, 4]]
-    c = np.linalg.pinv(A.T) @ kin.forward_jacobian(q).T @ np.array([0.0, force])
+    c = np.linalg.pinv(A.T) @ kin.forward_jacobian(q).T @ np.array([fx, force])
     db = np.array(plant.actuators.params.dead_band)
     return c + np.sign(c) * db
 
 
-def test_facade_outputs_and_time(plant: FingerPlant) -> None:
-    np.testing.assert_allclose(plant.tip(), [0.035, 0.010], atol=1e-12)
+def test_facade_outputs_and_time(plant: FingerPlant, config_dir: Path) -> None:
+    start = load_params(config_dir / "sim.yaml", node_name="sim")["initial.tip"]
+    np.testing.assert_allclose(plant.tip(), start, atol=1e-12)
+    assert plant.wall.wall_y == _experiment(config_dir)[1]
     assert plant.joint_angles().shape == (5,)
     assert plant.joint_velocities().shape == (5,)
     assert plant.contact_wrench().shape == (6,)
@@ -54,7 +69,8 @@ def test_facade_outputs_and_time(plant: FingerPlant) -> None:
         plant.set_motor_commands([0.0] * 3, [True] * 3)
 
 
-def test_disabled_motors_hold_the_finger_against_gravity(plant: FingerPlant) -> None:
+def test_disabled_motors_hold_the_finger_against_gravity(vertical_plant: FingerPlant) -> None:
+    plant = vertical_plant
     start = plant.joint_angles()
     for _ in range(300):
         plant.step(0.001)
@@ -80,18 +96,24 @@ def test_pot_counts_track_the_joint_angles(plant: FingerPlant, config_dir: Path)
     np.testing.assert_allclose(angles, q, atol=3e-3)
 
 
-def test_contact_with_the_wall(plant: FingerPlant, config_dir: Path) -> None:
-    """Pressing with ~2 N (plus gravity, which points into the wall here): the
-    wall pushes back so that the statics balance, the F/T sensor sees Fy > 0
-    and the penetration is F / k_wall."""
-    q = plant.kinematics.inverse((0.035, 0.0165))
+def test_contact_with_the_wall(vertical_plant: FingerPlant, config_dir: Path) -> None:
+    """Pressing with ~2 N (plus gravity, which points into the wall here) while
+    a 1 kHz PD loop holds x (a constant push would slide along the frictionless
+    wall): the wall pushes back so that the statics balance, the F/T sensor
+    sees Fy > 0 and the penetration is F / k_wall."""
+    plant = vertical_plant
+    x_mid, wall_y = _experiment(config_dir)
+    q = plant.kinematics.inverse((x_mid, wall_y - 0.0005))
     plant.set_state((q[0], q[2]), (0.0, 0.0))
-    plant.set_motor_commands(_press(plant, 2.0).tolist(), [True] * 4)
     for _ in range(400):
+        x, vx = plant.tip()[0], plant.tip_velocity()[0]
+        plant.set_motor_commands(_press(plant, 2.0, 200.0 * (x_mid - x) - 2.0 * vx).tolist(), [True] * 4)
         plant.step(0.001)
     wrench = plant.contact_wrench()
     normal = plant.contact_normal_force()
-    assert np.max(np.abs(plant.joint_velocities())) < 1e-2
+    # Near rest: the smoothed Coulomb friction (tanh over 0.05 rad/s) lets it creep
+    # at ~1 mrad/s towards the PD's equilibrium instead of sticking.
+    assert np.max(np.abs(plant.joint_velocities())) < 3e-3
     # Statics at the final pose: A^T c + b(gravity) = J_E^T (0, F_n).
     q = plant.joint_angles()
     terms = plant.dynamics.evaluate(q[0], q[2], 0.0, 0.0, FiveBarTerms())
@@ -99,9 +121,8 @@ def test_contact_with_the_wall(plant: FingerPlant, config_dir: Path) -> None:
     rhs = kin.closure_jacobian(q)[[0, 2, 3, 4]].T @ plant.applied_torques() + np.array([terms.b1, terms.b3])
     col = kin.forward_jacobian(q).T @ np.array([0.0, 1.0])
     expected = float(col @ rhs / (col @ col))
-    # 1 %: it still creeps along the frictionless wall.
-    assert np.max(np.abs(rhs - col * expected)) < 1e-2 * np.max(np.abs(rhs))
-    assert normal == pytest.approx(expected, rel=0.02)
+    assert np.max(np.abs(rhs - col * expected)) < 2e-3 * np.max(np.abs(rhs))
+    assert normal == pytest.approx(expected, rel=2e-3)
     assert 2.0 < normal < 3.5
     assert wrench[1] == pytest.approx(normal) and wrench[0] == 0.0 and wrench[2] == 0.0
     tip = plant.tip()
@@ -112,12 +133,33 @@ def test_contact_with_the_wall(plant: FingerPlant, config_dir: Path) -> None:
     assert fy == pytest.approx(normal + plant.ft.bias[1], abs=0.01)
 
 
+def test_rates_match_the_motion_in_contact(vertical_plant: FingerPlant, config_dir: Path) -> None:
+    """Pressing on the wall with constant torques, the integrated rates must be
+    the rates of change of the angles (a stiff friction or mesh mode beyond the
+    RK4 stability bound shows as a mismatch here)."""
+    plant = vertical_plant
+    x_mid, wall_y = _experiment(config_dir)
+    q = plant.kinematics.inverse((x_mid, wall_y - 0.0005))
+    plant.set_state((q[0], q[2]), (0.0, 0.0))
+    plant.set_motor_commands(_press(plant, 2.0).tolist(), [True] * 4)
+    for _ in range(300):
+        plant.step(0.001)
+    dt = 0.0005  # one internal step
+    for _ in range(4):
+        before, rates = plant.joint_angles(), plant.joint_velocities()
+        plant.step(dt)
+        after, rates_after = plant.joint_angles(), plant.joint_velocities()
+        np.testing.assert_allclose((after - before) / dt, 0.5 * (rates + rates_after), rtol=0.05, atol=2e-4)
+    assert plant.contact_normal_force() > 1.0
+
+
 def test_external_force_moves_the_tip(plant: FingerPlant) -> None:
+    y0 = plant.tip()[1]
     plant.set_motor_commands([0.0] * 4, [True] * 4)  # enabled, zero torque: no brake
     plant.set_external_force((0.0, -0.5))
     for _ in range(30):
         plant.step(0.001)
-    assert plant.tip()[1] < 0.010 - 1e-4
+    assert plant.tip()[1] < y0 - 1e-4
     assert plant.energy() == pytest.approx(plant.energy())
 
 
@@ -167,10 +209,33 @@ def test_fault_pots_and_ft(plant: FingerPlant) -> None:
         plant.set_pot_open_wire(4, 0)
 
 
-def test_set_state_and_singularity(plant: FingerPlant) -> None:
-    q = plant.kinematics.inverse((0.04, 0.005))
+def test_set_state_and_singularity(plant: FingerPlant, config_dir: Path) -> None:
+    x_mid, wall_y = _experiment(config_dir)
+    q = plant.kinematics.inverse((x_mid + 0.01, wall_y - 0.01))
     plant.set_state((q[0], q[2]), (0.1, -0.1))
     np.testing.assert_allclose(plant.joint_angles(), q, atol=1e-12)
     np.testing.assert_allclose(plant.joint_velocities()[[0, 2]], [0.1, -0.1])
     with pytest.raises(PlantSingularityError):
         plant.set_state((0.0, 0.0), (0.0, 0.0))
+
+
+def test_unactuated_plant_is_passive_and_stops_keep_it_regular(vertical_plant: FingerPlant) -> None:
+    """Motors enabled at zero torque (no brake): under gravity the finger falls
+    onto the wall and slides along it into a joint stop. Friction, gear losses,
+    wall damping: its energy must never grow; the stops keep it regular and
+    the loop stays closed to round-off."""
+    plant = vertical_plant
+    plant.set_motor_commands([0.0] * 4, [True] * 4)
+    energies = [plant.energy()]
+    touched = False
+    for _ in range(1000):
+        plant.step(0.001)
+        energies.append(plant.energy())
+        touched = touched or plant.contact_normal_force() > 0.0
+    increases = np.diff(energies)
+    assert touched
+    assert increases.max() < 1e-9  # [J], against a drop of ~1e-3 J
+    assert energies[0] - energies[-1] > 5e-4
+    q = plant.joint_angles()
+    assert plant.kinematics.condition_number(q) < 200.0
+    assert plant.kinematics.closure_residual(q) < 1e-15

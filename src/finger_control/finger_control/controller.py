@@ -61,6 +61,7 @@ from finger_control.estimation import EstimationError, JointEstimate, JointState
 from finger_control.hybrid_task import HybridTask, TaskPhase, TaskPoint
 from finger_control.joint_synthesis import fast_synthesize
 from finger_control.kinematics import ACTUATED_JOINTS, FiveBar, FiveBarGeometry
+from finger_control.prestress import Signs, choose_signs, prestress
 from finger_control.stiffness import synthesize_joint_stiffness
 from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
 
@@ -70,6 +71,8 @@ _ZERO4: Quad = (0.0, 0.0, 0.0, 0.0)
 _TWO_PI = 2.0 * math.pi
 #: Largest time step the force integrator accepts between two updates [s].
 MAX_DT = 0.05
+#: Linear zone of the dead-zone pre-compensation, as a fraction of the dead zone (see _compensate).
+DEADBAND_LINEAR_FRACTION = 0.05
 
 
 class ControllerStatus(str, Enum):
@@ -142,11 +145,13 @@ class LawConfig:
     k_max: float
     damping: Quad
     torque_limit: Quad
+    prestress: float
 
     @classmethod
     def from_settings(cls, s: ControllerSettings) -> LawConfig:
         """The law part of the controller settings."""
-        return cls(s.scheme, s.preload_correction, s.weights, s.k_min, s.k_max, s.damping, s.torque_limit)
+        return cls(s.scheme, s.preload_correction, s.weights, s.k_min, s.k_max, s.damping, s.torque_limit,
+                   s.prestress)
 
 
 class _Context(NamedTuple):
@@ -217,6 +222,7 @@ class JointBasedLaw:
         self.config = config
         self._settings = settings
         self._k: Quad | None = None
+        self._signs: Signs | None = None
 
     def compute(self, ctx: _Context) -> LawOutput:
         """Torques of the four springs at this cycle."""
@@ -245,11 +251,17 @@ class JointBasedLaw:
             _clip(kq[2] * e[2], lim[2]),
             _clip(kq[3] * e[3], lim[3]),
         )
+        pre = _ZERO4
+        if cfg.prestress > 0.0:
+            if self._signs is None:
+                self._signs = choose_signs(ctx.G, cfg.prestress)
+            if self._signs is not None:
+                pre = prestress(ctx.G, self._signs, cfg.prestress) or _ZERO4
         tau = (
-            _clip(spring[0] - d[0] * rates[0], lim[0]),
-            _clip(spring[1] - d[1] * rates[1], lim[1]),
-            _clip(spring[2] - d[2] * rates[2], lim[2]),
-            _clip(spring[3] - d[3] * rates[3], lim[3]),
+            _clip(spring[0] + pre[0] - d[0] * rates[0], lim[0]),
+            _clip(spring[1] + pre[1] - d[1] * rates[1], lim[1]),
+            _clip(spring[2] + pre[2] - d[2] * rates[2], lim[2]),
+            _clip(spring[3] + pre[3] - d[3] * rates[3], lim[3]),
         )
         return LawOutput(tau, spring, kq, _realised(ctx.G, ctx.H, kq, spring), _tip_force(ctx.G, spring), infeasible)
 
@@ -413,6 +425,8 @@ class ComplianceController:
         self._desired: tuple[float, float] | None = None
         self._state: ControllerState | None = None
         self._pending_task = False
+        #: width of the linear zone of the dead-zone compensation, as a fraction of the dead zone.
+        self._db_eps = DEADBAND_LINEAR_FRACTION
 
     # ---------------------------------------------------------- properties
     @property
@@ -584,7 +598,7 @@ class ComplianceController:
         if blending and law.done(t):
             self._law = law.settled()
         scale = self._scale.value(t)
-        tau = (out.tau[0] * scale, out.tau[1] * scale, out.tau[2] * scale, out.tau[3] * scale)
+        tau = self._compensate(out.tau, scale)
         if out.infeasible:
             message = message or "desired stiffness not realisable at this pose: keeping the previous joint stiffness"
         status = ControllerStatus.DEGRADED if (est.suspect is not None or out.infeasible or message) else ControllerStatus.RUNNING
@@ -600,6 +614,24 @@ class ComplianceController:
             penetration=penetration, force_correction=self._corr, force_target=f_target, estimate=est,
         )
         return np.array(tau)
+
+    def _compensate(self, tau: Quad, scale: float) -> Quad:
+        """Scale (soft start), then pre-compensate the drives' dead zone, then clip to the limits.
+
+        A command ``c`` becomes ``c + db * sat(c / (db / 4))``: ``c + db sign(c)``
+        (the exact inverse of the dead zone) for ``|c| >= db / 4``, linear
+        through zero below, so there is no switching at zero torque.
+        """
+        s = self._settings
+        out = []
+        for i in range(4):
+            c = tau[i] * scale
+            db = s.deadband_compensation[i]
+            if db > 0.0:
+                r = c / (self._db_eps * db)
+                c += db * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
+            out.append(_clip(c, s.torque_limit[i]))
+        return out[0], out[1], out[2], out[3]
 
     def _update_correction(self, point: TaskPoint, f_target: float, fy: float | None, dt: float) -> None:
         fs = self._settings.force

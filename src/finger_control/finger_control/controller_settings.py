@@ -89,6 +89,12 @@ class ControllerSettings:
         k_max: upper bound of each joint stiffness [N*m/rad], > k_min.
         damping: joint damping, joints 1, 3, 4, 5 [N*m*s/rad], >= 0.
         torque_limit: torque bound per actuator, joints 1, 3, 4, 5 [N*m], > 0.
+        deadband_compensation: the drives' command dead zone to pre-compensate,
+            joints 1, 3, 4, 5 [N*m], >= 0 (an ultrasonic motor ignores commands
+            below it and subtracts it from larger ones).
+        prestress: least magnitude of the internal, tip-force-free preload of
+            every actuator (joint_based only; seed 001 eqs 14-16) [N*m], >= 0;
+            keeps each gear on one flank and each drive out of its dead zone.
         task: the fingertip trajectory.
         force: the force along y and its optional correction.
         estimation: tolerances of the pot fusion.
@@ -105,10 +111,12 @@ class ControllerSettings:
     scheme: Scheme = Scheme.JOINT_BASED
     preload_correction: bool = True
     weights: Quad = (1.0, 1.0, 1.0, 1.0)
-    k_min: float = 0.05
-    k_max: float = 50.0
-    damping: Quad = (0.01, 0.01, 0.01, 0.01)
+    k_min: float = 0.1
+    k_max: float = 100.0
+    damping: Quad = (0.03, 0.03, 0.03, 0.03)
     torque_limit: Quad = (1.4, 1.4, 0.9, 0.9)
+    deadband_compensation: Quad = (0.0, 0.0, 0.0, 0.0)
+    prestress: float = 0.0
     task: TaskSettings = field(default_factory=TaskSettings)
     force: ForceSettings = field(default_factory=ForceSettings)
     estimation: EstimationSettings = field(default_factory=EstimationSettings)
@@ -152,6 +160,14 @@ class ControllerSettings:
         if min(lim) <= 0.0:
             raise ControllerConfigError(f"torque_limit must be > 0 N*m, got {list(lim)}")
         object.__setattr__(self, "torque_limit", lim)
+        db = _quad(self.deadband_compensation, "deadband_compensation")
+        if min(db) < 0.0:
+            raise ControllerConfigError(f"deadband_compensation must be >= 0 N*m, got {list(db)}")
+        object.__setattr__(self, "deadband_compensation", db)
+        pre = _num(self.prestress, "prestress")
+        if pre < 0.0 or pre >= min(lim):
+            raise ControllerConfigError(f"prestress must be in [0, min(torque_limit)) N*m, got {pre}")
+        object.__setattr__(self, "prestress", pre)
         for name, kind in (("task", TaskSettings), ("force", ForceSettings), ("estimation", EstimationSettings)):
             if not isinstance(getattr(self, name), kind):
                 raise ControllerConfigError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
@@ -179,6 +195,8 @@ class ControllerSettings:
             "k_max": self.k_max,
             "damping": list(self.damping),
             "torque_limit": list(self.torque_limit),
+            "deadband_compensation": list(self.deadband_compensation),
+            "prestress": self.prestress,
             "check_samples": self.check_samples,
             "estimation.residual_threshold": self.estimation.residual_threshold,
         }
@@ -228,6 +246,8 @@ class ControllerSettings:
             k_max=merged["k_max"],
             damping=merged["damping"],
             torque_limit=merged["torque_limit"],
+            deadband_compensation=merged["deadband_compensation"],
+            prestress=merged["prestress"],
             task=task,
             force=force,
             estimation=estimation,
@@ -472,6 +492,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("k_max", "double", "upper bound of each joint stiffness [N*m/rad]", 0.0, 1e4),
     ParamSpec("damping", "double_array", "joint damping of joints 1, 3, 4, 5 [N*m*s/rad]", 0.0, 10.0),
     ParamSpec("torque_limit", "double_array", "torque bound of actuators 1, 3, 4, 5 [N*m]", 1e-3, 2.0),
+    ParamSpec("deadband_compensation", "double_array", "command dead zone of the drives, added to every "
+              "torque command, joints 1, 3, 4, 5 [N*m]", 0.0, 0.5),
+    ParamSpec("prestress", "double", "least internal (tip-force-free) preload of every actuator, joint_based "
+              "only (seed 001 eqs 14-16) [N*m]", 0.0, 1.0),
     ParamSpec("check_samples", "integer", "poses along the slide where a stiffness is checked [1]", 2, 200),
     ParamSpec("estimation.residual_threshold", "double", "largest pot deviation from the closure fit "
               "before a pot is flagged [rad]", 1e-4, 0.5),

@@ -43,12 +43,16 @@ class StiffnessInfeasibleError(FingerControlError, ValueError):
             (2, 2) [N/m], base frame; the request itself when it is malformed
             beyond repair (non-finite), else its best admissible realisation.
         residual: Frobenius norm of ``nearest - requested`` [N/m].
+        reason: the message without the appended nearest/residual figures.
     """
 
     def __init__(self, message: str, nearest: object, residual: float) -> None:
+        self.reason = message
         self.nearest = nearest
         self.residual = float(residual)
-        super().__init__(f"{message} (nearest achievable K = {_fmt(nearest)} N/m, residual {self.residual:.6g} N/m)")
+        super().__init__(
+            f"{message} (nearest achievable K = {_fmt(nearest)} N/m, residual {self.residual:.6g} N/m)"
+        )
 
 
 def _fmt(matrix: object) -> str:
@@ -57,3 +61,11 @@ def _fmt(matrix: object) -> str:
     except (TypeError, ValueError):
         return repr(matrix)
     return "[" + "; ".join(" ".join(f"{v:.6g}" for v in row) for row in rows) + "]"
+
+
+class ExperimentConfigError(FingerControlError, ValueError):
+    """The wall experiment's parameters (``experiment.*``) are missing or inconsistent."""
+
+
+class FixedPointError(FingerControlError, ArithmeticError):
+    """The joint-stiffness / equilibrium-torque iteration did not converge."""

@@ -89,16 +89,16 @@ class TaskSettings:
     """
 
     mode: TaskMode = TaskMode.WALL_SLIDE
-    wall_y: float = 0.09
-    x_start: float = 0.0
-    x_end: float = 0.03
+    wall_y: float = 0.090
+    x_start: float = -0.025
+    x_end: float = 0.005
     speed: float = 0.01
     duration: float = 0.0
     approach_time: float = 2.0
     dwell_time: float = 1.0
     back_and_forth: bool = False
-    hold_x: float = 0.0
-    hold_y: float = 0.08
+    hold_x: float = -0.010
+    hold_y: float = 0.080
 
     def __post_init__(self) -> None:
         try:

@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from finger_control.errors import FingerKinematicsError, ParamsFileError
+from finger_control.errors import FingerKinematicsError
 from finger_control.params_file import load_params
 
 FloatArray = NDArray[np.float64]
@@ -144,7 +144,12 @@ class FiveBarGeometry:
         for name in ("left_elbow", "right_elbow", "coupler"):
             object.__setattr__(self, name, _sign_of(getattr(self, name), f"geometry.{name}"))
         bound = self.max_condition
-        if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not math.isfinite(bound) or bound <= 1.0:
+        if (
+            isinstance(bound, bool)
+            or not isinstance(bound, (int, float))
+            or not math.isfinite(bound)
+            or bound <= 1.0
+        ):
             raise FingerKinematicsError(f"max_condition must be a finite number > 1, got {bound!r}")
         object.__setattr__(self, "max_condition", float(bound))
 
@@ -160,6 +165,7 @@ class FiveBarGeometry:
         Raises:
             FingerKinematicsError: a required name is missing or a value is invalid.
         """
+
         def get(name: str) -> Any:
             key = f"geometry.{name}"
             if key not in params:
@@ -230,7 +236,9 @@ class FiveBar:
         t1, t2, _, _, _ = _as_joints(q)
         g = self.geometry
         phi = t1 + t2
-        return np.array([g.l1 * math.cos(t1) + g.l2 * math.cos(phi), g.l1 * math.sin(t1) + g.l2 * math.sin(phi)])
+        return np.array(
+            [g.l1 * math.cos(t1) + g.l2 * math.cos(phi), g.l1 * math.sin(t1) + g.l2 * math.sin(phi)]
+        )
 
     def joint_points(self, q: ArrayLike) -> FloatArray:
         """Joint and tip positions, (6, 2) [m, base frame].
@@ -344,7 +352,7 @@ class FiveBar:
         return np.array(q)
 
     @staticmethod
-    def _two_link(
+    def _two_link(  # noqa: PLR0917 (private helper, all scalars)
         x: float, y: float, la: float, lb: float, elbow: int, chain: str, target: tuple[float, float]
     ) -> tuple[float, float]:
         r2 = x * x + y * y
@@ -352,7 +360,8 @@ class FiveBar:
         if not -1.0 < c < 1.0:
             raise FingerKinematicsError(
                 f"tip ({target[0]:.6g}, {target[1]:.6g}) m is out of reach of the {chain}: "
-                f"distance {math.sqrt(r2) * 1e3:.3f} mm not in ({abs(la - lb) * 1e3:.3f}, {(la + lb) * 1e3:.3f}) mm"
+                f"distance {math.sqrt(r2) * 1e3:.3f} mm not in "
+                f"({abs(la - lb) * 1e3:.3f}, {(la + lb) * 1e3:.3f}) mm"
             )
         elbow_angle = elbow * math.acos(c)
         base = math.atan2(y, x) - math.atan2(lb * math.sin(elbow_angle), la + lb * math.cos(elbow_angle))
@@ -360,11 +369,16 @@ class FiveBar:
 
     def _check_mode(self, q: tuple[float, float, float, float, float], what: str) -> None:
         g = self.geometry
-        signs = (math.copysign(1.0, math.sin(q[1])), math.copysign(1.0, math.sin(q[3])), math.copysign(1.0, math.sin(q[4])))
+        signs = (
+            math.copysign(1.0, math.sin(q[1])),
+            math.copysign(1.0, math.sin(q[3])),
+            math.copysign(1.0, math.sin(q[4])),
+        )
         wanted = (g.left_elbow, g.right_elbow, g.coupler)
         if signs != wanted:
             raise FingerKinematicsError(
-                f"{what}: pose q={[round(v, 6) for v in q]} rad is in mode (sign sin theta2, theta4, theta5) = "
+                f"{what}: pose q={[round(v, 6) for v in q]} rad is in mode "
+                "(sign sin theta2, theta4, theta5) = "
                 f"{tuple(int(s) for s in signs)}, not the configured working mode {wanted}"
             )
 
@@ -400,7 +414,8 @@ class FiveBar:
         if not cond <= self.geometry.max_condition:
             raise FingerKinematicsError(
                 f"{what}: pose q={[round(v, 6) for v in q]} rad is (near) singular: "
-                f"cond(d(x,y)/d(theta1,theta3)) = {cond:.4g} > max_condition {self.geometry.max_condition:.4g}"
+                f"cond(d(x,y)/d(theta1,theta3)) = {cond:.4g} > "
+                f"max_condition {self.geometry.max_condition:.4g}"
             )
 
     def _closure_rates(

@@ -78,7 +78,9 @@ def weighted_right_pseudo_inverse(A: ArrayLike, weights: ArrayLike | None = None
     minv = _weight_inverse(weights, m)
     gram = a.T @ minv @ a
     if np.linalg.matrix_rank(gram) < delta:
-        raise ValueError("A is rank deficient: the actuation does not control every coordinate (singular pose)")
+        raise ValueError(
+            "A is rank deficient: the actuation does not control every coordinate (singular pose)"
+        )
     return np.asarray(minv @ a @ np.linalg.inv(gram), dtype=float)
 
 

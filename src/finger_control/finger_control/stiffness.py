@@ -97,7 +97,7 @@ def preload_term(H: ArrayLike, tau: ArrayLike) -> FloatArray:
     h = _matrix(H, (4, 2, 2), "H")
     t = _matrix(tau, (4,), "tau")
     m = np.einsum("i,iab->ab", t, h)
-    return 0.5 * (m + m.T)
+    return np.asarray(0.5 * (m + m.T), dtype=float)
 
 
 def null_vector(A: ArrayLike) -> FloatArray:
@@ -135,14 +135,16 @@ def _check_request(K_desired: ArrayLike) -> FloatArray:
         raise ValueError(f"K_desired must have shape (2, 2), got {K.shape}")
     if not np.all(np.isfinite(K)):
         nearest = np.where(np.isfinite(K), K, 0.0)
-        raise StiffnessInfeasibleError("K_desired is not finite (non-finite entries shown as 0)", nearest, math.inf)
+        raise StiffnessInfeasibleError(
+            "K_desired is not finite (non-finite entries shown as 0)", nearest, math.inf
+        )
     scale = float(np.abs(K).max())
     asym = abs(K[0, 1] - K[1, 0])
     if asym > SYMMETRY_RTOL * max(scale, 1.0):
         sym = 0.5 * (K + K.T)
         raise StiffnessInfeasibleError(
-            f"K_desired is not symmetric (k_xy - k_yx = {K[0, 1] - K[1, 0]:.6g} N/m); eq 34 only realises its "
-            "symmetric part",
+            f"K_desired is not symmetric (k_xy - k_yx = {K[0, 1] - K[1, 0]:.6g} N/m); "
+            "eq 34 only realises its symmetric part",
             sym,
             float(np.linalg.norm(K - sym)),
         )
@@ -156,10 +158,10 @@ def _check_request(K_desired: ArrayLike) -> FloatArray:
             nearest,
             float(np.linalg.norm(nearest - sym)),
         )
-    return sym
+    return np.asarray(sym, dtype=float)
 
 
-def synthesize_joint_stiffness(
+def synthesize_joint_stiffness(  # noqa: PLR0917 (the signature of the issue)
     G: ArrayLike,
     H: ArrayLike,
     K_desired: ArrayLike,

@@ -148,6 +148,10 @@ class SystemFault(IntFlag):
     """The heartbeat's boot count changed: the bridge rebooted (drives off, counters restarted)."""
     BRIDGE_WATCHDOG = 0x10
     """The bridge went from ACTIVE to WATCHDOG while enabled: commands did not arrive."""
+    DRIVE_OFF = 0x20
+    """While enabled, the feedback shows a drive off (after all four were seen on), or
+    the drives did not come on within ``enable_timeout``: the bridge is not applying
+    the commands (watchdog, refused enable)."""
 
 
 class CommandVerdict(Enum):
@@ -184,6 +188,7 @@ class ActuatorDriverConfig:
         missed_cycle_limit: consecutive cycles without a pair's feedback that fault its actuators.
         feedback_timeout: [s] no feedback of a pair for this long faults its actuators.
         heartbeat_timeout: [s] no heartbeat for this long is reported (warning, not a fault).
+        enable_timeout: [s] the feedback must show all four drives on this soon after enabling.
 
     Raises:
         DriverConfigError: a value is out of range.
@@ -199,8 +204,9 @@ class ActuatorDriverConfig:
     jump_tolerance: float = 0.02
     bad_frame_limit: int = 3
     missed_cycle_limit: int = 3
-    feedback_timeout: float = 0.01
+    feedback_timeout: float = 0.05
     heartbeat_timeout: float = 0.5
+    enable_timeout: float = 0.2
 
     def __post_init__(self) -> None:
         if len(self.pots) != NUM_ACTUATORS:
@@ -217,6 +223,7 @@ class ActuatorDriverConfig:
             "max_joint_speed",
             "feedback_timeout",
             "heartbeat_timeout",
+            "enable_timeout",
         )
         for name in positive:
             value = getattr(self, name)
@@ -254,6 +261,7 @@ class ActuatorDriverConfig:
                     "missed_cycle_limit",
                     "feedback_timeout",
                     "heartbeat_timeout",
+                    "enable_timeout",
                 )
                 if name in params
             }
@@ -359,6 +367,7 @@ class DriverSnapshot:
     Attributes:
         mode: the driver mode.
         fault_reason: the first fault's cause since the last reset ("" when none).
+        fault_time: [s] monotonic time that fault latched (``None`` when none).
         system_faults: latched bus/bridge faults.
         actuators: per actuator, actuator order.
         frames_received: frames handed to the core (any identifier).
@@ -389,6 +398,7 @@ class DriverSnapshot:
 
     mode: DriverMode
     fault_reason: str
+    fault_time: float | None
     system_faults: SystemFault
     actuators: tuple[ActuatorInfo, ...]
     frames_received: int
@@ -491,6 +501,7 @@ class ActuatorDriverCore:
         self._residual = residual
         self._mode = DriverMode.DISABLED
         self._fault_reason = ""
+        self._fault_time: float | None = None
         self._system_faults = SystemFault.NONE
         self._actuators = [_Actuator() for _ in range(NUM_ACTUATORS)]
         self._pairs = [_Pair() for _ in FEEDBACK_IDS]
@@ -505,6 +516,8 @@ class ActuatorDriverCore:
         self._heartbeat_time: float | None = None
         self._boot_count: int | None = None
         self._seen_active_since_enable = False
+        self._enabled_since: float | None = None
+        self._drive_seen_on = [False] * NUM_ACTUATORS
         self._last_cycle_time: float | None = None
         self._last_tx_time: float | None = None
         self._period_mean = 0.0
@@ -572,9 +585,11 @@ class ActuatorDriverCore:
             actuator.faults = ActuatorFault.NONE
             actuator.have_previous = False
             actuator.velocity = 0.0
-        for pair in self._pairs:
+        for can_id, pair in zip(FEEDBACK_IDS, self._pairs, strict=True):
             pair.bad_in_row = 0
             pair.missed_cycles = 0
+            pair.last_counter = None  # frames lost before the reset are no gap after it
+            self._tracker.reset(can_id)
         self._system_faults = SystemFault.NONE
         self._fault_reason = ""
         self._mode = DriverMode.ENABLING if enable else DriverMode.DISABLED
@@ -601,9 +616,9 @@ class ActuatorDriverCore:
 
     def _fault(self, now: float, reason: str) -> None:
         """Latch a fault: drives off."""
-        del now
         if self._mode is not DriverMode.FAULT:
             self._fault_reason = reason
+            self._fault_time = now
         self._mode = DriverMode.FAULT
 
     def _actuator_fault(self, now: float, index: int, fault: ActuatorFault, detail: str) -> None:
@@ -688,6 +703,8 @@ class ActuatorDriverCore:
             enabled = (False, False, False, False)
             if self._mode is DriverMode.ENABLING:
                 self._mode = DriverMode.ENABLED
+                self._enabled_since = now
+                self._drive_seen_on = [False] * NUM_ACTUATORS
         self._tx_counter = (self._tx_counter + 1) % COUNTER_MODULI[TORQUE_COMMAND_ID]
         self._applied = torques  # type: ignore[assignment]
         return TorqueCommand(torques, enabled, self._tx_counter)  # type: ignore[arg-type]
@@ -815,6 +832,8 @@ class ActuatorDriverCore:
         dt = step / self.config.cycle_rate
         for slot, index in enumerate(frame.actuators):
             self._update_actuator(index, frame, slot, dt, now)
+        if self._mode is DriverMode.ENABLED:
+            self._check_drives(frame, now)
         other = self._pairs[1 - pair_index]
         if pair.fresh:
             # This pair arrived twice: the other one missed a cycle.
@@ -843,6 +862,18 @@ class ActuatorDriverCore:
         sample = self._sample(now)
         self._last_sample = sample
         return CycleOutput(command, sample)
+
+    def _check_drives(self, frame: ActuatorFeedback, now: float) -> None:
+        """Once the feedback showed all four drives on, a drive reported off means the
+        bridge stopped applying the commands."""
+        confirmed = all(self._drive_seen_on)
+        for slot, index in enumerate(frame.actuators):
+            on = bool(frame.status[slot] & ActuatorStatus.ENABLED)
+            if on:
+                self._drive_seen_on[index] = True
+            elif confirmed:
+                joint = JOINT_NAMES[ACTUATED_JOINT_INDEX[index]]
+                self._system_fault(now, SystemFault.DRIVE_OFF, f"the bridge reports {joint}'s drive off")
 
     def _update_actuator(self, index: int, frame: ActuatorFeedback, slot: int, dt: float, now: float) -> None:
         actuator = self._actuators[index]
@@ -938,6 +969,19 @@ class ActuatorDriverCore:
                         ActuatorFault.NO_FEEDBACK,
                         f"no 0x{FEEDBACK_IDS[pair_index]:X} for {(now - pair.last_rx) * 1e3:.1f} ms",
                     )
+        since = self._enabled_since
+        if (
+            self._mode is DriverMode.ENABLED
+            and since is not None
+            and not all(self._drive_seen_on)
+            and now - since > self.config.enable_timeout
+        ):
+            off = ", ".join(
+                JOINT_NAMES[ACTUATED_JOINT_INDEX[i]] for i, on in enumerate(self._drive_seen_on) if not on
+            )
+            self._system_fault(
+                now, SystemFault.DRIVE_OFF, f"{off} not on {self.config.enable_timeout} s after enabling"
+            )
         last = self._last_tx_time
         if last is not None and now - last > 1.5 / self.config.cycle_rate:
             return self.next_command(now)
@@ -986,6 +1030,7 @@ class ActuatorDriverCore:
         snapshot = DriverSnapshot(
             mode=self._mode,
             fault_reason=self._fault_reason,
+            fault_time=self._fault_time if self._mode is DriverMode.FAULT else None,
             system_faults=self._system_faults,
             actuators=actuators,
             frames_received=counters.frames_received,

@@ -121,6 +121,9 @@ DRIVER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "feedback_timeout", "double", 0.01, "[s] total feedback silence that faults the actuators", 0.001, 1.0
     ),
+    ParamSpec(
+        "enable_timeout", "double", 0.2, "[s] all drives must show on this soon after enabling", 0.001, 10.0
+    ),
     ParamSpec("heartbeat_timeout", "double", 0.5, "[s] heartbeat age reported as lost (warning)", 0.01, 10.0),
     ParamSpec("diagnostics_period", "double", 1.0, "[s] /diagnostics period", 0.05, 60.0),
     ParamSpec(
@@ -354,14 +357,24 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
                     if out.command is not None:
                         self._send(out.command, now)
                     sample = out.sample
-                    if sample is not None and not self._ready.is_set() and core.check_ready(now).ok:
-                        self._ready.set()
+                    if sample is not None and not self._ready.is_set():
+                        self._check_ready(core, now)
             self._after(before, now)
         if sample is not None:
             self._publish_joints(sample)
         elapsed = time.perf_counter() - start
         self._frame_time_mean += 0.001 * (elapsed - self._frame_time_mean)
         self._frame_time_max = max(self._frame_time_max, elapsed)
+
+    def _check_ready(self, core: ActuatorDriverCore, now: float) -> None:
+        """While configuring: set the ready event once the bridge and all four
+        actuators answer. A fault latched before that (a start-up transient: the
+        first frames after opening the bus) is cleared if nothing is wrong any more;
+        one that persists keeps configure waiting, and failing. Lock held."""
+        if core.faulted:
+            core.reset(now, enable=False)
+        if core.check_ready(now).ok:
+            self._ready.set()
 
     def _on_idle(self, now: float) -> None:
         with self._lock:

@@ -255,6 +255,7 @@ def ft_reports(prefix: str, snap: FtSnapshot, bus: str, connected: bool) -> list
                 ("unknown_ids", str(snap.unknown_ids)),
                 ("stale_events", str(snap.stale_events)),
                 ("saturated_samples", str(snap.saturated_samples)),
+                ("tare_window_fill", str(snap.tare_window_fill)),
                 *((f"tare_{a}", f"{v:.5g}") for a, v in zip(axes, snap.tare_offset, strict=True)),
             ),
         )

@@ -207,6 +207,7 @@ class FtSnapshot:
         stale_events: times the stream went stale.
         saturated_samples: saturated samples seen.
         tare_offset: (N, N*m) current tare offset.
+        tare_window_fill: samples now in the tare window (a tare needs ``tare_samples``).
         last_wrench: the last published wrench, NaN before one.
     """
 
@@ -227,6 +228,7 @@ class FtSnapshot:
     stale_events: int
     saturated_samples: int
     tare_offset: Six
+    tare_window_fill: int
     last_wrench: Six
 
 
@@ -279,6 +281,16 @@ class FtCore:
             "stale_events": 0,
             "saturated": 0,
         }
+
+    def reconfigure(self, config: FtConfig) -> None:
+        """Take new parameters; the tare offset, the latched faults and the counters
+        stay (the tare window keeps its newest samples)."""
+        if config.tare_samples != self.config.tare_samples:
+            self._window = deque(self._window, maxlen=config.tare_samples)
+            self._window_bad = deque(self._window_bad, maxlen=config.tare_samples)
+        if config.cutoff != self.config.cutoff:
+            self._filtered = None
+        self.config = config
 
     @property
     def faults(self) -> FtFault:
@@ -461,5 +473,6 @@ class FtCore:
             stale_events=count["stale_events"],
             saturated_samples=count["saturated"],
             tare_offset=_six(self._offset),
+            tare_window_fill=len(self._window),
             last_wrench=self._last_wrench,
         )

@@ -158,8 +158,7 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
     def _apply_params(self, params: Mapping[str, Any]) -> None:
         config = FtConfig.from_params(params)
         with self._lock:
-            if config != self._core.config:
-                self._core = FtCore(config)  # new calibration or filter: start afresh
+            self._core.reconfigure(config)
             self._frame_id = str(params["frame_id"])
 
     # ------------------------------------------------------------ rx thread

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -86,7 +87,10 @@ def values(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
     """The specs' current values as a flat mapping; unset ones are left out."""
     result: dict[str, Any] = {}
     for spec in specs:
-        parameter = node.get_parameter(spec.name)
+        try:
+            parameter = node.get_parameter(spec.name)
+        except ParameterUninitializedException:
+            continue
         if parameter.type_ != Parameter.Type.NOT_SET:
             value = parameter.value
             result[spec.name] = list(value) if spec.kind.endswith("[]") else value

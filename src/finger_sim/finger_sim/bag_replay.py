@@ -179,9 +179,9 @@ class ReplayCore:
             self._paused_at = None
 
     def bag_time_ns(self, now: float) -> int:
-        """The playback position at wall time ``now`` (bag time, ns)."""
+        """The playback position at wall time ``now`` (bag time, ns; the start until it begins)."""
         at = self._paused_at if self._paused_at is not None else now
-        return self.first_ns + int((at - self._anchor) * self.rate * NS) - self._loop_base
+        return max(self.first_ns, self.first_ns + int((at - self._anchor) * self.rate * NS) - self._loop_base)
 
     def due_at(self, msg: Due) -> float:
         """Wall time (s) at which ``msg`` is published."""

@@ -10,7 +10,8 @@ it on a python-can bus. Behaviour is the one ``docs/can_protocol.md`` specifies:
   boot count incremented.
 * **Cycle.** Every ``1 / cycle_rate`` the two feedback frames, every
   ``1 / ft_rate`` the F/T pair (force then torque, one sequence number), every
-  ``1 / heartbeat_rate`` a heartbeat. Cyclic: it does not wait for commands.
+  ``1 / heartbeat_rate`` a heartbeat, and one more at once whenever the state
+  changes. Cyclic: it does not wait for commands.
 * **Commands.** Bad CRC or length: dropped, counted in heartbeat byte 1. Repeated
   alive counter: dropped, counted in byte 2. A valid command's torques are
   saturated at ``torque_limit`` (``CLAMPED`` bit) and go to the hardware at once.
@@ -57,7 +58,6 @@ from finger_driver.protocol import (
     encode,
     ft_sample_frames,
 )
-
 from finger_sim.errors import SimConfigError
 from finger_sim.faults import DEFAULT_FOREIGN_ID, Fault, FaultKind
 
@@ -282,6 +282,7 @@ class Bridge:
         self._crc_errors = 0
         self._counter_errors = 0
         self._pending_errors: list[WireFrame] = []
+        self._reported_state: BridgeState | None = None
         # statistics since power-up
         self._accepted = 0
         self._unknown = 0
@@ -356,6 +357,7 @@ class Bridge:
         self._clamped = [False] * NUM_ACTUATORS
         self._drives_off()
         self._next_heartbeat = now
+        self._reported_state = None
         self._next_feedback = self._boot_until
         self._next_ft = self._boot_until
 
@@ -554,6 +556,8 @@ class Bridge:
         if now + half >= self._next_heartbeat:
             frames.append(self._heartbeat())
             self._next_heartbeat = _advance(self._next_heartbeat, 1.0 / self.config.heartbeat_rate, now)
+        elif self.state is not self._reported_state:
+            frames.append(self._heartbeat())  # at once on a state change, off the schedule
         foreign = self._active(FaultKind.FOREIGN_FRAMES)
         if foreign is not None and self._rng.random() < foreign.fault.rate:
             can_id = foreign.fault.can_id if foreign.fault.can_id is not None else DEFAULT_FOREIGN_ID
@@ -592,7 +596,8 @@ class Bridge:
     def _feedback(self) -> list[tuple[int, bytes]]:
         counts = [int(min(max(int(c), 0), POT_COUNTS_MAX)) for c in self.hardware.pot_counts()]
         temperatures = [
-            int(min(max(round(t), TEMPERATURE_MIN), TEMPERATURE_MAX)) for t in self.hardware.motor_temperatures()
+            int(min(max(round(t), TEMPERATURE_MIN), TEMPERATURE_MAX))
+            for t in self.hardware.motor_temperatures()
         ]
         status = []
         for i in range(NUM_ACTUATORS):
@@ -608,7 +613,10 @@ class Bridge:
                 bits |= ActuatorStatus.ENABLED
             if self._clamped[i]:
                 bits |= ActuatorStatus.CLAMPED
-            if self._active(FaultKind.LOCKED_ACTUATOR, i) is not None or temperatures[i] > self.config.overtemp_c:
+            if (
+                self._active(FaultKind.LOCKED_ACTUATOR, i) is not None
+                or temperatures[i] > self.config.overtemp_c
+            ):
                 bits |= ActuatorStatus.FAULT
             status.append(bits)
         frames = []
@@ -638,6 +646,7 @@ class Bridge:
         return [encode(force), encode(torque)]
 
     def _heartbeat(self) -> tuple[int, bytes]:
+        self._reported_state = self.state
         beat = Heartbeat(
             state=self.state,
             crc_errors=min(self._crc_errors, HEARTBEAT_COUNT_MAX),

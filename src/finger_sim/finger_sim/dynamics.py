@@ -29,6 +29,18 @@ over ``w_s`` [rad/s] so that it stays a smooth force the fixed-step
 integrator can handle (stiction is not modelled at the joints; the
 actuators' brakes have stick-slip, see :mod:`finger_sim.actuators`).
 
+Joint stops: beyond ``lower_j`` / ``upper_j`` [rad] a stiff spring-damper
+torque ``-k (theta_j - limit) - c w_j`` (never pulling back into the stop)
+acts on joint j, as the mechanical end stops of the finger do. They keep the
+passive joints 2, 4, 5 inside the working mode and away from the
+singularities ``sin theta2 = 0``, ``sin theta4 = 0``, ``sin theta5 = 0``
+(see finger_control.kinematics), which an unstabilised finger would
+otherwise reach. :meth:`RigidBodyParams.from_params` places them
+``joint_limits.margin`` [rad] inside the working mode of the geometry
+(joint 2 in ``left_elbow * [m, pi - m]``, joint 4 in ``right_elbow * [m, pi
+- m]``, joint 5 in ``coupler * [m, pi - m]``); joints 1 and 3 have none. A
+limit with ``|limit| >= pi`` means no stop on that side.
+
 Integrator: classic fourth-order Runge-Kutta (:func:`rk4_step`) on
 ``(q2, q2', extra states)`` at a fixed step. RK4 is explicit (one closure
 per stage, no Newton iteration, bounded cost per step), its energy error on
@@ -125,10 +137,13 @@ class RigidBodyParams:
         joint_viscous: viscous friction of joints 1..5 [N*m*s/rad].
         joint_coulomb: Coulomb friction of joints 1..5 [N*m].
         coulomb_speed: smoothing speed ``w_s`` of the Coulomb term [rad/s].
+        lower_limits, upper_limits: joint stops of joints 1..5 [rad];
+            ``|limit| >= pi`` means none.
+        stop_stiffness: [N*m/rad]; stop_damping: [N*m*s/rad].
 
     Raises:
-        SimConfigError: negative mass, inertia or friction, or a
-            non-positive smoothing speed.
+        SimConfigError: negative mass, inertia, friction or stop
+            coefficients, a non-positive smoothing speed, or lower > upper.
     """
 
     links: tuple[LinkInertia, LinkInertia, LinkInertia, LinkInertia]
@@ -136,6 +151,10 @@ class RigidBodyParams:
     joint_viscous: tuple[float, float, float, float, float]
     joint_coulomb: tuple[float, float, float, float, float]
     coulomb_speed: float
+    lower_limits: tuple[float, float, float, float, float] = (-4.0,) * 5
+    upper_limits: tuple[float, float, float, float, float] = (4.0,) * 5
+    stop_stiffness: float = 0.0
+    stop_damping: float = 0.0
 
     def __post_init__(self) -> None:
         for i, link in enumerate(self.links):
@@ -145,10 +164,20 @@ class RigidBodyParams:
             raise SimConfigError("joint friction coefficients must be >= 0")
         if not self.coulomb_speed > 0.0:
             raise SimConfigError(f"friction.coulomb_speed must be > 0 [rad/s], got {self.coulomb_speed}")
+        if any(lo > hi for lo, hi in zip(self.lower_limits, self.upper_limits, strict=True)):
+            raise SimConfigError(f"joint_limits: lower {self.lower_limits} above upper {self.upper_limits}")
+        if self.stop_stiffness < 0.0 or self.stop_damping < 0.0:
+            raise SimConfigError("joint_limits.stiffness and damping must be >= 0")
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> RigidBodyParams:
-        """From the flat ``sim`` parameters (``links.*``, ``gravity``, ``friction.*``).
+    def from_params(cls, params: Mapping[str, Any], modes: tuple[int, int, int]) -> RigidBodyParams:
+        """From the flat ``sim`` parameters (``links.*``, ``gravity``, ``friction.*``,
+        ``joint_limits.*``).
+
+        Args:
+            params: the parameters.
+            modes: the working mode (left_elbow, right_elbow, coupler) of the
+                geometry: the signs of sin(theta2), sin(theta4), sin(theta5).
 
         Raises:
             SimConfigError: a parameter is missing or invalid.
@@ -161,12 +190,23 @@ class RigidBodyParams:
         gravity = read_floats(params, "gravity", 3)
         viscous = read_floats(params, "friction.viscous", 5)
         coulomb = read_floats(params, "friction.coulomb", 5)
+        margin = read_float(params, "joint_limits.margin")
+        if not 0.0 < margin < 0.5 * math.pi:
+            raise SimConfigError(f"joint_limits.margin must be in (0, pi/2) [rad], got {margin}")
+        lower = [-4.0] * 5
+        upper = [4.0] * 5
+        for j, sign in zip((1, 3, 4), modes, strict=True):
+            lower[j], upper[j] = (margin, math.pi - margin) if sign > 0 else (margin - math.pi, -margin)
         return cls(
             links=(links[0], links[1], links[2], links[3]),
             gravity=(gravity[0], gravity[1]),
             joint_viscous=(viscous[0], viscous[1], viscous[2], viscous[3], viscous[4]),
             joint_coulomb=(coulomb[0], coulomb[1], coulomb[2], coulomb[3], coulomb[4]),
             coulomb_speed=read_float(params, "friction.coulomb_speed"),
+            lower_limits=(lower[0], lower[1], lower[2], lower[3], lower[4]),
+            upper_limits=(upper[0], upper[1], upper[2], upper[3], upper[4]),
+            stop_stiffness=read_float(params, "joint_limits.stiffness"),
+            stop_damping=read_float(params, "joint_limits.damping"),
         )
 
 
@@ -244,6 +284,15 @@ class FiveBarDynamics:
         self._coul = params.joint_coulomb
         self._ws = params.coulomb_speed
         self._friction = any(v > 0.0 for v in params.joint_viscous + params.joint_coulomb)
+        # Joint stops in force: (joint index, lower or -inf, upper or +inf).
+        self._stops = [
+            (j, lo if lo > -math.pi else -math.inf, hi if hi < math.pi else math.inf)
+            for j, (lo, hi) in enumerate(zip(params.lower_limits, params.upper_limits, strict=True))
+            if params.stop_stiffness > 0.0 and (lo > -math.pi or hi < math.pi)
+        ]
+        self._k_stop = params.stop_stiffness
+        self._c_stop = params.stop_damping
+        self._tj = [0.0] * 5
 
     def closure(self, theta1: float, theta3: float) -> tuple[float, float, float, float, float]:
         """All five joint angles [rad] from the closed-form closure.
@@ -328,15 +377,24 @@ class FiveBarDynamics:
         qd[2] = w3
         qd[3] = w4 - w3
         qd[4] = w2 - w4
-        if self._friction:
-            visc, coul, ws = self._visc, self._coul, self._ws
-            t0 = -(visc[0] * qd[0] + coul[0] * math.tanh(qd[0] / ws))
-            t1 = -(visc[1] * qd[1] + coul[1] * math.tanh(qd[1] / ws))
-            t2 = -(visc[2] * qd[2] + coul[2] * math.tanh(qd[2] / ws))
-            t3 = -(visc[3] * qd[3] + coul[3] * math.tanh(qd[3] / ws))
-            t4 = -(visc[4] * qd[4] + coul[4] * math.tanh(qd[4] / ws))
-            b1 += t0 + (f21 - 1.0) * t1 + f41 * t3 + (f21 - f41) * t4
-            b3 += f23 * t1 + t2 + (f43 - 1.0) * t3 + (f23 - f43) * t4
+        if self._friction or self._stops:
+            tj = self._tj
+            if self._friction:
+                visc, coul, ws, tanh = self._visc, self._coul, self._ws, math.tanh
+                for j in range(5):
+                    tj[j] = -(visc[j] * qd[j] + coul[j] * tanh(qd[j] / ws))
+            else:
+                tj[0] = tj[1] = tj[2] = tj[3] = tj[4] = 0.0
+            for j, lo, hi in self._stops:
+                angle = q[j]
+                if angle > hi:
+                    stop = -self._k_stop * (angle - hi) - self._c_stop * qd[j]
+                    tj[j] += stop if stop < 0.0 else 0.0
+                elif angle < lo:
+                    stop = -self._k_stop * (angle - lo) - self._c_stop * qd[j]
+                    tj[j] += stop if stop > 0.0 else 0.0
+            b1 += tj[0] + (f21 - 1.0) * tj[1] + f41 * tj[3] + (f21 - f41) * tj[4]
+            b3 += f23 * tj[1] + tj[2] + (f43 - 1.0) * tj[3] + (f23 - f43) * tj[4]
         out.g11 = m11 + 2.0 * m12 * f21 + m22 * f21 * f21 + m44 * f41 * f41
         out.g13 = m12 * f23 + m22 * f21 * f23 + f41 * (m34 + m44 * f43)
         out.g33 = m33 + 2.0 * m34 * f43 + m44 * f43 * f43 + m22 * f23 * f23
@@ -385,7 +443,8 @@ class FiveBarDynamics:
         return u1, u3
 
     def energy(self, theta1: float, theta3: float, w1: float, w3: float) -> tuple[float, float]:
-        """Kinetic and potential energy of the links [J] (potential zero at the base origin).
+        """Kinetic and potential energy of the links [J]: gravity (zero at the
+        base origin) and the elastic energy of the joint stops.
 
         Raises:
             PlantSingularityError: see :meth:`closure`.
@@ -412,6 +471,9 @@ class FiveBarDynamics:
         mcy = r1[1] + r2[1] + self._m2l1 * math.sin(a1) + r3[1] + r4[1] + (L[2].mass + L[3].mass) * self._by
         mcy += self._m4l3 * math.sin(a3)
         potential = -(self._gx * mcx + self._gy * mcy)
+        for j, lo, hi in self._stops:
+            excess = q[j] - hi if q[j] > hi else (q[j] - lo if q[j] < lo else 0.0)
+            potential += 0.5 * self._k_stop * excess * excess
         return kinetic, potential
 
 

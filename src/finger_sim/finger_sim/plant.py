@@ -92,7 +92,7 @@ class FingerPlant:
     """The five-bar finger, its four USM actuators, pots, F/T sensor and wall.
 
     Args:
-        params: flat parameters: ``geometry.*`` (config/finger.yaml),
+        params: flat parameters: ``geometry.*``, ``experiment.wall_y`` (config/finger.yaml),
             ``actuators.*``, ``pots.*``, ``ft.*`` (config/hardware.yaml) and
             the ``sim`` node's (config/sim.yaml).
 
@@ -108,7 +108,8 @@ class FingerPlant:
         except FingerKinematicsError as err:
             raise SimConfigError(f"invalid geometry: {err}") from err
         self.kinematics = FiveBar(geometry)
-        self.dynamics = FiveBarDynamics(self.kinematics, RigidBodyParams.from_params(params))
+        modes = (geometry.left_elbow, geometry.right_elbow, geometry.coupler)
+        self.dynamics = FiveBarDynamics(self.kinematics, RigidBodyParams.from_params(params, modes))
         self.actuators = UltrasonicActuators(ActuatorParams.from_params(params))
         seed = params.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -116,9 +117,10 @@ class FingerPlant:
         self.rng = np.random.default_rng(seed)
         self.pots = Potentiometers.from_params(params, self.rng)
         self.ft = ForceTorqueSensor.from_params(params, self.rng)
-        origin = read_floats(params, "ft_model.origin", 3)
-        self.wall = Wall(read_float(params, "wall.y"), read_float(params, "wall.stiffness"),
-                         read_float(params, "wall.damping"), origin)
+        wall_y = read_float(params, "experiment.wall_y")
+        offset = read_floats(params, "ft_model.origin_offset", 3)
+        origin = (offset[0], wall_y + offset[1], offset[2])
+        self.wall = Wall(wall_y, read_float(params, "wall.stiffness"), read_float(params, "wall.damping"), origin)
         if self.wall.stiffness < 0.0 or self.wall.damping < 0.0:
             raise SimConfigError("wall.stiffness and wall.damping must be >= 0")
         rate = read_float(params, "integrator_rate")
@@ -126,6 +128,7 @@ class FingerPlant:
             raise SimConfigError(f"integrator_rate must be >= 2000 Hz, got {rate}")
         self.integrator_rate = rate
         self._x = [0.0] * _STATES
+        self._scratch = [0.0] * _STATES
         self._terms = FiveBarTerms()
         self._rk4 = Rk4(_STATES, self._derivative)
         self._first_stage = False
@@ -278,10 +281,9 @@ class FingerPlant:
 
     def _refresh(self) -> FiveBarTerms:
         if self._dirty:
-            scratch = [0.0] * _STATES
             first = self._first_stage
             self._first_stage = False
-            self._derivative(self._x, scratch)
+            self._derivative(self._x, self._scratch)
             self._first_stage = first
             self._dirty = False
         return self._terms

@@ -15,6 +15,8 @@ Node name ``record``; parameters in ``config/recorder.yaml`` (section ``record``
 * ``fsync`` (bool): fsync each write-out (power-loss safe).
 * ``queue_size`` [messages]: writer queue bound; beyond it messages are dropped and
   counted. ``subscription_depth`` [messages]: keep-last depth of the subscriptions.
+* ``drain_batch`` [messages]: a callback also takes up to this many messages already
+  waiting on its subscription (one executor dispatch per burst).
 * ``diagnostics_period`` [s]: period of the counts on ``/diagnostics``.
 * ``start_paused`` (bool).
 
@@ -28,7 +30,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -99,14 +101,30 @@ def _int(desc: str, lo: int, hi: int) -> ParameterDescriptor:
     )
 
 
-def _callback(core: RecorderCore, topic_id: int) -> Callable[[bytes], None]:
-    """The subscription callback of one topic: hand the raw bytes to the core."""
-    offer = core.offer
+class _Drain:
+    """The subscription callback of one topic: hand the raw bytes to the core, then take
+    whatever else is already waiting on the same subscription (up to ``batch`` messages),
+    so the executor's per-callback overhead is paid once per burst, not per message."""
 
-    def on_message(data: bytes) -> None:
-        offer(topic_id, data)
+    def __init__(self, core: RecorderCore, topic_id: int, batch: int) -> None:
+        self.offer = core.offer
+        self.topic_id = topic_id
+        self.batch = batch
+        self.subscription: Any = None
 
-    return on_message
+    def __call__(self, data: bytes) -> None:
+        offer, tid = self.offer, self.topic_id
+        offer(tid, data)
+        sub = self.subscription
+        if sub is None:
+            return
+        handle, msg_type = sub.handle, sub.msg_type
+        for _ in range(self.batch):
+            with handle:
+                taken = handle.take_message(msg_type, True)
+            if taken is None:
+                return
+            offer(tid, taken[0])
 
 
 class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
@@ -140,6 +158,9 @@ class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
         self.declare_parameter("fsync", False, text(description="fsync every write-out", read_only=True))
         self.declare_parameter("queue_size", 100_000, _int("writer queue bound [messages]", 1, 10**8))
         self.declare_parameter("subscription_depth", 1000, _int("subscription keep-last depth", 1, 10**6))
+        self.declare_parameter(
+            "drain_batch", 256, _int("messages taken per callback besides the first", 0, 100_000)
+        )
         self.declare_parameter(
             "diagnostics_period", 1.0, _float("counts on /diagnostics [s]", 0.05, 60.0, False)
         )
@@ -229,7 +250,8 @@ class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
             tid = self.core.add_topic(TopicSpec(topic, info, offered))
             depth = int(self.get_parameter("subscription_depth").value)
             qos = profile_from_choice(subscription_qos(offered, depth))
-            self.create_subscription(cls, topic, _callback(self.core, tid), qos, raw=True)
+            drain = _Drain(self.core, tid, int(self.get_parameter("drain_batch").value))
+            drain.subscription = self.create_subscription(cls, topic, drain, qos, raw=True)
             self._subscribed[topic] = tid
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 

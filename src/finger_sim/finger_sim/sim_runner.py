@@ -36,8 +36,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from finger_control.params_file import load_params
-
+from finger_driver.can_bus import open_bus
 from finger_sim.bridge import Bridge, BridgeConfig, BridgeStats, WireFrame
+from finger_sim.can_hub import CanHub
 from finger_sim.dynamics import PlantSingularityError
 from finger_sim.errors import FingerSimError
 from finger_sim.faults import Fault, FaultKind
@@ -92,7 +93,8 @@ class RunnerStats:
         overruns: ticks that started more than one period late.
         slips: times the loop dropped its backlog (fell ``max_lag`` behind).
         max_lateness: [s] worst tick start delay.
-        mean_cycle_cost: [s] mean wall time to step one cycle (plant + bridge + sends).
+        mean_cycle_cost: [s] mean CPU time of one cycle (plant + bridge + sends), the
+            stepping thread's own (``time.thread_time``): what a cycle needs on an idle core.
         rx_frames: frames read from the bus.
         tx_frames: frames written to the bus.
         send_errors: ``bus.send`` failures (frames lost on our side).
@@ -139,6 +141,7 @@ class SimBridgeRunner:
         plant: FingerPlant,
         bus: can.BusABC,
         config: BridgeConfig,
+        *,
         seed: int = 0,
         own_bus: bool = False,
         max_lag: float = 0.05,
@@ -247,7 +250,9 @@ class SimBridgeRunner:
             except (can.CanError, OSError, ValueError) as err:
                 self._send_errors += 1
                 if self._send_errors in (1, 10, 100, 1000) or self._send_errors % 10000 == 0:
-                    LOG.warning("bridge: sending 0x%X failed (%d so far): %s", frame.can_id, self._send_errors, err)
+                    LOG.warning(
+                        "bridge: sending 0x%X failed (%d so far): %s", frame.can_id, self._send_errors, err
+                    )
 
     @property
     def time(self) -> float:
@@ -262,7 +267,7 @@ class SimBridgeRunner:
         there (:attr:`plant_error` set) and the bridge reports ``FAULT`` with every
         drive off, as a jammed mechanism would; :meth:`reset_plant` recovers.
         """
-        start = time.perf_counter()
+        start = time.thread_time()
         with self.lock:
             self._drain()
             if self.plant_error is None:
@@ -277,7 +282,7 @@ class SimBridgeRunner:
             self._cycles += 1
             for hook in self._hooks:
                 hook(self)
-        self._cost += time.perf_counter() - start
+        self._cost += time.thread_time() - start
 
     def reset_plant(self) -> None:
         """Put the links back at the start pose at rest, clear every fault (plant and
@@ -466,3 +471,72 @@ class SimBridgeRunner:
         """The faults in force."""
         with self.lock:
             return self.bridge.faults
+
+
+# ---------------------------------------------------------------------- transports
+
+TRANSPORT_HUB = "hub"
+"""Transport name: start the CAN hub and join it in-process."""
+TRANSPORT_VIRTUAL = "virtual"
+"""Transport name: python-can's in-process virtual bus."""
+
+
+@dataclass(slots=True)
+class Transport:
+    """The bus the bridge talks on, and the hub behind it if the sim started one.
+
+    Attributes:
+        bus: the bridge's bus.
+        hub: the CAN hub (transport ``hub``), else ``None``.
+        description: where clients connect, for logs and diagnostics.
+    """
+
+    bus: can.BusABC
+    hub: CanHub | None
+    description: str
+
+    def shutdown(self) -> None:
+        """Shut the bus and the hub down (idempotent)."""
+        self.bus.shutdown()
+        if self.hub is not None:
+            self.hub.shutdown()
+
+
+def open_transport(
+    transport: str,
+    channel: str,
+    hub_host: str = "127.0.0.1",
+    hub_port: int = 0,
+    bus_kwargs: str | Mapping[str, Any] | None = None,
+) -> Transport:
+    """Open the bridge's side of the bus.
+
+    Args:
+        transport: ``hub`` (start a :class:`~finger_sim.can_hub.CanHub` on
+            ``hub_host:hub_port`` and join it in-process), ``virtual`` (python-can
+            virtual bus ``channel``), or any python-can interface name (opened with
+            :func:`finger_driver.can_bus.open_bus` and ``bus_kwargs``).
+        channel: the CAN channel (hub channel, virtual bus name, interface channel).
+        hub_host: address the hub binds (127.0.0.1).
+        hub_port: the hub's TCP port; 0 lets the OS choose.
+        bus_kwargs: extra python-can arguments for other interfaces.
+
+    Returns:
+        The transport.
+
+    Raises:
+        CanHubError: the hub cannot bind.
+        CanBusError: the interface cannot be opened.
+    """
+    if transport == TRANSPORT_HUB:
+        hub = CanHub(hub_host, hub_port).start()
+        try:
+            bus = hub.local_bus(channel)
+        except BaseException:
+            hub.shutdown()
+            raise
+        return Transport(bus, hub, f"socketcand hub {hub.host}:{hub.port} channel {channel}")
+    if transport == TRANSPORT_VIRTUAL:
+        return Transport(can.Bus(interface="virtual", channel=channel), None, f"virtual bus {channel}")
+    bus = open_bus(transport, channel, kwargs=bus_kwargs)
+    return Transport(bus, None, f"{transport} {channel}")

@@ -1,0 +1,457 @@
+"""``ros2 run finger_control compliance_controller``: the compliance controller node.
+
+Thin wiring around :class:`finger_control.controller.ComplianceController`:
+
+* subscribes ``/joint_states`` (sensor_msgs/JointState, sensor-data QoS; the
+  positions and velocities of ``joint1``, ``joint3``, ``joint4``, ``joint5``),
+  ``/ft_sensor/wrench`` (geometry_msgs/WrenchStamped, sensor-data QoS; the
+  force the tip applies to the wall, used only by the optional force
+  correction) and ``/diagnostics`` (the driver's faults);
+* publishes ``/finger/effort_command`` (std_msgs/Float64MultiArray, four
+  torques [N*m], actuator order 1, 3, 4, 5; reliable, depth 10),
+  ``~/tip`` (PointStamped, the estimated fingertip [m]), ``~/tip_force``
+  (WrenchStamped, the force the stiffness makes the tip apply [N]) and
+  ``~/stiffness`` (Float64MultiArray, :data:`STIFFNESS_LABELS`), the three
+  state topics stamped with the joint-state sample they come from, every
+  ``state_decimation``-th cycle, and its own ``/diagnostics`` at 1 Hz.
+
+Control runs on each ``/joint_states`` message (``control_mode:
+on_message``, the default) or on a timer at ``control_rate``
+(``control_mode: timer``); ``bench/bench_controller.py`` measures the
+sample-to-command latency of both (on-message avoids the up to one period the
+timer waits for, at the same CPU cost when the driver publishes at the
+control rate). No joint state for ``joint_state_timeout``, a driver status at
+ERROR or STALE on ``/diagnostics`` (name starting with
+``driver_diagnostic_name``) or an inconsistent pose stop commanding (nothing
+is published: the driver's own command timeout ramps the torques to zero);
+commanding resumes with the torques ramped in from zero.
+
+Live tuning, e.g. ``ros2 param set /compliance_controller stiffness.k_yy 800.0``:
+the on-set callback builds the candidate settings as a whole (no side effect)
+and rejects, with a reason naming the nearest achievable value, a stiffness
+that is not symmetric positive definite, not finite, or not realisable by the
+bounded joint springs at the current pose and along the active task; the
+post-set callback applies it (ramped). ``set_parameters_atomically`` checks
+a batch as one candidate: a rejected batch changes nothing.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped, WrenchStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from finger_control.controller import ComplianceController, ControllerStatus
+from finger_control.controller_settings import PARAMETERS, ControllerConfigError, ControllerSettings, ParamSpec
+from finger_control.errors import FingerControlError
+from finger_control.kinematics import FiveBarGeometry
+from finger_control.params_file import default_config_dir, load_params
+from finger_control.ros_env import ensure_local_ros_env
+
+NODE_NAME = "compliance_controller"
+#: Joint names of the actuated joints in /joint_states, actuator order.
+JOINT_NAMES = ("joint1", "joint3", "joint4", "joint5")
+#: Entries of ``~/stiffness``, in order.
+STIFFNESS_LABELS = (
+    "K_realised_xx", "K_realised_xy", "K_realised_yx", "K_realised_yy",        # [N/m], eq 34
+    "K_desired_xx", "K_desired_xy", "K_desired_yx", "K_desired_yy",            # [N/m], ramped
+    "k_joint1", "k_joint3", "k_joint4", "k_joint5",                            # [N*m/rad]
+)
+CONTROL_MODES = ("on_message", "timer")
+_CORE_NAMES = frozenset(spec.name for spec in PARAMETERS)
+#: Changes of these may change what is realisable: they are checked against the kinematics.
+_STIFFNESS_RELEVANT = ("stiffness", "scheme", "preload_correction", "weights", "k_min", "k_max", "task", "force",
+                       "check_samples")
+
+#: Node-only parameters (name, kind, default, description, lo, hi, choices, read_only).
+NODE_PARAMETERS: tuple[tuple[ParamSpec, Any], ...] = (
+    (ParamSpec("control_mode", "string", "run the control law on each /joint_states message or on a timer",
+               choices=CONTROL_MODES, read_only=True), "on_message"),
+    (ParamSpec("control_rate", "double", "timer rate of control_mode timer [Hz]", 1.0, 5000.0, read_only=True),
+     1000.0),
+    (ParamSpec("joint_state_timeout", "double", "joint states older than this stop commanding [s]", 1e-4, 10.0),
+     0.02),
+    (ParamSpec("wrench_timeout", "double", "F/T wrench older than this is ignored by the force correction [s]",
+               1e-4, 10.0), 0.05),
+    (ParamSpec("driver_diagnostic_name", "string", "a /diagnostics status whose name starts with this at ERROR "
+               "or STALE is a driver fault (stop commanding)"), "actuator_driver"),
+    (ParamSpec("frame_id", "string", "frame of ~/tip and ~/tip_force (the finger's base frame)"), "finger_base"),
+    (ParamSpec("state_decimation", "integer", "publish ~/tip, ~/tip_force, ~/stiffness every n-th cycle [1]",
+               1, 10000), 10),
+)
+_NODE_NAMES = frozenset(spec.name for spec, _ in NODE_PARAMETERS)
+
+
+class _Sample(NamedTuple):
+    positions: tuple[float, float, float, float]
+    velocities: tuple[float, float, float, float] | None
+    received: float     # time.monotonic() [s]
+    stamp: Any          # builtin_interfaces/Time of the message
+
+
+def _descriptor(spec: ParamSpec, extra: str = "") -> ParameterDescriptor:
+    d = ParameterDescriptor(name=spec.name, description=spec.description + extra, read_only=spec.read_only)
+    if spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.kind in ("double", "double_array") and spec.lo is not None and spec.hi is not None:
+        if spec.kind == "double":
+            d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)]
+        else:
+            d.additional_constraints = f"four elements, each in [{spec.lo:g}, {spec.hi:g}]"
+    if spec.kind == "integer" and spec.lo is not None and spec.hi is not None:
+        d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
+    return d
+
+
+def _check_spec(spec: ParamSpec, value: Any) -> str | None:
+    """Element ranges and choices rclpy does not check itself; the reason, or None."""
+    if spec.choices and value not in spec.choices:
+        return f"{spec.name} must be one of {list(spec.choices)}, got {value!r}"
+    if spec.kind == "double_array":
+        items = list(value)
+        if len(items) != 4:
+            return f"{spec.name} must have four elements (joints 1, 3, 4, 5), got {len(items)}"
+        for v in items:
+            if not math.isfinite(v) or (spec.lo is not None and v < spec.lo) or (spec.hi is not None and v > spec.hi):
+                return f"{spec.name} elements must be finite and in [{spec.lo:g}, {spec.hi:g}], got {items}"
+    if spec.kind == "double" and not math.isfinite(value):
+        return f"{spec.name} must be finite, got {value!r}"
+    return None
+
+
+class ComplianceControllerNode(Node):
+    """The compliance controller node (see the module docstring).
+
+    Args:
+        **kwargs: passed to :class:`rclpy.node.Node` (``context``,
+            ``parameter_overrides``, ``cli_args`` ...).
+
+    Raises:
+        ControllerConfigError: the parameters do not make valid settings.
+        FingerKinematicsError: the geometry parameters are invalid.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        shared = self._declare_shared()
+        geometry = FiveBarGeometry.from_params(shared)
+        base = ControllerSettings.from_params(shared)
+        base_values = base.to_params()
+        self._specs = {spec.name: spec for spec in PARAMETERS}
+        for spec in PARAMETERS:
+            self.declare_parameter(spec.name, base_values[spec.name], _descriptor(spec))
+        for spec, default in NODE_PARAMETERS:
+            self._specs[spec.name] = spec
+            self.declare_parameter(spec.name, default, _descriptor(spec))
+        values = {name: self.get_parameter(name).value for name in _CORE_NAMES}
+        for name in _CORE_NAMES | _NODE_NAMES:
+            reason = _check_spec(self._specs[name], self.get_parameter(name).value)
+            if reason:
+                raise ControllerConfigError(reason)
+        settings = ControllerSettings.from_params(values)
+        self.controller = ComplianceController(geometry, settings)
+
+        p = self.get_parameter
+        self._mode = str(p("control_mode").value)
+        self._rate = float(p("control_rate").value)
+        self._js_timeout = float(p("joint_state_timeout").value)
+        self._wrench_timeout = float(p("wrench_timeout").value)
+        self._diag_name = str(p("driver_diagnostic_name").value)
+        self._frame_id = str(p("frame_id").value)
+        self._decimation = int(p("state_decimation").value)
+
+        self._sample: _Sample | None = None
+        self._wrench: tuple[float, float, float] | None = None   # fx, fy, received
+        self._driver_faults: dict[str, str] = {}
+        self._stopped: str | None = "no joint states yet"
+        self._name_index: tuple[tuple[str, ...], tuple[int, int, int, int]] | None = None
+        self._cycles = 0
+        self._published = 0
+        self._bad_messages = 0
+        self._update_time_sum = 0.0
+        self._update_time_max = 0.0
+        self._update_count = 0
+        #: sample-to-command delay of the last command [s] (time.monotonic()).
+        self.last_latency = math.nan
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self._cmd_pub = self.create_publisher(Float64MultiArray, "/finger/effort_command", reliable)
+        self._tip_pub = self.create_publisher(PointStamped, "~/tip", qos_profile_sensor_data)
+        self._force_pub = self.create_publisher(WrenchStamped, "~/tip_force", qos_profile_sensor_data)
+        self._k_pub = self.create_publisher(Float64MultiArray, "~/stiffness", qos_profile_sensor_data)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+        self.create_subscription(JointState, "/joint_states", self._on_joint_state, qos_profile_sensor_data)
+        self.create_subscription(WrenchStamped, "/ft_sensor/wrench", self._on_wrench, qos_profile_sensor_data)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, reliable)
+        if self._mode == "timer":
+            self.create_timer(1.0 / self._rate, self._control)
+        self._watchdog = self.create_timer(max(self._js_timeout / 2.0, 1e-3), self._check_stale)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+        self._cmd_msg = Float64MultiArray()
+        self._cmd_msg.layout.dim = [MultiArrayDimension(label="joint1,joint3,joint4,joint5 [N*m]", size=4, stride=4)]
+        self._k_msg = Float64MultiArray()
+        self._k_msg.layout.dim = [MultiArrayDimension(label=",".join(STIFFNESS_LABELS), size=len(STIFFNESS_LABELS),
+                                                      stride=len(STIFFNESS_LABELS))]
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
+        self.get_logger().info(
+            f"compliance controller ready: scheme {settings.scheme.value}, K = {tuple(settings.stiffness)} N/m, "
+            f"control {self._mode}" + (f" at {self._rate:g} Hz" if self._mode == "timer" else "")
+        )
+
+    # ------------------------------------------------------------ parameters
+    def _declare_shared(self) -> dict[str, Any]:
+        """Declare the shared geometry.* and experiment.* (read-only) with config/finger.yaml defaults."""
+        try:
+            defaults = load_params(default_config_dir() / "finger.yaml")
+        except FingerControlError:
+            defaults = {}
+        shared: dict[str, Any] = {}
+        for name, value in defaults.items():
+            if not (name.startswith("geometry.") or name.startswith("experiment.")):
+                continue
+            desc = ParameterDescriptor(name=name, read_only=True, dynamic_typing=True,
+                                       description="shared finger parameter (config/finger.yaml), read-only")
+            shared[name] = self.declare_parameter(name, value, desc).value
+        return shared
+
+    def _candidate(self, params: Sequence[Parameter]) -> tuple[ControllerSettings, dict[str, Any]]:
+        core: dict[str, Any] = {}
+        node: dict[str, Any] = {}
+        for param in params:
+            spec = self._specs.get(param.name)
+            if spec is None:
+                continue
+            reason = _check_spec(spec, param.value)
+            if reason:
+                raise ControllerConfigError(reason)
+            (core if param.name in _CORE_NAMES else node)[param.name] = param.value
+        current = self.controller.settings
+        candidate = ControllerSettings.from_params(core, base=current) if core else current
+        return candidate, node
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate a change as a whole; no side effect."""
+        try:
+            candidate, _ = self._candidate(params)
+        except (ControllerConfigError, ValueError, TypeError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        relevant = any(p.name.split(".")[0] in _STIFFNESS_RELEVANT for p in params)
+        if relevant and candidate != self.controller.settings:
+            check = self.controller.check_settings(candidate)
+            if not check.ok:
+                return SetParametersResult(successful=False, reason=check.reason)
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, params: list[Parameter]) -> None:
+        """Apply a change the on-set callback accepted."""
+        candidate, node = self._candidate(params)
+        if candidate != self.controller.settings:
+            self.controller.apply_settings(candidate, time.monotonic())
+        if "joint_state_timeout" in node:
+            self._js_timeout = float(node["joint_state_timeout"])
+            self._watchdog.cancel()
+            self.destroy_timer(self._watchdog)
+            self._watchdog = self.create_timer(max(self._js_timeout / 2.0, 1e-3), self._check_stale)
+        if "wrench_timeout" in node:
+            self._wrench_timeout = float(node["wrench_timeout"])
+        if "driver_diagnostic_name" in node:
+            self._diag_name = str(node["driver_diagnostic_name"])
+            self._driver_faults.clear()
+        if "frame_id" in node:
+            self._frame_id = str(node["frame_id"])
+        if "state_decimation" in node:
+            self._decimation = int(node["state_decimation"])
+
+    # -------------------------------------------------------------- inputs
+    def _on_joint_state(self, msg: JointState) -> None:
+        names = tuple(msg.name)
+        cache = self._name_index
+        if cache is None or cache[0] != names:
+            try:
+                idx = tuple(names.index(n) for n in JOINT_NAMES)
+            except ValueError:
+                self._bad_messages += 1
+                return
+            cache = (names, (idx[0], idx[1], idx[2], idx[3]))
+            self._name_index = cache
+        i = cache[1]
+        pos = msg.position
+        if len(pos) != len(names):
+            self._bad_messages += 1
+            return
+        vel = msg.velocity
+        velocities = (vel[i[0]], vel[i[1]], vel[i[2]], vel[i[3]]) if len(vel) == len(names) else None
+        self._sample = _Sample((pos[i[0]], pos[i[1]], pos[i[2]], pos[i[3]]), velocities, time.monotonic(),
+                               msg.header.stamp)
+        if self._mode == "on_message":
+            self._control()
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        f = msg.wrench.force
+        self._wrench = (f.x, f.y, time.monotonic())
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if not status.name.startswith(self._diag_name):
+                continue
+            level = status.level
+            lvl = level[0] if isinstance(level, (bytes, bytearray)) else int(level)
+            if lvl >= DiagnosticStatus.ERROR[0]:
+                self._driver_faults[status.name] = status.message
+            else:
+                self._driver_faults.pop(status.name, None)
+
+    # ------------------------------------------------------------- control
+    def _stop(self, reason: str) -> None:
+        if self._stopped is None:
+            self.get_logger().warning(f"stopped commanding: {reason}")
+            self.controller.reset()
+        self._stopped = reason
+
+    def _check_stale(self) -> None:
+        sample = self._sample
+        if sample is None:
+            self._stop("no joint states yet")
+        elif time.monotonic() - sample.received > self._js_timeout:
+            self._stop(f"joint states older than {self._js_timeout:g} s")
+        elif self._driver_faults:
+            self._stop("driver fault: " + "; ".join(f"{k}: {v}" for k, v in self._driver_faults.items()))
+
+    def _control(self) -> None:
+        sample = self._sample
+        now = time.monotonic()
+        if sample is None:
+            self._stop("no joint states yet")
+            return
+        if now - sample.received > self._js_timeout:
+            self._stop(f"joint states older than {self._js_timeout:g} s")
+            return
+        if self._driver_faults:
+            self._stop("driver fault: " + "; ".join(f"{k}: {v}" for k, v in self._driver_faults.items()))
+            return
+        w = self._wrench
+        wrench = (w[0], w[1]) if w is not None and now - w[2] <= self._wrench_timeout else None
+        t0 = time.perf_counter()
+        tau = self.controller.update(sample.positions, sample.velocities, wrench, now)
+        spent = time.perf_counter() - t0
+        self._update_count += 1
+        self._update_time_sum += spent
+        self._update_time_max = max(self._update_time_max, spent)
+        state = self.controller.state
+        if state is None or state.status is ControllerStatus.FAULT:
+            self._stop(state.message if state is not None else "no state")
+            return
+        if self._stopped is not None:
+            self.get_logger().info(f"commanding again (was: {self._stopped})")
+            self._stopped = None
+        self._cmd_msg.data = [float(tau[0]), float(tau[1]), float(tau[2]), float(tau[3])]
+        self._cmd_pub.publish(self._cmd_msg)
+        self._published += 1
+        self.last_latency = time.monotonic() - sample.received
+        self._cycles += 1
+        if self._cycles >= self._decimation:
+            self._cycles = 0
+            self._publish_state(sample)
+
+    def _publish_state(self, sample: _Sample) -> None:
+        st = self.controller.state
+        if st is None:
+            return
+        stamp = sample.stamp if (sample.stamp.sec or sample.stamp.nanosec) else self.get_clock().now().to_msg()
+        tip = PointStamped()
+        tip.header.stamp = stamp
+        tip.header.frame_id = self._frame_id
+        tip.point.x, tip.point.y = st.tip
+        self._tip_pub.publish(tip)
+        force = WrenchStamped()
+        force.header = tip.header
+        force.wrench.force.x, force.wrench.force.y = st.tip_force
+        self._force_pub.publish(force)
+        (rxx, rxy), (ryx, ryy) = st.stiffness_realised
+        kd = st.stiffness_desired
+        self._k_msg.data = [rxx, rxy, ryx, ryy, kd.xx, kd.xy, kd.xy, kd.yy, *st.joint_stiffness]
+        self._k_pub.publish(self._k_msg)
+
+    def _publish_diagnostics(self) -> None:
+        st = self.controller.state
+        status = DiagnosticStatus()
+        status.name = f"{NODE_NAME}: control"
+        status.hardware_id = "five-bar finger"
+        if self._stopped is not None:
+            status.level, status.message = DiagnosticStatus.ERROR, f"not commanding: {self._stopped}"
+        elif st is not None and st.status is ControllerStatus.DEGRADED:
+            status.level, status.message = DiagnosticStatus.WARN, st.message
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "commanding"
+        mean = self._update_time_sum / self._update_count if self._update_count else 0.0
+        values = {
+            "scheme": self.controller.settings.scheme.value,
+            "preload_correction": str(self.controller.settings.preload_correction),
+            "control_mode": self._mode,
+            "commands_published": str(self._published),
+            "bad_joint_state_messages": str(self._bad_messages),
+            "update_time_mean_us": f"{mean * 1e6:.1f}",
+            "update_time_max_us": f"{self._update_time_max * 1e6:.1f}",
+            "last_sample_to_command_us": f"{self.last_latency * 1e6:.1f}",
+        }
+        if st is not None:
+            values["phase"] = st.phase.value
+            values["tip_force_y_N"] = f"{st.tip_force[1]:.4f}"
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        self._update_time_max = 0.0
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [status]
+        self._diag_pub.publish(array)
+
+    @property
+    def commanding(self) -> bool:
+        """True while commands are being published."""
+        return self._stopped is None
+
+    @property
+    def stop_reason(self) -> str | None:
+        """Why the node is not commanding, or None."""
+        return self._stopped
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until interrupted. Returns the process exit code."""
+    ensure_local_ros_env()
+    rclpy.init(args=args)
+    node: ComplianceControllerNode | None = None
+    try:
+        node = ComplianceControllerNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except FingerControlError as err:
+        print(f"compliance_controller: {err}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""Backlash-avoiding internal prestress of the redundant actuators (seed 001, section 7, eqs 12, 14-16).
+
+Four actuators drive two degrees of freedom, so the torques ``tau_0`` with
+``G^T tau_0 = 0`` (the null space of the force map of eq 28, two-dimensional)
+load the mechanism internally without any force at the fingertip. Keeping
+every actuator's torque at one sign and at least ``m`` in magnitude keeps its
+gear mesh on one flank (no backlash crossing) and its ultrasonic drive out of
+its command dead zone.
+
+Chosen at every pose: the smallest such prestress,
+
+    min ||tau_0||  subject to  G^T tau_0 = 0,  s_i tau_0,i >= m,
+
+for a sign pattern ``s`` fixed when the law starts (the pattern of the
+smallest solution at that pose). It is a quadratic programme in a
+two-dimensional space; the optimum has one or two active bounds, so it is
+found in closed form among the ten candidates with ``P = I - G (G^T G)^-1 G^T``
+the projector on the null space: one active bound ``i``:
+``tau_0 = s_i m P e_i / P_ii``; two, ``i, j``: ``tau_0 = P[:, ij]
+P[ij, ij]^-1 (s_i m, s_j m)``. The solution varies continuously with the
+pose while the pattern stays feasible.
+
+Because ``G(u)^T tau_0(u) = 0`` at *every* pose, the prestress adds no tip
+force anywhere, hence no tip stiffness: eq 34 is applied to the spring
+torques only.
+
+Units: N*m (torques), rad/m (G); actuator order joints 1, 3, 4, 5.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+Quad = tuple[float, float, float, float]
+Signs = tuple[int, int, int, int]
+
+#: Relative slack on the bounds when testing a candidate.
+_SLACK = 1e-9
+
+
+def null_projector(G: Sequence[Sequence[float]]) -> list[list[float]] | None:
+    """``I - G (G^T G)^-1 G^T`` (4x4) for G (4x2) [rad/m]; None when G^T G is singular."""
+    s00 = s01 = s11 = 0.0
+    for a, b in G:
+        s00 += a * a
+        s01 += a * b
+        s11 += b * b
+    det = s00 * s11 - s01 * s01
+    if not det > 0.0:
+        return None
+    i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+    P = []
+    for i in range(4):
+        ai, bi = G[i]
+        ui, vi = i00 * ai + i01 * bi, i01 * ai + i11 * bi
+        P.append([(1.0 if i == j else 0.0) - (ui * G[j][0] + vi * G[j][1]) for j in range(4)])
+    return P
+
+
+def prestress(G: Sequence[Sequence[float]], signs: Signs, magnitude: float) -> Quad | None:
+    """The smallest null-space prestress with ``signs[i] * tau_0[i] >= magnitude``.
+
+    Args:
+        G: actuated Jacobian rows (4 x 2) [rad/m].
+        signs: the sign each actuator's prestress keeps (+1 or -1).
+        magnitude: the least magnitude per actuator [N*m], > 0.
+
+    Returns:
+        ``tau_0`` (4) [N*m] with ``G^T tau_0 = 0``, or None when no prestress
+        with this sign pattern exists at this pose.
+    """
+    P = null_projector(G)
+    if P is None:
+        return None
+    m = magnitude
+    best: Quad | None = None
+    best_norm = float("inf")
+    tol = _SLACK * m
+    for i in range(4):
+        pii = P[i][i]
+        if pii <= 1e-12:
+            continue
+        c = signs[i] * m / pii
+        cand = (c * P[0][i], c * P[1][i], c * P[2][i], c * P[3][i])
+        best, best_norm = _keep(cand, signs, m, tol, best, best_norm)
+    for i, j in itertools.combinations(range(4), 2):
+        a, b, d = P[i][i], P[i][j], P[j][j]
+        det = a * d - b * b
+        if det <= 1e-12:
+            continue
+        ri, rj = signs[i] * m, signs[j] * m
+        x = (d * ri - b * rj) / det
+        y = (a * rj - b * ri) / det
+        cand = (x * P[0][i] + y * P[0][j], x * P[1][i] + y * P[1][j],
+                x * P[2][i] + y * P[2][j], x * P[3][i] + y * P[3][j])
+        best, best_norm = _keep(cand, signs, m, tol, best, best_norm)
+    return best
+
+
+def _keep(cand: Quad, signs: Signs, m: float, tol: float, best: Quad | None, best_norm: float) -> tuple[Quad | None, float]:
+    if all(signs[k] * cand[k] >= m - tol for k in range(4)):
+        norm = cand[0] ** 2 + cand[1] ** 2 + cand[2] ** 2 + cand[3] ** 2
+        if norm < best_norm:
+            return cand, norm
+    return best, best_norm
+
+
+def choose_signs(G: Sequence[Sequence[float]], magnitude: float) -> Signs | None:
+    """The sign pattern whose prestress is smallest at this pose (None: none exists).
+
+    Patterns and their negatives give the same norm; the one with a positive
+    first entry is returned.
+    """
+    best: Signs | None = None
+    best_norm = float("inf")
+    for rest in itertools.product((1, -1), repeat=3):
+        signs: Signs = (1, rest[0], rest[1], rest[2])
+        tau = prestress(G, signs, magnitude)
+        if tau is None:
+            continue
+        norm = sum(v * v for v in tau)
+        if norm < best_norm:
+            best, best_norm = signs, norm
+    return best

@@ -1,0 +1,125 @@
+"""Start and stop a group of ROS processes the way a launch file would.
+
+The bringup (``finger-stack``) starts every node as its own process. A shell
+leaves SIGINT ignored in background jobs and children inherit that: every
+child is one of this project's executables, whose ``main()`` restores SIGINT
+first (:func:`finger_control.ros_env.ensure_local_ros_env`), so the group can
+stop them with SIGINT. Every child gets the loopback-only discovery setting and
+the group's ROS domain.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+
+from finger_sim.errors import FingerSimError
+
+
+class ProcessExitedError(FingerSimError, RuntimeError):
+    """A process of the group exited while the group was running."""
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One process of the group: a name for the logs and its command line."""
+
+    name: str
+    argv: tuple[str, ...]
+
+
+@dataclass
+class ProcessGroup:
+    """Processes started in order and stopped in reverse order with SIGINT.
+
+    Args:
+        env: extra environment for every child (on top of this process's).
+        log_dir: each child's stdout and stderr go to ``<log_dir>/<name>.log``.
+        stop_timeout: [s] how long a child may take to exit after SIGINT before
+            it gets SIGTERM, then SIGKILL after as long again.
+    """
+
+    env: Mapping[str, str]
+    log_dir: Path
+    stop_timeout: float = 5.0
+    _running: list[tuple[ProcessSpec, subprocess.Popen[bytes]]] = field(default_factory=list)
+
+    def start(self, spec: ProcessSpec) -> subprocess.Popen[bytes]:
+        """Start ``spec`` with the group's environment and signal defaults."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        env = dict(os.environ)
+        env.update(self.env)
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        with (self.log_dir / f"{spec.name}.log").open("wb") as log:
+            proc = subprocess.Popen(
+                list(spec.argv), env=env, stdout=log, stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+            )
+        self._running.append((spec, proc))
+        return proc
+
+    def check_alive(self) -> None:
+        """Raise :class:`ProcessExitedError` naming any child that has exited."""
+        for spec, proc in self._running:
+            code = proc.poll()
+            if code is not None:
+                log = self.log_dir / f"{spec.name}.log"
+                tail = log.read_text(encoding="utf-8", errors="replace")[-2000:] if log.exists() else ""
+                raise ProcessExitedError(f"{spec.name} exited with code {code}; last output:\n{tail}")
+
+    def stop(self, names: Sequence[str] | None = None) -> dict[str, int]:
+        """Stop the named children (all when ``None``) in reverse start order.
+
+        Returns:
+            Each stopped child's exit code.
+        """
+        codes: dict[str, int] = {}
+        for spec, proc in reversed(list(self._running)):
+            if names is not None and spec.name not in names:
+                continue
+            codes[spec.name] = self._stop_one(proc)
+            self._running.remove((spec, proc))
+        return codes
+
+    def _stop_one(self, proc: subprocess.Popen[bytes]) -> int:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                try:
+                    return proc.wait(timeout=self.stop_timeout)
+                except subprocess.TimeoutExpired:
+                    proc.send_signal(sig)
+        return proc.wait()
+
+    def __enter__(self) -> ProcessGroup:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.stop()
+
+
+def wait_for(
+    predicate: Callable[[], bool], timeout: float, what: str, group: ProcessGroup | None = None
+) -> None:
+    """Poll ``predicate()`` every 20 ms until it is true; raise after ``timeout`` [s].
+
+    Raises:
+        TimeoutError: the condition did not hold in time (the message says ``what``).
+        ProcessExitedError: a child of ``group`` died while waiting.
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        if group is not None:
+            group.check_alive()
+        time.sleep(0.02)
+    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")

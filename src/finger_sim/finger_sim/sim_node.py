@@ -1,0 +1,467 @@
+"""``ros2 run finger_sim sim`` (``finger-sim``): the simulated finger behind its
+emulated CAN/VME bridge, in real time.
+
+Thin wiring around :class:`finger_sim.sim_runner.SimBridgeRunner`, which steps
+the plant and the bridge in its own thread on a monotonic schedule (one bridge
+cycle per tick); this node only publishes, subscribes and reports, at lower
+rates, from the executor's thread.
+
+Transport (parameter ``transport``, read-only):
+
+* ``hub`` (default): start the CAN hub (socketcand protocol) on
+  ``hub.host``:``hub.port`` (0 = OS-chosen; the bound port is logged, reported
+  on ``/diagnostics`` and written to ``hub.port_file`` if set); drivers connect
+  with python-can's ``socketcand`` interface, channel ``channel``.
+* ``virtual``: python-can virtual bus ``channel`` (a one-process stack).
+* any other python-can interface name (e.g. ``socketcan`` with a ``vcan0``),
+  extra arguments in ``bus_kwargs``.
+
+Topics: publishes ``/sim/joint_states`` (sensor_msgs/JointState, joint1..joint5:
+true angles [rad], rates [rad/s], gear torques [N*m] at the actuated joints, 0
+at the passive joint 2), ``/sim/tip`` (geometry_msgs/PointStamped, the true
+fingertip [m], frame ``base_frame``), ``/sim/contact_wrench``
+(geometry_msgs/WrenchStamped, the wrench the tip applies to the wall [N, N*m],
+frame ``ft_frame``), all sensor-data QoS at ``publish_rate``; ``/diagnostics``
+(reliable, depth 10) at ``diagnostics_rate``: real-time factor, overruns,
+bridge state and counters, faults, transport. Subscribes
+``/sim/external_wrench`` (geometry_msgs/WrenchStamped, reliable depth 10): its
+force x, y [N] (base frame; ``frame_id`` empty or ``base_frame``) is applied at
+the fingertip until the next message.
+
+Fault injection:
+
+* parameter ``faults`` (string array, one fault per entry, see
+  :mod:`finger_sim.faults`): the set of faults in force. Setting it clears what
+  left the list and injects what joined it (``reboot`` acts when it joins)::
+
+      ros2 param set /sim faults "['weak_actuator actuator=1 factor=0.3', 'drop_frames rate=0.1']"
+
+  (the ``/sim/set_parameters`` service, rcl_interfaces/srv/SetParameters). An
+  invalid entry rejects the whole set with a reason.
+* ``~/clear_faults`` (std_srvs/Trigger): clear every fault (``faults`` becomes []).
+* ``~/reboot_bridge`` (std_srvs/Trigger): reboot the bridge now.
+* ``~/reset_plant`` (std_srvs/Trigger): the links back to the start pose at rest,
+  every fault cleared, a jam (the plant reached a singular pose) released.
+
+Plant and bridge parameters: every parameter of ``finger.yaml``,
+``hardware.yaml`` and the ``sim`` section of ``sim.yaml`` in ``config_dir``
+(default :func:`finger_control.params_file.default_config_dir`) is declared
+(read-only, read at start), so ``--params-file`` overrides apply to them.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped, WrenchStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from finger_control.errors import FingerControlError
+from finger_control.params_file import default_config_dir, load_params
+from finger_control.ros_env import ensure_local_ros_env
+from finger_driver.errors import FingerDriverError
+from finger_sim.errors import FingerSimError
+from finger_sim.faults import Fault, FaultKind, FaultSpecError, parse_faults
+from finger_sim.sim_report import diagnostic_reports
+from finger_sim.sim_runner import CONFIG_FILES, SimBridgeRunner, open_transport
+
+NODE_NAME = "sim"
+JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5")
+TRANSPORTS_HELP = "hub (start the CAN hub), virtual (python-can virtual bus) or a python-can interface name"
+
+
+class FingerSimConfigError(FingerSimError, ValueError):
+    """The sim node's configuration is unusable (config files, fault list)."""
+
+
+def _descriptor(
+    name: str,
+    kind: Parameter.Type,
+    description: str,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    read_only: bool = False,
+) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(name=name, type=kind.value, description=description, read_only=read_only)
+    if low is not None and high is not None:
+        if kind == Parameter.Type.DOUBLE:
+            descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+        elif kind == Parameter.Type.INTEGER:
+            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
+    return descriptor
+
+
+#: The node's own parameters: name -> (default, descriptor).
+NODE_PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
+    "config_dir": (
+        "",
+        _descriptor(
+            "config_dir",
+            Parameter.Type.STRING,
+            "folder of finger.yaml, hardware.yaml, sim.yaml ('' = the project's config/)",
+            read_only=True,
+        ),
+    ),
+    "transport": ("hub", _descriptor("transport", Parameter.Type.STRING, TRANSPORTS_HELP, read_only=True)),
+    "channel": (
+        "can0",
+        _descriptor(
+            "channel", Parameter.Type.STRING, "CAN channel (hub channel, virtual bus name)", read_only=True
+        ),
+    ),
+    "bus_kwargs": (
+        "",
+        _descriptor(
+            "bus_kwargs",
+            Parameter.Type.STRING,
+            "extra python-can arguments for other interfaces (JSON or key=value,...)",
+            read_only=True,
+        ),
+    ),
+    "hub.host": (
+        "127.0.0.1",
+        _descriptor("hub.host", Parameter.Type.STRING, "address the CAN hub binds", read_only=True),
+    ),
+    "hub.port": (
+        29536,
+        _descriptor(
+            "hub.port",
+            Parameter.Type.INTEGER,
+            "TCP port of the CAN hub (0 = OS-chosen)",
+            low=0,
+            high=65535,
+            read_only=True,
+        ),
+    ),
+    "hub.port_file": (
+        "",
+        _descriptor(
+            "hub.port_file",
+            Parameter.Type.STRING,
+            "file to write the hub's bound port to ('' = none)",
+            read_only=True,
+        ),
+    ),
+    "publish_rate": (
+        200.0,
+        _descriptor("publish_rate", Parameter.Type.DOUBLE, "[Hz] ground-truth topics", low=1.0, high=1000.0),
+    ),
+    "diagnostics_rate": (
+        1.0,
+        _descriptor("diagnostics_rate", Parameter.Type.DOUBLE, "[Hz] /diagnostics", low=0.1, high=50.0),
+    ),
+    "base_frame": (
+        "finger_base",
+        _descriptor("base_frame", Parameter.Type.STRING, "frame_id of /sim/tip and /sim/external_wrench"),
+    ),
+    "ft_frame": (
+        "ft_sensor",
+        _descriptor("ft_frame", Parameter.Type.STRING, "frame_id of /sim/contact_wrench"),
+    ),
+    "faults": (
+        Parameter.Type.STRING_ARRAY,
+        _descriptor(
+            "faults",
+            Parameter.Type.STRING_ARRAY,
+            "faults in force, one per entry ('kind key=value ...', see finger_sim.faults); "
+            "unset or [] = none",
+        ),
+    ),
+}
+
+
+class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
+    """The ``sim`` node.
+
+    Args:
+        **kwargs: passed to :class:`rclpy.node.Node` (``context``,
+            ``parameter_overrides``, ...).
+
+    Raises:
+        FingerSimError: the plant or bridge parameters are invalid, or the transport
+            cannot open.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        for name, (default, descriptor) in NODE_PARAMETERS.items():
+            self.declare_parameter(name, default, descriptor)
+        params = self._declare_plant_parameters()
+        self._faults = self._parse_fault_param(self.get_parameter_or("faults").value)
+        self._transport = open_transport(
+            str(self.get_parameter("transport").value),
+            str(self.get_parameter("channel").value),
+            str(self.get_parameter("hub.host").value),
+            int(self.get_parameter("hub.port").value),
+            str(self.get_parameter("bus_kwargs").value),
+        )
+        try:
+            seed = int(params.get("seed", 0))
+            self.runner = SimBridgeRunner.from_params(params, self._transport.bus, seed=seed)
+        except BaseException:
+            self._transport.shutdown()
+            raise
+        self._write_port_file()
+        for fault in self._faults:
+            self.runner.inject(fault)
+
+        self._base_frame = str(self.get_parameter("base_frame").value)
+        self._ft_frame = str(self.get_parameter("ft_frame").value)
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self._joint_pub = self.create_publisher(JointState, "/sim/joint_states", qos_profile_sensor_data)
+        self._tip_pub = self.create_publisher(PointStamped, "/sim/tip", qos_profile_sensor_data)
+        self._wrench_pub = self.create_publisher(
+            WrenchStamped, "/sim/contact_wrench", qos_profile_sensor_data
+        )
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+        self.create_subscription(WrenchStamped, "/sim/external_wrench", self._on_external_wrench, reliable)
+        self.create_service(Trigger, "~/clear_faults", self._on_clear_faults)
+        self.create_service(Trigger, "~/reboot_bridge", self._on_reboot)
+        self.create_service(Trigger, "~/reset_plant", self._on_reset_plant)
+        self._publish_timer = self.create_timer(
+            1.0 / float(self.get_parameter("publish_rate").value), self._publish_truth
+        )
+        self._diag_timer = self.create_timer(
+            1.0 / float(self.get_parameter("diagnostics_rate").value), self._publish_diagnostics
+        )
+        self.external_force = (0.0, 0.0)
+        self.rejected_wrenches = 0
+        self._joint_msg = JointState()
+        self._joint_msg.name = list(JOINT_NAMES)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
+        self.runner.start()
+        self.get_logger().info(
+            f"simulated finger on {self._transport.description}, bridge at "
+            f"{self.runner.bridge.config.cycle_rate:g} Hz"
+        )
+
+    # ------------------------------------------------------------------ parameters
+
+    def _declare_plant_parameters(self) -> dict[str, Any]:
+        """Declare every parameter of the config files (read-only; overrides apply) and
+        return them as the flat mapping the plant and bridge take."""
+        config_dir = str(self.get_parameter("config_dir").value) or str(default_config_dir())
+        try:
+            defaults = load_params([Path(config_dir) / name for name in CONFIG_FILES], node_name=NODE_NAME)
+        except FingerControlError as err:
+            raise FingerSimConfigError(f"cannot read the sim config in {config_dir}: {err}") from err
+        params: dict[str, Any] = {}
+        for name, value in defaults.items():
+            if name in NODE_PARAMETERS:
+                continue
+            descriptor = ParameterDescriptor(
+                name=name,
+                read_only=True,
+                dynamic_typing=True,
+                description=f"plant / bridge parameter from {config_dir} (read at start)",
+            )
+            declared = self.declare_parameter(name, value, descriptor).value
+            params[name] = list(declared) if isinstance(declared, (list, tuple, array.array)) else declared
+        return params
+
+    @staticmethod
+    def _parse_fault_param(value: Sequence[str] | None) -> tuple[Fault, ...]:
+        try:
+            return parse_faults(list(value or ()))
+        except FaultSpecError as err:
+            raise FingerSimConfigError(f"parameter faults: {err}") from err
+
+    def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Validate without side effects."""
+        for parameter in parameters:
+            if parameter.name == "faults":
+                try:
+                    parse_faults(list(parameter.value or ()))
+                except (FaultSpecError, TypeError) as err:
+                    return SetParametersResult(successful=False, reason=str(err))
+            elif parameter.name in ("publish_rate", "diagnostics_rate") and not (
+                math.isfinite(parameter.value) and parameter.value > 0.0
+            ):
+                return SetParametersResult(successful=False, reason=f"{parameter.name} must be > 0")
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, parameters: list[Parameter]) -> None:
+        """Apply what changed."""
+        for parameter in parameters:
+            if parameter.name == "faults":
+                self._apply_faults(parse_faults(list(parameter.value or ())))
+            elif parameter.name == "publish_rate":
+                self._publish_timer.cancel()
+                self.destroy_timer(self._publish_timer)
+                self._publish_timer = self.create_timer(1.0 / parameter.value, self._publish_truth)
+            elif parameter.name == "diagnostics_rate":
+                self._diag_timer.cancel()
+                self.destroy_timer(self._diag_timer)
+                self._diag_timer = self.create_timer(1.0 / parameter.value, self._publish_diagnostics)
+
+    def _apply_faults(self, wanted: tuple[Fault, ...]) -> None:
+        old = set(self._faults)
+        new = set(wanted)
+        for fault in old - new:
+            if fault.kind is not FaultKind.REBOOT:
+                self.runner.clear_faults(fault)
+        for fault in wanted:
+            if fault not in old:
+                self.runner.inject(fault)
+                self.get_logger().warning(f"fault injected: {fault.spec}")
+        self._faults = wanted
+
+    # ------------------------------------------------------------------ services
+
+    def _on_clear_faults(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.runner.clear_faults()
+        self._faults = ()
+        self.set_parameters([Parameter("faults", Parameter.Type.STRING_ARRAY, [])])
+        response.success = True
+        response.message = "every fault cleared"
+        return response
+
+    def _on_reboot(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.runner.inject(Fault(FaultKind.REBOOT))
+        response.success = True
+        response.message = f"bridge rebooting (boot count {self.runner.bridge.boot_count})"
+        return response
+
+    def _on_reset_plant(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.runner.reset_plant()
+        self._faults = ()
+        self.set_parameters([Parameter("faults", Parameter.Type.STRING_ARRAY, [])])
+        if self.runner.error is not None:
+            response.success = False
+            response.message = f"the simulation loop had stopped: {self.runner.error}"
+            return response
+        response.success = True
+        response.message = "plant back at its start pose, faults cleared"
+        return response
+
+    # ------------------------------------------------------------------ topics
+
+    def _on_external_wrench(self, message: WrenchStamped) -> None:
+        frame = message.header.frame_id
+        fx, fy = float(message.wrench.force.x), float(message.wrench.force.y)
+        if frame not in ("", self._base_frame) or not (math.isfinite(fx) and math.isfinite(fy)):
+            self.rejected_wrenches += 1
+            self.get_logger().warning(
+                f"/sim/external_wrench rejected: frame {frame!r} (want {self._base_frame!r}) or not finite",
+                throttle_duration_sec=5.0,
+            )
+            return
+        self.runner.set_external_force(fx, fy)
+        self.external_force = (fx, fy)
+
+    def _publish_truth(self) -> None:
+        truth = self.runner.ground_truth()
+        stamp = self.get_clock().now().to_msg()
+        joints = self._joint_msg
+        joints.header.stamp = stamp
+        joints.position = list(truth.joint_angles)
+        joints.velocity = list(truth.joint_velocities)
+        t1, t3, t4, t5 = truth.joint_torques
+        joints.effort = [t1, 0.0, t3, t4, t5]
+        self._joint_pub.publish(joints)
+        tip = PointStamped()
+        tip.header.stamp = stamp
+        tip.header.frame_id = self._base_frame
+        tip.point.x, tip.point.y = truth.tip
+        self._tip_pub.publish(tip)
+        wrench = WrenchStamped()
+        wrench.header.stamp = stamp
+        wrench.header.frame_id = self._ft_frame
+        w = truth.contact_wrench
+        wrench.wrench.force.x, wrench.wrench.force.y, wrench.wrench.force.z = w[0], w[1], w[2]
+        wrench.wrench.torque.x, wrench.wrench.torque.y, wrench.wrench.torque.z = w[3], w[4], w[5]
+        self._wrench_pub.publish(wrench)
+
+    def _publish_diagnostics(self) -> None:
+        hub = self._transport.hub
+        reports = diagnostic_reports(
+            self.runner.stats(),
+            self.runner.bridge_stats(),
+            state=self.runner.bridge.state,
+            boot_count=self.runner.bridge.boot_count,
+            faults=self.runner.faults(),
+            transport=self._transport.description,
+            hub_stats=hub.stats() if hub is not None else None,
+            hub_port=hub.port if hub is not None else None,
+            loop_error=self.runner.error,
+            plant_error=self.runner.plant_error,
+            external_force=self.external_force,
+        )
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        for report in reports:
+            status = DiagnosticStatus()
+            status.level = bytes((report.level,))
+            status.name = f"{self.get_name()}: {report.name}"
+            status.message = report.message
+            status.hardware_id = "finger_sim"
+            status.values = [KeyValue(key=key, value=value) for key, value in report.values]
+            array.status.append(status)
+        self._diag_pub.publish(array)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    @property
+    def hub_port(self) -> int | None:
+        """The CAN hub's bound TCP port (transport ``hub``), else ``None``."""
+        return self._transport.hub.port if self._transport.hub is not None else None
+
+    def _write_port_file(self) -> None:
+        path = str(self.get_parameter("hub.port_file").value)
+        if path and self.hub_port is not None:
+            Path(path).write_text(f"{self.hub_port}\n", encoding="utf-8")
+
+    def destroy_node(self) -> None:
+        """Stop the simulation, close the transport, then destroy the node (idempotent)."""
+        runner = getattr(self, "runner", None)
+        if runner is not None:
+            runner.shutdown()
+        transport = getattr(self, "_transport", None)
+        if transport is not None:
+            transport.shutdown()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until interrupted. Returns the process exit code."""
+    ensure_local_ros_env()
+    # The simulation thread must get the GIL back within a fraction of its period when
+    # it wakes (the default switch interval is 5 ms).
+    sys.setswitchinterval(0.0005)
+    rclpy.init(args=args)
+    node: SimNode | None = None
+    try:
+        node = SimNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (FingerSimError, FingerDriverError, FingerControlError) as err:
+        print(f"sim: {err}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,102 @@
+"""Diagnostics content of the drivers, built from core snapshots (no ROS)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from finger_control.params_file import load_params
+from finger_driver.actuator_core import ActuatorDriverConfig, ActuatorDriverCore
+from finger_driver.driver_reports import FrameTiming, Level, actuator_reports, ft_reports
+from finger_driver.ft_core import FtConfig, FtCore
+from finger_driver.protocol import (
+    ActuatorFeedback,
+    ActuatorStatus,
+    BridgeState,
+    Heartbeat,
+    encode,
+    ft_sample_frames,
+)
+
+
+def _core(config_dir: Path) -> ActuatorDriverCore:
+    core = ActuatorDriverCore(ActuatorDriverConfig.from_params(load_params(config_dir / "hardware.yaml")))
+    core.on_frame(*encode(Heartbeat(BridgeState.READY, 0, 0, 1, 0)), 0.0)
+    for k in range(3):
+        for pair in (0, 1):
+            frame = ActuatorFeedback(pair, (2048, 2100), (ActuatorStatus.NONE,) * 2, (31, 32), k)  # type: ignore[arg-type]
+            core.on_frame(*encode(frame), 0.001 * (k + 1))
+    return core
+
+
+def values(report: object) -> dict[str, str]:
+    return dict(report.values)  # type: ignore[attr-defined]
+
+
+def test_unconfigured_driver_reports_one_status() -> None:
+    reports = actuator_reports("actuator_driver", "unconfigured", None, FrameTiming(), "virtual:x")
+    assert [r.name for r in reports] == ["actuator_driver: driver"] and reports[0].level is Level.OK
+
+
+def test_actuator_reports_levels_and_counters(config_dir: Path) -> None:
+    core = _core(config_dir)
+    core.on_frame(0x555, b"\x00", 0.004)
+    reports = actuator_reports(
+        "d", "inactive", core.snapshot(0.004), FrameTiming(1e-5, 2e-5, 0, 0), "virtual:x"
+    )
+    by_name = {r.name: r for r in reports}
+    assert set(by_name) == {
+        "d: driver",
+        "d: bus",
+        "d: command",
+        "d: cycle",
+        "d: joint1",
+        "d: joint3",
+        "d: joint4",
+        "d: joint5",
+    }
+    assert all(r.level is Level.OK for r in reports)
+    assert values(by_name["d: bus"])["unknown_ids"] == "1"
+    assert values(by_name["d: joint3"])["temperature_c"] == "32"
+    assert values(by_name["d: cycle"])["cycles"] == "3"
+    core.on_send_failed(0.005, "bus-off")
+    reports = actuator_reports("d", "active", core.snapshot(0.005), FrameTiming(), "virtual:x")
+    by_name = {r.name: r for r in reports}
+    assert by_name["d: driver"].level is Level.ERROR and "SEND_FAILED" in by_name["d: driver"].message
+    assert by_name["d: bus"].level is Level.ERROR
+
+
+def test_heartbeat_loss_and_closure_warnings(config_dir: Path) -> None:
+    core = _core(config_dir)
+    snap = core.snapshot(2.0)
+    reports = actuator_reports(
+        "d", "active", snap, FrameTiming(), "b", closure_residual=0.01, closure_tolerance=0.002
+    )
+    by_name = {r.name: r for r in reports}
+    assert by_name["d: bus"].level is Level.WARN and "heartbeat lost" in by_name["d: bus"].message
+    assert (
+        by_name["d: driver"].level is Level.WARN
+        and values(by_name["d: driver"])["closure_residual_mm"] == "10.000"
+    )
+
+
+def test_estop_warns(config_dir: Path) -> None:
+    core = _core(config_dir)
+    core.estop()
+    assert actuator_reports("d", "active", core.snapshot(0.0), FrameTiming(), "b")[0].level is Level.WARN
+
+
+def test_ft_reports(config_dir: Path) -> None:
+    core = FtCore(FtConfig.from_params(load_params(config_dir / "hardware.yaml")))
+    assert ft_reports("f", core.snapshot(0.0), "b", connected=False)[0].level is Level.ERROR
+    stale = ft_reports("f", core.snapshot(0.0), "b", connected=True)[0]
+    assert stale.level is Level.ERROR and "stale" in stale.message
+    counts = np.round(core.config.calibration.to_counts([0.1, 0.2, 0.3, 0.0, 0.0, 0.0])).astype(int)
+    for seq in range(3):
+        for frame in ft_sample_frames(counts.tolist(), seq):
+            core.on_frame(*encode(frame), 0.002 * seq)
+    report = ft_reports("f", core.snapshot(0.004), "b", connected=True)[0]
+    assert report.level is Level.OK and values(report)["samples"] == "3"
+    assert math.isfinite(float(values(report)["sample_age_ms"]))

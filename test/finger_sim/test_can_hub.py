@@ -1,0 +1,351 @@
+"""The CAN hub: socketcand protocol, bus semantics, no loss, clean shutdown; and the
+transport helper finger_driver.can_bus."""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+import time
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from finger_driver.can_bus import SOCKETCAND_LOGGER, open_bus, parse_bus_kwargs, send_frame
+from finger_driver.errors import CanBusConfigError, CanBusError
+from finger_sim.can_hub import CanHub, CanHubError, frame_text, parse_send
+
+WAIT = 5.0
+
+
+@pytest.fixture
+def hub() -> Iterator[CanHub]:
+    with CanHub(port=0) as running:
+        yield running
+
+
+def _client(hub: CanHub, channel: str = "can0") -> can.BusABC:
+    return open_bus("socketcand", channel, kwargs={"port": hub.port})
+
+
+def _recv_all(bus: can.BusABC, count: int, timeout: float = WAIT) -> list[can.Message]:
+    deadline = time.monotonic() + timeout
+    out: list[can.Message] = []
+    while len(out) < count:
+        message = bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+        if message is None:
+            break
+        out.append(message)
+    return out
+
+
+def _raw_connect(hub: CanHub) -> socket.socket:
+    sock = socket.create_connection(("127.0.0.1", hub.port), timeout=WAIT)
+    assert sock.recv(64) == b"< hi >"
+    return sock
+
+
+def _recv_text(sock: socket.socket, expected: bytes) -> bytes:
+    data = b""
+    deadline = time.monotonic() + WAIT
+    while len(data) < len(expected) and time.monotonic() < deadline:
+        data += sock.recv(4096)
+    return data
+
+
+# ---------------------------------------------------------------------------- protocol
+
+
+def test_handshake_and_echo_byte_exact(hub: CanHub) -> None:
+    sock = _raw_connect(hub)
+    try:
+        sock.sendall(b"< open can0 >")
+        assert sock.recv(64) == b"< ok >"
+        sock.sendall(b"< echo >")
+        assert sock.recv(64) == b"< echo >"
+        sock.sendall(b"< rawmode >")
+        assert sock.recv(64) == b"< ok >"
+        sock.sendall(b"< bcmmode >")
+        assert sock.recv(64) == b"< error unsupported command >"
+    finally:
+        sock.close()
+    assert hub.stats().malformed == 1
+
+
+def test_frame_text_formats() -> None:
+    standard = can.Message(timestamp=12.5, arbitration_id=0x180, is_extended_id=False, data=b"\x0a\xff")
+    assert frame_text(standard) == b"< frame 180 12.500000 0AFF >"
+    extended = can.Message(timestamp=1.0, arbitration_id=0x1ABCDEF, is_extended_id=True, data=b"")
+    assert frame_text(extended) == b"< frame 01ABCDEF 1.000000  >"
+    error = can.Message(timestamp=2.0, arbitration_id=0x40, is_error_frame=True, data=bytes(8))
+    assert frame_text(error) == b"< error 00000040 2.000000 >"
+
+
+def test_parse_send() -> None:
+    message = parse_send("send 100 3 1 a ff")
+    assert (message.arbitration_id, message.is_extended_id, bytes(message.data)) == (
+        0x100,
+        False,
+        b"\x01\x0a\xff",
+    )
+    assert parse_send("send 00000100 0").is_extended_id
+    for bad in [
+        "send 100 2 1",
+        "send 800 0",
+        "send 100 9 0 0 0 0 0 0 0 0 0",
+        "send xyz 1 0",
+        "frame 1 0",
+        "send",
+    ]:
+        with pytest.raises(ValueError):
+            parse_send(bad)
+
+
+def test_malformed_frames_are_counted_not_forwarded(hub: CanHub) -> None:
+    local = hub.local_bus("can0")
+    sock = _raw_connect(hub)
+    try:
+        sock.sendall(b"< open can0 >")
+        assert sock.recv(64) == b"< ok >"
+        sock.sendall(b"< rawmode >")
+        assert sock.recv(64) == b"< ok >"
+        # split across writes, garbage without '<', a bad dlc, then a good frame
+        sock.sendall(b"< send 1")
+        time.sleep(0.01)
+        sock.sendall(b"23 1 aa >junk>< send 123 2 1 >< send 7FF 1 5 >")
+        got = _recv_all(local, 2)
+        assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(0x123, b"\xaa"), (0x7FF, b"\x05")]
+    finally:
+        sock.close()
+        local.shutdown()
+    assert hub.stats().malformed == 2
+
+
+# ---------------------------------------------------------------------------- bus semantics
+
+
+def test_fan_out_reaches_every_other_client_only(hub: CanHub) -> None:
+    clients = [_client(hub) for _ in range(3)]
+    other_channel = _client(hub, "can1")
+    local = hub.local_bus("can0")
+    try:
+        assert hub.wait_for_clients(4, WAIT)
+        clients[0].send(can.Message(arbitration_id=0x100, data=b"\x01", is_extended_id=False))
+        assert [m.arbitration_id for m in _recv_all(local, 1)] == [0x100]  # ordered after it
+        local.send(can.Message(arbitration_id=0x180, data=b"\x02\x03", is_extended_id=False))
+        local.send(can.Message(arbitration_id=0x1ABCDEF, data=b"", is_extended_id=True))
+        for index, bus in enumerate(clients):
+            expected = [0x100, 0x180, 0x1ABCDEF] if index else [0x180, 0x1ABCDEF]
+            got = _recv_all(bus, len(expected))
+            assert [m.arbitration_id for m in got] == expected
+            assert got[-1].is_extended_id and not got[0].is_extended_id
+            assert bus.recv(timeout=0.05) is None, "a sender got its own frame, or a duplicate"
+        assert local.recv(timeout=0.05) is None
+        assert other_channel.recv(timeout=0.05) is None, "frames leaked into another channel"
+        assert hub.stats().clients == 4
+    finally:
+        for bus in [*clients, other_channel, local]:
+            bus.shutdown()
+
+
+def test_error_frames_reach_socketcand_clients(hub: CanHub) -> None:
+    client = _client(hub)
+    local = hub.local_bus("can0")
+    try:
+        assert hub.wait_for_clients(1, WAIT)
+        local.send(
+            can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8), is_extended_id=False)
+        )
+        (message,) = _recv_all(client, 1)
+        assert message.is_error_frame and message.arbitration_id == 0x040
+    finally:
+        client.shutdown()
+        local.shutdown()
+
+
+def test_local_buses_talk_to_each_other(hub: CanHub) -> None:
+    first, second = hub.local_bus("x"), hub.local_bus("x")
+    mirror = hub.local_bus("x", receive_own_messages=True)
+    try:
+        send_frame(first, 0x181, b"\x09")
+        assert [bytes(m.data) for m in _recv_all(second, 1)] == [b"\x09"]
+        assert first.recv(timeout=0.0) is None
+        mirror.send(can.Message(arbitration_id=0x1, data=b"", is_extended_id=False))
+        assert _recv_all(mirror, 2)[-1].arbitration_id == 0x1
+    finally:
+        for bus in (first, second, mirror):
+            bus.shutdown()
+
+
+def test_no_loss_under_a_burst_both_ways(hub: CanHub) -> None:
+    senders = [_client(hub), _client(hub)]
+    receiver = _client(hub)
+    local = hub.local_bus("can0")
+    count = 4000
+    try:
+        assert hub.wait_for_clients(3, WAIT)
+
+        def blast(bus: can.BusABC, tag: int) -> None:
+            for k in range(count):
+                bus.send(
+                    can.Message(
+                        arbitration_id=0x100 + tag, data=k.to_bytes(4, "little"), is_extended_id=False
+                    )
+                )
+
+        threads = [
+            threading.Thread(target=blast, args=(bus, tag)) for tag, bus in enumerate([*senders, local])
+        ]
+        for thread in threads:
+            thread.start()
+        got = _recv_all(receiver, 3 * count, timeout=30.0)
+        for thread in threads:
+            thread.join()
+        assert len(got) == 3 * count
+        for tag in range(3):
+            sequence = [int.from_bytes(m.data, "little") for m in got if m.arbitration_id == 0x100 + tag]
+            assert sequence == list(range(count)), f"sender {tag}: lost or reordered frames"
+        assert len(_recv_all(local, 2 * count, timeout=30.0)) == 2 * count
+        assert receiver.recv(timeout=0.05) is None
+    finally:
+        for bus in [*senders, receiver, local]:
+            bus.shutdown()
+
+
+def test_frames_during_the_rawmode_grace_are_held_not_lost() -> None:
+    with CanHub(port=0, rawmode_grace=0.2) as hub:
+        local = hub.local_bus("can0")
+        client = _client(hub)
+        try:
+            for k in range(50):
+                local.send(can.Message(arbitration_id=0x180, data=bytes((k,)), is_extended_id=False))
+            got = _recv_all(client, 50)
+            assert [m.data[0] for m in got] == list(range(50))
+        finally:
+            client.shutdown()
+            local.shutdown()
+
+
+# ---------------------------------------------------------------------------- lifecycle
+
+
+def test_clean_shutdown_closes_everything() -> None:
+    hub = CanHub(port=0).start()
+    port = hub.port
+    assert port > 0 and hub.running
+    local = hub.local_bus("can0")
+    client = _client(hub)
+    sock = _raw_connect(hub)
+    threads_before = {t.name for t in threading.enumerate()}
+    assert f"can-hub:{port}" in threads_before
+    hub.shutdown()
+    hub.shutdown()  # idempotent
+    assert not hub.running
+    assert f"can-hub:{port}" not in {t.name for t in threading.enumerate()}
+    assert sock.recv(64) == b"", "the hub did not close its connections"
+    sock.close()
+    with pytest.raises(can.CanOperationError):
+        local.send(can.Message(arbitration_id=1, data=b"", is_extended_id=False))
+    with pytest.raises(CanHubError):
+        hub.local_bus()
+    with pytest.raises(CanHubError):
+        hub.start()
+    with pytest.raises(OSError):
+        socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+    client.shutdown()
+
+
+def test_client_disconnect_is_noticed(hub: CanHub) -> None:
+    client = _client(hub)
+    assert hub.wait_for_clients(1, WAIT)
+    client.shutdown()
+    deadline = time.monotonic() + WAIT
+    while hub.stats().clients and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert hub.stats().clients == 0
+    local = hub.local_bus("can0")
+    local.send(can.Message(arbitration_id=0x100, data=b"", is_extended_id=False))  # nobody left: fine
+    local.shutdown()
+
+
+def test_a_client_that_stops_reading_is_dropped_not_thinned() -> None:
+    with CanHub(port=0, max_backlog=64 * 1024, rawmode_grace=0.0) as hub:
+        sock = _raw_connect(hub)
+        sock.sendall(b"< open can0 >")
+        assert sock.recv(64) == b"< ok >"
+        sock.sendall(b"< rawmode >")
+        assert sock.recv(64) == b"< ok >"
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        local = hub.local_bus("can0")
+        deadline = time.monotonic() + WAIT
+        while hub.stats().dropped_clients == 0 and time.monotonic() < deadline:
+            for _ in range(200):
+                local.send(can.Message(arbitration_id=0x180, data=bytes(8), is_extended_id=False))
+        assert hub.stats().dropped_clients == 1
+        sock.close()
+        local.shutdown()
+
+
+def test_port_in_use_is_a_hub_error(hub: CanHub) -> None:
+    with pytest.raises(CanHubError):
+        CanHub(port=hub.port).start()
+
+
+# ---------------------------------------------------------------------------- open_bus
+
+
+def test_parse_bus_kwargs() -> None:
+    assert parse_bus_kwargs('{"host": "127.0.0.1", "port": 1}') == {"host": "127.0.0.1", "port": 1}
+    assert parse_bus_kwargs("host=::1, port=5, tcp_tune=false, name=a=b") == {
+        "host": "::1",
+        "port": 5,
+        "tcp_tune": False,
+        "name": "a=b",
+    }
+    assert parse_bus_kwargs(None) == {} and parse_bus_kwargs("  ") == {}
+    assert parse_bus_kwargs({"a": 1}) == {"a": 1}
+    for bad in ["{not json", "[1, 2]", "port", "=5"]:
+        with pytest.raises(CanBusConfigError):
+            parse_bus_kwargs(bad)
+
+
+def test_open_bus_errors_are_can_bus_errors() -> None:
+    with pytest.raises(CanBusConfigError):
+        open_bus("", "can0")
+    with pytest.raises(CanBusConfigError):
+        open_bus("socketcand", "can0")  # no port
+    with pytest.raises(CanBusConfigError):
+        open_bus("socketcand", "can0", kwargs="port=abc")
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        free_port = probe.getsockname()[1]
+    start = time.monotonic()
+    with pytest.raises(CanBusError):
+        open_bus("socketcand", "can0", kwargs={"port": free_port})
+    assert time.monotonic() - start < 3.0
+    with pytest.raises(CanBusError) as info:
+        open_bus("no_such_interface", "can0")
+    assert isinstance(info.value, OSError)
+
+
+def test_open_bus_virtual_and_send_frame() -> None:
+    with open_bus("virtual", "ob", bitrate=1_000_000) as a, open_bus("virtual", "ob", kwargs="") as b:
+        send_frame(a, 0x100, b"\x01")
+        message = b.recv(timeout=1.0)
+        assert message is not None and message.arbitration_id == 0x100
+    with pytest.raises(CanBusError):
+        send_frame(a, 0x100, b"\x01")  # a is shut down
+
+
+def test_socketcand_split_frame_warning_is_quiet(hub: CanHub, caplog: pytest.LogCaptureFixture) -> None:
+    client = _client(hub)
+    try:
+        logger = logging.getLogger(SOCKETCAND_LOGGER)
+        with caplog.at_level(logging.WARNING, logger=SOCKETCAND_LOGGER):
+            logger.warning("Got incomplete message => waiting for more data")
+            logger.warning("Incomplete message exceeds 200 chars => Discarding")
+        messages = [r.getMessage() for r in caplog.records]
+        assert messages == ["Incomplete message exceeds 200 chars => Discarding"]
+    finally:
+        client.shutdown()
