@@ -23,7 +23,9 @@ $(DEPS_STAMP): requirements.txt constraints.txt
 # A plain (non-editable) install, so that the ament index marker, package.xml,
 # config files and lib/<pkg>/ executables land in the venv for the ROS tools.
 $(PKGS_STAMP): $(DEPS_STAMP) $(PKG_SOURCES)
+	rm -rf $(addsuffix /build,$(PKGS))
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall $(PKGS)
+	rm -rf $(addsuffix /build,$(PKGS))
 	touch $@
 
 install: $(PKGS_STAMP)

@@ -119,34 +119,48 @@ def _estop(trial: Trial) -> None:
     trial.node._on_estop(Trigger.Request(), Trigger.Response())
 
 
-FAULTS: list[tuple[str, Callable[[Trial], None]]] = [
-    *(
-        (spec, (lambda s: lambda trial: trial.sim.inject(Fault.parse(s)))(spec))
-        for spec in (
-            "corrupt_frames rate=1 can_id=0x181",
-            "stale_counter can_id=0x180",
-            "drop_frames rate=1 can_id=0x181",
-            "pot_open_wire actuator=2 level=4095",
-            "pot_noise_burst actuator=1 std=300",
-            "locked_actuator actuator=0",
-            "actuator_no_response actuator=3",
-            "bus_off",
-            "bridge_fault",
-            "reboot",
-        )
-    ),
-    ("send() failure", _send_failure),
-    ("estop service (not a fault)", _estop),
+def _injector(spec: str) -> Callable[[Trial], None]:
+    fault = Fault.parse(spec)
+
+    def inject(trial: Trial) -> None:
+        trial.sim.inject(fault)
+
+    return inject
+
+
+SIM_FAULTS = (
+    ("corrupt_frames rate=1 can_id=0x181", "BAD_FRAMES"),
+    ("stale_counter can_id=0x180", "BAD_FRAMES"),
+    ("drop_frames rate=1 can_id=0x181", "NO_FEEDBACK"),
+    ("pot_open_wire actuator=2 level=4095", "OUT_OF_RANGE"),
+    ("pot_noise_burst actuator=1 std=300", "JUMP"),
+    ("locked_actuator actuator=0", "MOTOR_FAULT"),
+    ("actuator_no_response actuator=3", "NO_RESPONSE"),
+    ("bus_off", "BUS_ERROR"),
+    ("bridge_fault", "BRIDGE_FAULT|DRIVE_OFF"),  # the feedback shows the drives off first
+    ("reboot", "BRIDGE_REBOOT"),
+)
+"""Faults injected through the simulator (``finger_sim.faults`` specs) and the words (``|``
+separated) one of which the driver's fault reason must carry (else the trial caught
+another, spurious, fault)."""
+
+FAULTS: list[tuple[str, str, Callable[[Trial], None]]] = [
+    *((spec, word, _injector(spec)) for spec, word in SIM_FAULTS),
+    ("send() failure", "SEND_FAILED", _send_failure),
+    ("estop service (not a fault)", "", _estop),
 ]
 
 
-def measure(name: str, inject: Callable[[Trial], None]) -> tuple[float, float] | None:
-    """(detect, safe) latencies [s] of one trial, or None when it could not run."""
+def measure(name: str, word: str, inject: Callable[[Trial], None]) -> tuple[float, float] | str:
+    """(detect, safe) latencies [s] of one trial, or why it does not count."""
     trial = Trial()
     try:
         if not trial.bring_up():
-            print(f"  {name}: bring-up failed ({trial.node.snapshot()})", file=sys.stderr)
-            return None
+            snap = trial.node.snapshot()
+            return f"bring-up failed: {None if snap is None else snap.fault_reason}"
+        snap = trial.node.snapshot()
+        if snap is None or snap.mode is not DriverMode.ENABLED:
+            return f"spurious fault before injection: {None if snap is None else snap.fault_reason}"
         with trial.sim.lock:
             trial.armed = True
             t0 = time.monotonic()
@@ -161,13 +175,12 @@ def measure(name: str, inject: Callable[[Trial], None]) -> tuple[float, float] |
         )
         trial.spin_until(lambda: trial.safe_time is not None, 3.0)
         if not latched or trial.safe_time is None:
-            print(f"  {name}: not detected / not safe within 3 s", file=sys.stderr)
-            return None
+            return "not detected / not safe within 3 s"
         snap = trial.node.snapshot()
         detect = t0 if estop else snap.fault_time
-        if detect is None:
-            return None
-        return max(detect - t0, 0.0), trial.safe_time - t0
+        if detect is None or not any(w in snap.fault_reason for w in word.split("|")):
+            return f"another fault came first: {snap.fault_reason}"
+        return detect - t0, trial.safe_time - t0
     finally:
         trial.close()
 
@@ -180,18 +193,21 @@ def main() -> int:
     args = parser.parse_args()
     ensure_local_ros_env()
     print("bench_driver_faults: fault -> safe-state latency of actuator_driver (real-time sim, virtual bus)")
-    print(
-        f"machine: {platform.node()} {platform.machine()} {os.cpu_count()} CPUs, {platform.python_version()}, "
-        f"load {os.getloadavg()[0]:.2f}; command: {' '.join([sys.executable, *sys.argv])}"
-    )
+    machine = f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPUs"
+    command = " ".join([sys.executable, *sys.argv])
+    load = os.getloadavg()[0]
+    print(f"machine: {machine}, Python {platform.python_version()}, load {load:.2f}; command: {command}")
     print(f"{'fault':40s} {'detect median/max [ms]':>24s} {'safe median/max [ms]':>22s}  n")
-    for name, inject in FAULTS:
+    discarded: list[str] = []
+    for name, word, inject in FAULTS:
         detects, safes = [], []
         for _ in range(args.repeats):
-            result = measure(name, inject)
-            if result is not None:
-                detects.append(result[0] * 1e3)
-                safes.append(result[1] * 1e3)
+            result = measure(name, word, inject)
+            if isinstance(result, str):
+                discarded.append(f"{name}: {result}")
+                continue
+            detects.append(result[0] * 1e3)
+            safes.append(result[1] * 1e3)
         if not detects:
             print(f"{name:40s} {'n/a':>24s} {'n/a':>22s}  0")
             continue
@@ -199,6 +215,9 @@ def main() -> int:
             f"{name:40s} {statistics.median(detects):11.1f} / {max(detects):7.1f}"
             f"     {statistics.median(safes):9.1f} / {max(safes):7.1f}  {len(detects)}"
         )
+    print(f"trials discarded: {len(discarded)}")
+    for line in discarded:
+        print(f"  {line}")
     print(f"threads alive at exit: {threading.active_count()}")
     return 0
 

@@ -121,7 +121,7 @@ def run(duration: float, rate: float, storage: str, out: Path, sigkill: bool = F
             sent[topic] = n_cycles
         cpu_pub = time.process_time() - pub0
         if sigkill:
-            return _killed(rec, bag, sent, t_pub, storage, rate, duration)
+            return _killed(rec, bag, sent, seen, t_pub=t_pub, storage=storage, rate=rate, duration=duration)
         wait_until = time.monotonic() + 10.0
         while time.monotonic() < wait_until:
             executor.spin_once(timeout_sec=0.05)
@@ -172,6 +172,8 @@ def _killed(
     rec: RecorderProcess,
     bag: Path,
     sent: dict[str, int],
+    seen: dict[str, dict[str, int]],
+    *,
     t_pub: float,
     storage: str,
     rate: float,
@@ -192,6 +194,12 @@ def _killed(
     print(
         f"storage {storage}, {len(sent)} topics at {rate:g} Hz for {duration:g} s, recorder SIGKILLed "
         f"right after the last message; reindex took {t_reindex:.2f} s"
+    )
+    received = sum(c.get("received", 0) for t, c in seen.items() if t in sent)
+    flushed = sum(c.get("flushed", 0) for t, c in seen.items() if t in sent)
+    print(
+        f"last /diagnostics before the kill: received {received}, flushed {flushed} "
+        f"(the recorder was {total - received} messages behind the publisher)"
     )
     print(
         f"recovered {kept} of {total} messages ({100.0 * kept / total:.2f} %); lost {total - kept} "

@@ -23,6 +23,8 @@ compliance_controller:
     torque_limit: [1.4, 1.4, 0.9, 0.9]      # [N*m] below the bridge's clamp (hardware.yaml 1.5, 1.5, 1.0, 1.0)
     deadband_compensation: [0.02, 0.02, 0.02, 0.02]  # [N*m] the USM command dead zone (sim.yaml actuator_model)
     prestress: 0.03              # [N*m] least internal preload per actuator (seed 001 eqs 14-16), tip-force free
+    velocity_cutoff: 1000.0      # [Hz] damp with the differentiated fused pose (0: use /joint_states velocities;
+                                 # a 50 Hz or even 300 Hz low-pass lags the ~110 Hz tip mode enough to destabilise it)
     check_samples: 7             # poses along the slide at which a new stiffness is checked
     estimation:
       residual_threshold: 0.02   # [rad] a pot farther than this from the closure fit is suspect

@@ -5,22 +5,22 @@
 /**:
   ros__parameters:
     geometry:
-      l1: 0.063          # [m] link 1, joint 1 to joint 2
-      l2: 0.056          # [m] link 2, joint 2 to the fingertip
-      l3: 0.023          # [m] link 3, joint 3 to joint 4
-      l4: 0.077          # [m] link 4, joint 4 to joint 5
+      l1: 0.065          # [m] link 1, joint 1 to joint 2
+      l2: 0.060          # [m] link 2, joint 2 to the fingertip
+      l3: 0.025          # [m] link 3, joint 3 to joint 4
+      l4: 0.080          # [m] link 4, joint 4 to joint 5
       l5: 0.035          # [m] outer part of link 2, joint 5 to the fingertip (l5 < l2)
-      base3_x: 0.033     # [m] joint 3 position in the base frame
-      base3_y: 0.009     # [m]
+      base3_x: 0.045     # [m] joint 3 position in the base frame
+      base3_y: 0.015     # [m]
       left_elbow: -1     # assembly mode of the left chain: +1 or -1 (sign of sin(theta2))
       right_elbow: 1     # assembly mode of the right chain: +1 or -1 (sign of sin(theta4))
       coupler: -1        # assembly (forward-kinematics) branch: +1 or -1 (sign of sin(theta5))
       max_condition: 20.0  # [-] poses with cond(d(x,y)/d(theta1,theta3)) above this count as singular
     experiment:
       wall_y: 0.090      # [m] the wall occupies y >= wall_y; the finger presses in +y
-      x_start: -0.025    # [m] fingertip x where the slide along the wall starts
-      x_end: 0.005       # [m] fingertip x where it ends (|x_end - x_start| >= 0.030)
-      samples: 7         # [-] table rows along the slide (>= 2)
+      x_start: -0.035    # [m] fingertip x where the slide along the wall starts
+      x_end: -0.003      # [m] fingertip x where it ends (|x_end - x_start| >= 0.030)
+      samples: 9         # [-] table rows along the slide (>= 2)
       k_xx: 5000.0       # [N/m] desired stiffness along the wall (stiff, position-controlled)
       k_xy: 0.0          # [N/m]
       k_yy: 500.0        # [N/m] desired stiffness into the wall (compliant, force by stiffness)

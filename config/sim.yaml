@@ -6,9 +6,10 @@ sim:
   ros__parameters:
     seed: 1                      # seed of the plant's noise generator (tests are reproducible)
     integrator_rate: 2000.0      # [Hz] fixed internal RK4 step (>= 2 kHz); step(dt) is cut into
-                                 # ceil(dt * rate) equal substeps. The stiffest modes (gear mesh
-                                 # ~1.6e3 rad/s, wall ~1e3 rad/s) keep |omega h| < 1, well inside
-                                 # RK4's stability bound of 2.8.
+                                 # ceil(dt * rate) equal substeps. The stiffest mode (gear meshes
+                                 # with the rotors against the links, tip on the wall) is
+                                 # ~3.0e3 rad/s: |omega h| ~ 1.5, inside RK4's bound of 2.8; the
+                                 # smoothed friction's rate is ~0.4 / h (bound 2.8).
     max_condition: 1000.0        # cond(d(x,y)/d(theta1,theta3)) beyond which the plant stops with
                                  # PlantSingularityError (the controller's bound is tighter)
     gravity: [0.0, 0.0, -9.81]   # [m/s^2] base frame. Default: finger plane horizontal (z is carried
@@ -22,10 +23,11 @@ sim:
     links:
       # Links 1, 2 (joint 2 to the tip, incl. its outer part l5), 3, 4. The floating
       # actuators' stators are lumped in: motor 4 on link 3, motor 5 on link 4.
-      mass: [0.020, 0.025, 0.028, 0.022]          # [kg]
-      com_x: [0.025, 0.030, 0.030, 0.022]         # [m] along the link from its proximal joint
+      # Lengths in config/finger.yaml (l1 63, l2 56, l3 23, l4 77 mm).
+      mass: [0.020, 0.018, 0.028, 0.030]          # [kg]
+      com_x: [0.030, 0.025, 0.017, 0.045]         # [m] along the link from its proximal joint
       com_y: [0.0, 0.002, 0.0, -0.001]            # [m] across the link (to its left)
-      inertia: [4.5e-6, 1.1e-5, 6.0e-6, 3.5e-6]   # [kg*m^2] about the centre of mass, about z
+      inertia: [6.6e-6, 4.7e-6, 2.0e-6, 1.5e-5]   # [kg*m^2] about the centre of mass, about z
     friction:
       # Joints 1..5. Small enough that a 500 N/m tip stiffness is measurable: 2 mN*m of
       # Coulomb friction is ~0.04 N at the tip, 1 % of the 3 N of the wall experiment.
@@ -57,7 +59,8 @@ sim:
       rotor_viscous: [1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4]  # [N*m*s/rad] driven rotor
       backlash: [0.002, 0.002, 0.002, 0.002]       # [rad] total gap at the joint: ~0.1 mm at the
                                                    # tip, against the 6 mm of a 500 N/m, 3 N test
-      gear_stiffness: [60.0, 60.0, 60.0, 60.0]     # [N*m/rad] mesh (>= 20x stiffer at the tip than 500 N/m)
+      gear_stiffness: [60.0, 60.0, 60.0, 60.0]     # [N*m/rad] mesh: ~4e4 N/m at the tip, 80x the
+                                                   # 500 N/m of the stiffness experiment
       gear_damping: [0.01, 0.01, 0.01, 0.01]       # [N*m*s/rad] mesh
       efficiency: [0.9, 0.9, 0.9, 0.9]             # gear efficiency (load-dependent Coulomb loss)
       efficiency_speed: 0.2                        # [rad/s] smoothing of the efficiency loss (see

@@ -37,7 +37,8 @@ ACT = [0, 2, 3, 4]
 #: Control period of these runs [s] (the stack's 1 kHz cycle).
 DT = 0.001
 #: Smoothing of the pot-difference velocity: a 50 Hz first-order low-pass at DT (config/driver.yaml).
-VELOCITY_ALPHA = 1.0 - math.exp(-2.0 * math.pi * 50.0 * DT)
+import os
+VELOCITY_ALPHA = 1.0 - math.exp(-2.0 * math.pi * float(os.environ.get("VCUT", "50")) * DT)
 
 #: The three cases of the paper's comparison (seed 000 section 5, Figs 6-7, section 2).
 CASES: dict[str, dict[str, Any]] = {
@@ -76,7 +77,7 @@ def make_plant(frictionless: bool = False, wall: bool = True, start: tuple[float
     shared = shared_params()
     params = load_params(PLANT_FILES, "sim")
     wall_y = float(shared["experiment.wall_y"])
-    params["wall.y"] = wall_y if wall else 10.0
+    params["experiment.wall_y"] = wall_y if wall else 10.0   # the plant's wall surface
     if start is None:
         start = (float(shared["experiment.x_start"]), wall_y - 0.010)
     params["initial.tip"] = [float(start[0]), float(start[1])]
@@ -87,11 +88,17 @@ def make_plant(frictionless: bool = False, wall: bool = True, start: tuple[float
     return FingerPlant(params)
 
 
-def pot_angles(plant: Any) -> np.ndarray:
-    """Pot readings of joints 1, 3, 4, 5 converted to angles [rad] (hardware.yaml calibration)."""
+def pot_calibration() -> tuple[np.ndarray, np.ndarray]:
+    """(offset [counts], gain [counts/rad]) of the four pots (config/hardware.yaml)."""
     hw = load_params(CONFIG / "hardware.yaml")
+    return np.asarray(hw["pots.offset"], dtype=float), np.asarray(hw["pots.gain"], dtype=float)
+
+
+def pot_angles(plant: Any, calibration: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Pot readings of joints 1, 3, 4, 5 converted to angles [rad] (hardware.yaml calibration)."""
+    offset, gain = calibration if calibration is not None else pot_calibration()
     counts = np.asarray(plant.pot_counts(), dtype=float)
-    return (counts - np.asarray(hw["pots.offset"], dtype=float)) / np.asarray(hw["pots.gain"], dtype=float)
+    return (counts - offset) / gain
 
 
 class Loop:
@@ -107,7 +114,7 @@ class Loop:
         self.plant = plant
         self.controller = controller
         self.sensor = sensor
-        self._hw = load_params(CONFIG / "hardware.yaml")
+        self._calibration = pot_calibration()
         self._prev_pots: np.ndarray | None = None
         self._vel = np.zeros(4)
 
@@ -116,7 +123,11 @@ class Loop:
         v = self.plant.joint_velocities()
         if self.sensor == "true":
             return q[ACT], v[ACT]
-        pots = pot_angles(self.plant)
+        pots = pot_angles(self.plant, self._calibration)
+        if self.sensor == "pots_truevel":
+            return pots, v[ACT]
+        if self.sensor == "true_filtvel":
+            pots = q[ACT]
         if self._prev_pots is not None:
             # Pot differences through a first-order low-pass (as the driver's velocity_cutoff).
             raw = (pots - self._prev_pots) / DT

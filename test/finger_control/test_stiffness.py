@@ -164,24 +164,45 @@ def test_synthesis_identity_with_and_without_bounds(finger: FiveBar) -> None:
             assert np.allclose(kb, k40)
 
 
+def line_max_min(k40: np.ndarray, n: np.ndarray) -> tuple[float, float]:
+    """max over t of min_i (k40 + t n)_i, and the t that attains it (breakpoints of a concave function)."""
+    best, best_t = -math.inf, 0.0
+    for i in range(4):
+        for j in range(i + 1, 4):
+            if n[i] != n[j]:
+                t = (k40[j] - k40[i]) / (n[i] - n[j])
+                value = float(np.min(k40 + t * n))
+                if value > best:
+                    best, best_t = value, t
+    return best, best_t
+
+
 def test_bounded_solution_is_closest_to_eq40_on_the_line(finger: FiveBar) -> None:
-    q = finger.inverse(sample_tips(finger, 1, seed=9)[0])
-    G, H = finger.actuated_jacobian(q), finger.actuated_hessian(q)
-    tau = np.zeros(4)
-    k40 = synthesize_joint_stiffness(G, H, K_WALL, tau)
-    n = null_vector(stiffness_map(G))
-    n /= np.linalg.norm(n)
-    lo = float(np.min(k40)) + 0.5 * float(np.ptp(k40))  # forces the bound to be active
-    try:
+    """With an active lower bound the solution is the admissible point of the line nearest eq 40."""
+    tested = 0
+    for tip in sample_tips(finger, 40, seed=9):
+        q = finger.inverse(tip)
+        G, H = finger.actuated_jacobian(q), finger.actuated_hessian(q)
+        tau = np.zeros(4)
+        k40 = synthesize_joint_stiffness(G, H, K_WALL, tau)
+        n = null_vector(stiffness_map(G))
+        n /= np.linalg.norm(n)
+        best, _ = line_max_min(k40, n)
+        if best <= float(np.min(k40)) + 1e-6:
+            continue
+        lo = 0.5 * (float(np.min(k40)) + best)  # above eq 40's smallest entry, below what the line reaches
         kb = synthesize_joint_stiffness(G, H, K_WALL, tau, k_min=lo)
-    except StiffnessInfeasibleError:
-        pytest.skip("this pose cannot reach that lower bound")
-    t_b = float(n @ (kb - k40))
-    assert np.allclose(kb, k40 + t_b * n, atol=1e-9)
-    for t in np.linspace(-abs(t_b), abs(t_b), 41):
-        cand = k40 + t * n
-        if np.all(cand >= lo - 1e-12):
-            assert abs(t) >= abs(t_b) - 1e-9
+        assert np.all(kb >= lo - 1e-9)
+        t_b = float(n @ (kb - k40))
+        assert np.allclose(kb, k40 + t_b * n, rtol=1e-9, atol=1e-9)
+        assert abs(t_b) > 0
+        for t in np.linspace(-abs(t_b), abs(t_b), 41)[1:-1]:
+            assert np.min(k40 + t * n) < lo  # no admissible point nearer eq 40
+        # just beyond the line's reach, the bound is infeasible
+        with pytest.raises(StiffnessInfeasibleError, match="no joint stiffness"):
+            synthesize_joint_stiffness(G, H, K_WALL, tau, k_min=best + 1e-3 * abs(best) + 1e-6)
+        tested += 1
+    assert tested >= 3
 
 
 @settings(max_examples=60, deadline=None)

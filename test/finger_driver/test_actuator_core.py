@@ -653,8 +653,17 @@ def test_drive_reported_off_after_all_were_on_is_fault(bridge: Bridge) -> None:
 
 def test_drives_not_on_within_enable_timeout_is_fault(bridge: Bridge, config: ActuatorDriverConfig) -> None:
     enabled_bridge(bridge)  # the test bridge never reports ENABLED
-    bridge.run(2)
-    assert bridge.core.on_tick(bridge.now) is None and bridge.core.mode is DriverMode.ENABLED
-    bridge.core.on_tick(bridge.now + config.enable_timeout + 0.01)
+    for _ in range(round(config.enable_timeout / DT) - 5):
+        bridge.cycle()
+        bridge.core.on_tick(bridge.now)
+    assert bridge.core.mode is DriverMode.ENABLED
+    for _ in range(10):
+        bridge.cycle()
+        bridge.core.on_tick(bridge.now)
     assert bridge.core.mode is DriverMode.FAULT
     assert bridge.core.snapshot(bridge.now).system_faults & SystemFault.DRIVE_OFF
+
+
+def test_foreign_frames_counted_as_unknown(bridge: Bridge) -> None:
+    bridge.core.on_foreign_frame()
+    assert bridge.core.snapshot(bridge.now).unknown_ids == 1

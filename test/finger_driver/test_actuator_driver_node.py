@@ -17,6 +17,12 @@ shared and the simulator runs in the same process.
 from __future__ import annotations
 
 import math
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -280,6 +286,9 @@ def test_joint_states_match_the_plant(rig: Rig) -> None:
     assert t2 == pytest.approx(math.remainder(t3 + t4 + t5 - t1, 2 * math.pi), abs=1e-9)
     assert all(abs(v) < 1.0 for v in msg.velocity)
     assert list(msg.effort) == [0.0] * 5
+    # the four pots agree with the geometry (FiveBar.closure_residual), within pot noise
+    assert rig.fresh_diagnostics(lambda: rig.value("driver", "closure_residual_mm") not in (None, "nan"))
+    assert float(rig.value("driver", "closure_residual_mm") or "nan") < 1.0
 
 
 def test_effort_command_applied_clamped_and_rejected(make_rig: Callable[..., Rig]) -> None:
@@ -355,6 +364,11 @@ def test_unknown_ids_ignored_and_counted(rig: Rig) -> None:
     rig.sim.inject(Fault.parse("foreign_frames rate=1 can_id=0x555"))
     assert rig.spin_until(lambda: rig.snapshot().unknown_ids >= 10)
     assert rig.mode() is DriverMode.ENABLED and all(rig.drives()[1])
+    with can.Bus(interface="virtual", channel=rig.channel) as other:  # an extended-id frame too
+        before = rig.snapshot().unknown_ids
+        other.send(can.Message(arbitration_id=0x180, is_extended_id=True, data=bytes(8)))
+        assert rig.spin_until(lambda: rig.snapshot().unknown_ids > before)
+    assert rig.mode() is DriverMode.ENABLED
     assert rig.fresh_diagnostics(lambda: int(rig.value("bus", "unknown_ids") or 0) >= 10)
 
 
@@ -518,3 +532,46 @@ def test_over_the_can_hub(make_rig: Callable[..., Rig]) -> None:
         rig.assert_safe()
         assert rig.snapshot().actuators[0].faults & ActuatorFault.OUT_OF_RANGE
         rig.close()  # before the hub goes
+
+
+def test_parameters_validated_as_a_whole_and_applied(rig: Rig) -> None:
+    result = rig.driver.set_parameters([Parameter("actuators.torque_limit", value=[1.0, 1.0, 1.0])])
+    assert not result[0].successful and "torque_limit" in result[0].reason
+    result = rig.driver.set_parameters([Parameter("command_timeout", value=0.2)])
+    assert result[0].successful
+    assert rig.driver._core is not None and rig.driver._core.config.command_timeout == 0.2
+
+
+def run_until_logged(command: list[str], text: str, timeout: float = 20.0) -> tuple[bool, int]:
+    """Start ``command``, wait (deadline) for ``text`` on its stderr, SIGINT it; (seen, rc)."""
+    process = subprocess.Popen(command, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    lines: queue.Queue[str] = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(line) for line in process.stderr or []], daemon=True)
+    reader.start()
+    seen = False
+    deadline = time.monotonic() + timeout
+    try:
+        while not seen and time.monotonic() < deadline:
+            try:
+                seen = text in lines.get(timeout=0.1)
+            except queue.Empty:
+                continue
+    finally:
+        process.send_signal(signal.SIGINT)
+        rc = process.wait(timeout=10.0)
+    return seen, rc
+
+
+def test_executable_takes_ros_args_and_stops_on_sigint(config_dir: Path, repo_root: Path) -> None:
+    command = [
+        sys.executable,
+        str(repo_root / "src/finger_driver/scripts/actuator_driver"),
+        "--ros-args",
+        *("--params-file", str(config_dir / "finger.yaml")),
+        *("--params-file", str(config_dir / "hardware.yaml")),
+        *("--params-file", str(config_dir / "driver.yaml")),
+        *("-p", "actuator_driver:interface:=virtual", "-p", "actuator_driver:channel:=nobody-here"),
+        *("-p", "actuator_driver:autostart:=true", "-p", "actuator_driver:configure_timeout:=0.2"),
+    ]
+    seen, rc = run_until_logged(command, "autostart: configure failed")
+    assert seen and rc == 0

@@ -11,6 +11,12 @@ Tests wait on conditions with deadlines, never on fixed sleeps.
 from __future__ import annotations
 
 import math
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -301,3 +307,36 @@ def test_over_the_can_hub(make_rig: Callable[..., FtRig]) -> None:
         rig.sim.inject(Fault.parse("ft_saturation"))
         assert rig.spin_until(lambda: rig.node.snapshot().faults & FtFault.SATURATED)
         rig.close()  # before the hub goes
+
+
+def run_until_logged(command: list[str], text: str, timeout: float = 20.0) -> tuple[bool, int]:
+    """Start ``command``, wait (deadline) for ``text`` on its stderr, SIGINT it; (seen, rc)."""
+    process = subprocess.Popen(command, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    lines: queue.Queue[str] = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(line) for line in process.stderr or []], daemon=True)
+    reader.start()
+    seen = False
+    deadline = time.monotonic() + timeout
+    try:
+        while not seen and time.monotonic() < deadline:
+            try:
+                seen = text in lines.get(timeout=0.1)
+            except queue.Empty:
+                continue
+    finally:
+        process.send_signal(signal.SIGINT)
+        rc = process.wait(timeout=10.0)
+    return seen, rc
+
+
+def test_executable_takes_ros_args_and_stops_on_sigint(config_dir: Path, repo_root: Path) -> None:
+    command = [
+        sys.executable,
+        str(repo_root / "src/finger_driver/scripts/ft_sensor"),
+        "--ros-args",
+        *("--params-file", str(config_dir / "hardware.yaml")),
+        *("--params-file", str(config_dir / "driver.yaml")),
+        *("-p", 'ft_sensor:bus_kwargs:="host=127.0.0.1,port=9,connect_timeout=0.2"'),
+    ]
+    seen, rc = run_until_logged(command, "cannot open the bus (retrying)")
+    assert seen and rc == 0

@@ -480,3 +480,25 @@ def test_pot_calibrations_reject_bad_params() -> None:
     del missing["pots.max_counts"]
     with pytest.raises(CalibrationError):
         pot_calibrations(missing)
+
+
+@given(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=8))
+def test_decode_of_arbitrary_frames_raises_only_frame_errors(can_id: int, data: bytes) -> None:
+    try:
+        frame = decode(can_id, data)
+    except CanFrameError:
+        return
+    assert encode(frame) == (can_id, data)
+
+
+@given(st.sampled_from(sorted(protocol.PROTOCOL_IDS)), st.binary(min_size=5, max_size=7))
+def test_frames_with_a_valid_crc_decode_and_re_encode_identically(can_id: int, body: bytes) -> None:
+    length = protocol.FRAME_LENGTHS[can_id]
+    body = (body + bytes(8))[: length - 1]
+    data = _with_crc(can_id, body)
+    try:
+        frame = decode(can_id, data)
+    except FieldRangeError:
+        assert can_id == HEARTBEAT_ID and body[0] > max(BridgeState)
+        return
+    assert encode(frame) == (can_id, data)

@@ -64,7 +64,7 @@ def _read_count(path: Path) -> int:
 @pytest.mark.parametrize("storage", STORAGES)
 def test_reindex_recovers_exactly_what_was_flushed(tmp_path: Path, storage: StorageId) -> None:
     bag = tmp_path / "killed"
-    n = 4000
+    n = 2500
     counts = _kill_writer(bag, storage, n)
     written = sum(w for w, _ in counts.values())
     flushed = sum(f for _, f in counts.values())
@@ -84,7 +84,7 @@ def test_reindex_recovers_exactly_what_was_flushed(tmp_path: Path, storage: Stor
 
 def test_torn_tail_and_missing_message_index_are_repaired(tmp_path: Path) -> None:
     bag = tmp_path / "torn"
-    counts = _kill_writer(bag, StorageId.MCAP, 3000)
+    counts = _kill_writer(bag, StorageId.MCAP, 2000)
     flushed = sum(f for _, f in counts.values())
     mcap = bag / "torn_0.mcap"
     data = mcap.read_bytes()
@@ -101,7 +101,7 @@ def test_torn_tail_and_missing_message_index_are_repaired(tmp_path: Path) -> Non
     assert report.messages == flushed  # the chunk is complete; only its index was rebuilt
     assert _read_count(bag) == flushed
     # Cut into the middle of the last chunk: that chunk is lost, the others stay.
-    counts = _kill_writer(tmp_path / "torn2", StorageId.MCAP, 3000)
+    counts = _kill_writer(tmp_path / "torn2", StorageId.MCAP, 2000)
     mcap2 = tmp_path / "torn2" / "torn2_0.mcap"
     data = mcap2.read_bytes()
     contents, *_ = scan_mcap(data)

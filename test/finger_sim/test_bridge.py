@@ -20,6 +20,7 @@ import can
 import numpy as np
 import pytest
 
+from finger_control.params_file import load_params
 from finger_driver.can_bus import open_bus
 from finger_driver.errors import CanFrameError, CrcError
 from finger_driver.protocol import (
@@ -40,6 +41,7 @@ from finger_driver.protocol import (
     TorqueCommand,
     decode,
     encode,
+    pot_calibrations,
 )
 from finger_sim.bridge import CAN_ERR_BUSOFF, CAN_ERR_CRTL, BridgeConfig
 from finger_sim.can_hub import CanHub, HubBus
@@ -177,8 +179,11 @@ def client(request: pytest.FixtureRequest, config_dir: Path, hub: CanHub) -> Ite
 
 
 def _booted(client: Client) -> Heard:
-    """Step through the boot; the bridge is READY afterwards."""
+    """Step through the boot and send the all-clear command a booted bridge needs before
+    it enables; the bridge is READY afterwards."""
     heard = client.step(60)
+    assert heard.last_heartbeat.state is BridgeState.READY
+    client.step(1, client.command)
     assert heard.last_heartbeat.state is BridgeState.READY
     return client.reset_heard()
 
@@ -209,7 +214,9 @@ def test_boot_then_cyclic_frames(client: Client) -> None:
     # Pots read the plant's pose through the calibration.
     truth = client.runner.ground_truth()
     feedback = heard.feedback(0)[-1]
-    assert feedback.pot_counts[0] == pytest.approx(2048 + 651.9 * truth.joint_angles[0], abs=6)
+    pots = pot_calibrations(load_params(Path(__file__).parents[2] / "config" / "hardware.yaml"))
+    expected = pots[0].to_adc(truth.joint_angles[0]), pots[1].to_adc(truth.joint_angles[2])
+    assert feedback.pot_counts == pytest.approx(expected, abs=6)
     assert feedback.temperature_c == (25, 25)
     assert feedback.status == (ActuatorStatus.NONE, ActuatorStatus.NONE)
 
@@ -283,11 +290,13 @@ def test_bad_crc_and_repeated_counter_are_dropped_and_counted(client: Client) ->
     for _ in range(2):
         client.send_raw(*repeated)
     client.send_raw(0x321, bytes(8))  # not a protocol id: ignored
+    client.bus.send(can.Message(arbitration_id=0x100, data=data, is_extended_id=True))  # 29-bit: not ours
+    client.unanswered += 1
     heard = client.step(100)
     assert client.runner.bridge.drives[0][0] == pytest.approx(0.0), "the watchdog should have tripped"
     beat = heard.last_heartbeat
     assert (beat.crc_errors, beat.counter_errors) == (4, 2)
-    assert client.runner.bridge_stats().unknown_ids == 1
+    assert client.runner.bridge_stats().unknown_ids == 2
 
 
 # ------------------------------------------------------------------------- faults on the wire
@@ -414,9 +423,14 @@ def test_reboot_restarts_counters_and_needs_the_boot_time(client: Client) -> Non
     assert not any(client.runner.bridge.drives[1])
     client.step(30)
     assert heard.of(ActuatorFeedback) == []
-    client.step(40)
+    # The host streams enabled commands across the reboot: they do not re-enable.
+    client.step(40, lambda: client.command((0.0,) * 4, (True,) * 4))
     assert heard.feedback(0)[0].counter == 0
     assert heard.last_heartbeat.state is BridgeState.READY
+    assert not any(client.runner.bridge.drives[1])
+    client.step(1, client.command)
+    client.step(3, lambda: client.command((0.0,) * 4, (True,) * 4))
+    assert all(client.runner.bridge.drives[1])
     assert client.runner.faults() == ()
 
 
@@ -434,15 +448,25 @@ def test_actuator_no_response(client: Client) -> None:
 def test_locked_weak_actuators_and_pot_faults(client: Client) -> None:
     _booted(client)
     runner = client.runner
+    # Reference: the same torque on the unlocked joint 1 moves it (all drives on: a
+    # disabled USM holds its joint, and any two held joints hold the 2-dof linkage).
+    heard = client.step(60, lambda: client.command((0.2, 0.0, 0.0, 0.0), (True,) * 4))
+    free = [f.pot_counts[0] for f in heard.feedback(0)]
+    runner.reset_plant()
     runner.inject(Fault.parse("locked_actuator actuator=0"))
     runner.inject(Fault.parse("weak_actuator actuator=1 factor=0.25"))
     runner.inject(Fault.parse("pot_open_wire actuator=2 level=4095"))
     runner.inject(Fault.parse("pot_noise_burst actuator=3 std=300"))
-    heard = client.step(60, lambda: client.command((0.2, 0.2, 0.0, 0.0), (True, True, False, False)))
+    heard = client.reset_heard()
+    client.step(60, lambda: client.command((0.2, 0.2, 0.0, 0.0), (True,) * 4))
     first, second = heard.feedback(0), heard.feedback(1)
     assert first[-1].status[0] & ActuatorStatus.FAULT
     assert not first[-1].status[1] & ActuatorStatus.FAULT
-    assert len({f.pot_counts[0] for f in first[-20:]}) <= 3, "a locked joint must not move"
+    locked = [f.pot_counts[0] for f in first]
+    # Locked: within backlash (2 mrad), mesh compliance (~3 mrad) and pot noise, about
+    # 10 counts at most; free: hundreds.
+    assert max(locked) - min(locked) <= 16, "a locked joint must not move"
+    assert max(free) - min(free) > 100
     assert runner.plant.drive_torques()[1] == pytest.approx((0.2 - 0.02) * 0.25, rel=0.05)
     assert all(f.pot_counts[0] == 4095 for f in second[-5:])
     spread = np.std([f.pot_counts[1] for f in second])
@@ -501,16 +525,16 @@ def test_real_time_thread_through_the_hub(config_dir: Path, hub: CanHub) -> None
         deadline = time.monotonic() + WAIT
         tracker = CounterTracker()
         state = None
+        enabled_seen = False
         counter = 0
         next_command = time.monotonic()
-        while time.monotonic() < deadline and state is not BridgeState.ACTIVE:
+        while time.monotonic() < deadline and not enabled_seen:
             if time.monotonic() >= next_command:
+                # All clear until the bridge is ACTIVE, then enable.
+                flags = (state is BridgeState.ACTIVE,) * 4
+                data = encode(TorqueCommand((0.0,) * 4, flags, counter))[1]  # type: ignore[arg-type]
                 client_bus.send(
-                    can.Message(
-                        arbitration_id=TORQUE_COMMAND_ID,
-                        data=encode(TorqueCommand((0.0,) * 4, (True,) * 4, counter))[1],
-                        is_extended_id=False,
-                    )
+                    can.Message(arbitration_id=TORQUE_COMMAND_ID, data=data, is_extended_id=False)
                 )
                 counter = (counter + 1) % 16
                 next_command += 0.01
@@ -520,6 +544,9 @@ def test_real_time_thread_through_the_hub(config_dir: Path, hub: CanHub) -> None
                 assert tracker.check_frame(frame).accepted
                 if isinstance(frame, Heartbeat):
                     state = frame.state
+                elif isinstance(frame, ActuatorFeedback):
+                    enabled_seen = all(s & ActuatorStatus.ENABLED for s in frame.status)
+        assert enabled_seen
         assert state is BridgeState.ACTIVE
         assert runner.error is None
         assert runner.stats().cycles > 10
@@ -552,7 +579,7 @@ def test_bridge_config_validation(config_dir: Path) -> None:
 def test_a_jammed_plant_is_a_bridge_fault_until_reset(
     client: Client, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from finger_sim.dynamics import PlantSingularityError
+    from finger_sim.errors import PlantSingularityError
 
     _booted(client)
     runner = client.runner

@@ -349,3 +349,22 @@ def test_socketcand_split_frame_warning_is_quiet(hub: CanHub, caplog: pytest.Log
         assert messages == ["Incomplete message exceeds 200 chars => Discarding"]
     finally:
         client.shutdown()
+
+
+def test_send_many_keeps_order_in_one_delivery(hub: CanHub) -> None:
+    client = _client(hub)
+    sender, other = hub.local_bus("can0"), hub.local_bus("can0")
+    try:
+        assert hub.wait_for_clients(1, WAIT)
+        before = hub.stats().frames_in
+        sender.send_many(
+            [can.Message(arbitration_id=0x180 + k, data=bytes((k,)), is_extended_id=False) for k in range(3)]
+        )
+        sender.send_many([])
+        assert [m.arbitration_id for m in _recv_all(client, 3)] == [0x180, 0x181, 0x182]
+        assert [m.data[0] for m in _recv_all(other, 3)] == [0, 1, 2]
+        assert sender.recv(timeout=0.0) is None
+        assert hub.stats().frames_in - before == 3
+    finally:
+        for bus in (client, sender, other):
+            bus.shutdown()

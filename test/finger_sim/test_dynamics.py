@@ -139,7 +139,9 @@ def test_energy_drift_frictionless_unactuated_with_gravity(config_dir: Path) -> 
     assert closure_worst < 1e-14
 
 
-def _load_hessian(kin: FiveBar, q2: np.ndarray, c: np.ndarray, f: np.ndarray, eps: float = 1e-4) -> np.ndarray:
+def _load_hessian(
+    kin: FiveBar, q2: np.ndarray, c: np.ndarray, f: np.ndarray, eps: float = 1e-4
+) -> np.ndarray:
     """Hessian [N*m/rad] of the load potential V(q2) = -c . theta_a(q2) - f . tip(q2)
     (constant actuator torques c, constant tip force f), by central differences."""
 

@@ -179,3 +179,38 @@ def test_bad_storage_parameter_is_rejected(tmp_path: Path, ros_context: Any) -> 
     with pytest.raises(InvalidParameterValueException):
         RecorderNode(context=ros_context, parameter_overrides=overrides)
     assert not (tmp_path / "x").exists()
+
+
+def test_all_topics_with_exclusions(
+    tmp_path: Path, ros_context: Any, spin_until: Callable[..., bool]
+) -> None:
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import String
+
+    bag = tmp_path / "all"
+    overrides = [
+        Parameter("output", value=str(bag)),
+        Parameter("storage", value="sqlite3"),
+        Parameter("all", value=True),
+        Parameter("exclude", value=["/rosout", "/parameter_events"]),
+        Parameter("discovery_period", value=0.1),
+    ]
+    recorder = RecorderNode(context=ros_context, parameter_overrides=overrides)
+    node = rclpy.create_node("all_test", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(recorder)
+    executor.add_node(node)
+    pub = node.create_publisher(String, "/some/other_topic", RELIABLE)
+    try:
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0, 10.0)
+        for i in range(10):
+            pub.publish(String(data=f"m{i}"))
+        assert spin_until(executor, lambda: any(c.written == 10 for c in recorder.core.counts()), 10.0)
+    finally:
+        counts = {c.topic: c for c in recorder.close()}
+        executor.remove_node(recorder)
+        recorder.destroy_node()
+        node.destroy_node()
+    assert counts["/some/other_topic"].written == 10
+    assert "/rosout" not in counts and "/parameter_events" not in counts
+    assert _bag_counts(bag)["/some/other_topic"] == 10

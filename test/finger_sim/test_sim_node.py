@@ -259,3 +259,59 @@ def test_hub_port_file_and_bad_config(ros_context: Any, config_dir: Any, tmp_pat
                 Parameter("faults", value=["nonsense"]),
             ],
         )
+
+
+def test_executable_serves_the_hub_and_stops_on_sigint(tmp_path: Any, repo_root: Any) -> None:
+    """``finger-sim --ros-args ...`` as a process: the port file, a heartbeat on the
+    hub, a clean exit (code 0) on SIGINT."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    port_file = tmp_path / "port"
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "finger_sim.sim_node",
+            "--ros-args",
+            "-p",
+            "hub.port:=0",
+            "-p",
+            f"hub.port_file:={port_file}",
+            "-p",
+            "can.cycle_rate:=250.0",
+            "-p",
+            "can.ft_rate:=125.0",
+        ],
+        cwd=repo_root,
+        env=os.environ.copy(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 30.0
+        while not (port_file.exists() and port_file.read_text().strip()) and time.monotonic() < deadline:
+            assert process.poll() is None, process.communicate()[0]
+            time.sleep(0.05)
+        port = int(port_file.read_text())
+        bus = open_bus("socketcand", "can0", kwargs={"port": port})
+        try:
+            beat = None
+            deadline = time.monotonic() + 10.0
+            while beat is None and time.monotonic() < deadline:
+                message = bus.recv(timeout=0.1)
+                if message is not None and message.arbitration_id == 0x700:
+                    beat = decode(message.arbitration_id, bytes(message.data))
+            assert isinstance(beat, Heartbeat)
+        finally:
+            bus.shutdown()
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=20.0)
+        assert process.returncode == 0, output
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()

@@ -427,6 +427,8 @@ class ComplianceController:
         self._pending_task = False
         #: width of the linear zone of the dead-zone compensation, as a fraction of the dead zone.
         self._db_eps = DEADBAND_LINEAR_FRACTION
+        self._qa_rate: tuple[float, float] = (0.0, 0.0)
+        self._qa_rate_prev: tuple[float, float, float] | None = None
 
     # ---------------------------------------------------------- properties
     @property
@@ -459,7 +461,7 @@ class ComplianceController:
             q = np.array(st.q)
             if candidate.preload_correction:
                 tau = np.array(st.tau_spring)
-        return candidate.check_stiffness(self.finger, candidate.stiffness, q, tau)
+        return candidate.check_stiffness(self.finger, candidate.stiffness, q, tau, anchor=self._settings.stiffness)
 
     def apply_settings(self, settings: ControllerSettings, t: float) -> None:
         """Put new settings in force at ``t`` [s] without a step.
@@ -545,7 +547,10 @@ class ComplianceController:
                                est)
         q = est.q
         try:
-            qdot = self._estimator.velocities(q, vel, est.suspect)
+            if settings.velocity_cutoff > 0.0:
+                qdot = self._differentiate(q, t)
+            else:
+                qdot = self._estimator.velocities(q, vel, est.suspect)
             G = self.finger.actuated_jacobian(q)
             H = self.finger.actuated_hessian(q)
         except FingerKinematicsError as err:
@@ -563,6 +568,10 @@ class ComplianceController:
             self._scale.retarget(1.0, t)
             self._corr = 0.0
             self._phi_d = None
+            self._qa_rate = (0.0, 0.0)
+            self._qa_rate_prev = None
+            if settings.velocity_cutoff > 0.0:
+                qdot = self._differentiate(q, t)
             self._law = self._make_law(settings)
         elif self._pending_task:
             self._task = HybridTask(settings.task, self._desired or tipt, t)
@@ -614,6 +623,21 @@ class ComplianceController:
             penetration=penetration, force_correction=self._corr, force_target=f_target, estimate=est,
         )
         return np.array(tau)
+
+    def _differentiate(self, q: FloatArray, t: float) -> FloatArray:
+        """Joint rates from successive fused poses, low-passed at ``velocity_cutoff`` [rad/s]."""
+        prev = self._qa_rate_prev
+        qa = (float(q[0]), float(q[2]))
+        w = self._qa_rate
+        if prev is not None and t > prev[0]:
+            dt = t - prev[0]
+            alpha = 1.0 - math.exp(-2.0 * math.pi * self._settings.velocity_cutoff * dt)
+            w = (w[0] + alpha * (math.remainder(qa[0] - prev[1], _TWO_PI) / dt - w[0]),
+                 w[1] + alpha * (math.remainder(qa[1] - prev[2], _TWO_PI) / dt - w[1]))
+        self._qa_rate = w
+        self._qa_rate_prev = (t, qa[0], qa[1])
+        jc = self.finger.closure_jacobian(q)
+        return np.asarray(jc @ np.array(w), dtype=float)
 
     def _compensate(self, tau: Quad, scale: float) -> Quad:
         """Scale (soft start), then pre-compensate the drives' dead zone, then clip to the limits.

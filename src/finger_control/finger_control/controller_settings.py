@@ -95,6 +95,11 @@ class ControllerSettings:
         prestress: least magnitude of the internal, tip-force-free preload of
             every actuator (joint_based only; seed 001 eqs 14-16) [N*m], >= 0;
             keeps each gear on one flank and each drive out of its dead zone.
+        velocity_cutoff: 0 uses the joint velocities given to ``update``; > 0
+            differentiates the fused pose instead, through a first-order
+            low-pass at this cutoff [Hz] (a 50 Hz filter lags the 5000 N/m
+            tip mode at ~110 Hz by 65 degrees and turns the damping into an
+            instability; >= 300 Hz keeps it).
         task: the fingertip trajectory.
         force: the force along y and its optional correction.
         estimation: tolerances of the pot fusion.
@@ -117,6 +122,7 @@ class ControllerSettings:
     torque_limit: Quad = (1.4, 1.4, 0.9, 0.9)
     deadband_compensation: Quad = (0.0, 0.0, 0.0, 0.0)
     prestress: float = 0.0
+    velocity_cutoff: float = 0.0
     task: TaskSettings = field(default_factory=TaskSettings)
     force: ForceSettings = field(default_factory=ForceSettings)
     estimation: EstimationSettings = field(default_factory=EstimationSettings)
@@ -168,6 +174,10 @@ class ControllerSettings:
         if pre < 0.0 or pre >= min(lim):
             raise ControllerConfigError(f"prestress must be in [0, min(torque_limit)) N*m, got {pre}")
         object.__setattr__(self, "prestress", pre)
+        cut = _num(self.velocity_cutoff, "velocity_cutoff")
+        if cut < 0.0:
+            raise ControllerConfigError(f"velocity_cutoff must be >= 0 Hz (0: use the given velocities), got {cut}")
+        object.__setattr__(self, "velocity_cutoff", cut)
         for name, kind in (("task", TaskSettings), ("force", ForceSettings), ("estimation", EstimationSettings)):
             if not isinstance(getattr(self, name), kind):
                 raise ControllerConfigError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
@@ -197,6 +207,7 @@ class ControllerSettings:
             "torque_limit": list(self.torque_limit),
             "deadband_compensation": list(self.deadband_compensation),
             "prestress": self.prestress,
+            "velocity_cutoff": self.velocity_cutoff,
             "check_samples": self.check_samples,
             "estimation.residual_threshold": self.estimation.residual_threshold,
         }
@@ -248,6 +259,7 @@ class ControllerSettings:
             torque_limit=merged["torque_limit"],
             deadband_compensation=merged["deadband_compensation"],
             prestress=merged["prestress"],
+            velocity_cutoff=merged["velocity_cutoff"],
             task=task,
             force=force,
             estimation=estimation,
@@ -262,6 +274,7 @@ class ControllerSettings:
         q_current: ArrayLike | None = None,
         tau_current: ArrayLike | None = None,
         q_target: ArrayLike | None = None,
+        anchor: Stiffness2 | None = None,
     ) -> StiffnessCheck:
         """Is ``stiffness`` realisable at the current pose and along the active task?
 
@@ -282,6 +295,8 @@ class ControllerSettings:
             q_target: the present joint targets (5,) [rad], if known (with
                 ``tau_current`` unknown, the spring torques at ``q_current``
                 follow from it).
+            anchor: a K known to be realisable (the one in force); the
+                nearest value is moved towards it until it passes this check.
 
         Returns:
             ``ok`` and, when not ok, the nearest achievable K and the reason.
@@ -301,21 +316,26 @@ class ControllerSettings:
         poses = self._check_poses(finger, q_current, tau_current, q_target)
         if isinstance(poses, str):
             return StiffnessCheck(False, k, poses)
-        candidate = k
-        first_reason = ""
-        for _ in range(8):
+        failure = self._first_failure(poses, k)
+        if failure is None:
+            return StiffnessCheck(True, k, "")
+        reason = (f"K {_fmt(k)} N/m needs a joint stiffness outside [{self.k_min:g}, {self.k_max:g}] N*m/rad "
+                  f"at {failure[0]}")
+        candidate = failure[1]
+        for _ in range(8):  # alternating projections on the (convex) realisable sets of the poses
             failure = self._first_failure(poses, candidate)
             if failure is None:
-                if candidate == k:
-                    return StiffnessCheck(True, k, "")
-                return StiffnessCheck(False, candidate, f"{first_reason}; nearest achievable along the task "
-                                      f"{_fmt(candidate)} N/m")
-            where, nearest = failure
-            if not first_reason:
-                first_reason = (f"K {_fmt(k)} N/m needs a joint stiffness outside [{self.k_min:g}, {self.k_max:g}] "
-                                f"N*m/rad at {where}")
-            candidate = nearest
-        return StiffnessCheck(False, candidate, f"{first_reason}; nearest achievable (approximately) {_fmt(candidate)} N/m")
+                break
+            candidate = failure[1]
+        if failure is not None and anchor is not None:
+            # Projections land on the boundary; step towards a realisable anchor until inside.
+            for eps in (0.01, 0.03, 0.1, 0.3, 1.0):
+                trial = candidate.lerp(anchor, eps)
+                if trial.is_positive_definite() and self._first_failure(poses, trial) is None:
+                    candidate, failure = trial, None
+                    break
+        word = "nearest achievable" if failure is None else "nearest achievable (approximately)"
+        return StiffnessCheck(False, candidate, f"{reason}; {word} {_fmt(candidate)} N/m")
 
     def _check_poses(
         self,
@@ -496,6 +516,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "torque command, joints 1, 3, 4, 5 [N*m]", 0.0, 0.5),
     ParamSpec("prestress", "double", "least internal (tip-force-free) preload of every actuator, joint_based "
               "only (seed 001 eqs 14-16) [N*m]", 0.0, 1.0),
+    ParamSpec("velocity_cutoff", "double", "0: damp with the /joint_states velocities; > 0: differentiate the "
+              "fused pose through a low-pass at this cutoff [Hz]", 0.0, 5000.0),
     ParamSpec("check_samples", "integer", "poses along the slide where a stiffness is checked [1]", 2, 200),
     ParamSpec("estimation.residual_threshold", "double", "largest pot deviation from the closure fit "
               "before a pot is flagged [rad]", 1e-4, 0.5),

@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from finger_control.errors import StiffnessInfeasibleError
 
 FloatArray = NDArray[np.float64]
+Vec3 = tuple[float, float, float]
 
 #: Relative tolerance on the symmetry of a requested stiffness matrix.
 SYMMETRY_RTOL = 1e-9
@@ -41,13 +42,15 @@ SYMMETRY_RTOL = 1e-9
 REALISATION_RTOL = 1e-9
 
 
-def _matrix(value: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
+def _flat(value: ArrayLike, shape: tuple[int, ...], name: str) -> list[float]:
+    """``value`` as a flat list of floats after checking its shape and finiteness (cheap for small arrays)."""
     arr = np.asarray(value, dtype=float)
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    flat: list[float] = arr.ravel().tolist()
+    if not all(map(math.isfinite, flat)):
         raise ValueError(f"{name} must be finite")
-    return arr
+    return flat
 
 
 def operational_stiffness(G: ArrayLike, H: ArrayLike, k: ArrayLike, tau: ArrayLike) -> FloatArray:
@@ -66,16 +69,17 @@ def operational_stiffness(G: ArrayLike, H: ArrayLike, k: ArrayLike, tau: ArrayLi
     Raises:
         ValueError: a shape is wrong or a value is not finite.
     """
-    g = _matrix(G, (4, 2), "G")
-    h = _matrix(H, (4, 2, 2), "H")
-    kk = _matrix(k, (4,), "k")
-    t = _matrix(tau, (4,), "tau")
+    g = _flat(G, (4, 2), "G")
+    h = _flat(H, (4, 2, 2), "H")
+    kk = _flat(k, (4,), "k")
+    t = _flat(tau, (4,), "tau")
     kxx = kxy = kyy = 0.0
     for i in range(4):
-        a, b, ki, ti = g[i, 0], g[i, 1], kk[i], t[i]
-        kxx += ki * a * a - ti * h[i, 0, 0]
-        kxy += ki * a * b - ti * 0.5 * (h[i, 0, 1] + h[i, 1, 0])
-        kyy += ki * b * b - ti * h[i, 1, 1]
+        a, b, ki, ti = g[2 * i], g[2 * i + 1], kk[i], t[i]
+        h00, h01, h10, h11 = h[4 * i : 4 * i + 4]
+        kxx += ki * a * a - ti * h00
+        kxy += ki * a * b - ti * 0.5 * (h01 + h10)
+        kyy += ki * b * b - ti * h11
     return np.array([[kxx, kxy], [kxy, kyy]])
 
 
@@ -87,70 +91,89 @@ def stiffness_map(G: ArrayLike) -> FloatArray:
     Raises:
         ValueError: G is not a finite (4, 2) array.
     """
-    g = _matrix(G, (4, 2), "G")
+    _flat(G, (4, 2), "G")
+    g = np.asarray(G, dtype=float)
     a, b = g[:, 0], g[:, 1]
     return np.vstack([a * a, a * b, b * b])
 
 
 def preload_term(H: ArrayLike, tau: ArrayLike) -> FloatArray:
     """``tau . H``, (2, 2) [N/m]: the stiffness the preload takes away in eq 34."""
-    h = _matrix(H, (4, 2, 2), "H")
-    t = _matrix(tau, (4,), "tau")
-    m = np.einsum("i,iab->ab", t, h)
+    _flat(H, (4, 2, 2), "H")
+    _flat(tau, (4,), "tau")
+    m = np.einsum("i,iab->ab", np.asarray(tau, dtype=float), np.asarray(H, dtype=float))
     return np.asarray(0.5 * (m + m.T), dtype=float)
+
+
+def _det3(p: Vec3, q: Vec3, r: Vec3) -> float:
+    return (
+        p[0] * (q[1] * r[2] - q[2] * r[1])
+        - p[1] * (q[0] * r[2] - q[2] * r[0])
+        + p[2] * (q[0] * r[1] - q[1] * r[0])
+    )
+
+
+def _null4(c: list[Vec3]) -> list[float]:
+    """Generalised cross product of the four columns of a 3 x 4 matrix."""
+    return [
+        _det3(c[1], c[2], c[3]),
+        -_det3(c[0], c[2], c[3]),
+        _det3(c[0], c[1], c[3]),
+        -_det3(c[0], c[1], c[2]),
+    ]
 
 
 def null_vector(A: ArrayLike) -> FloatArray:
     """A vector spanning the null space of a (3, 4) matrix (generalised cross product).
 
     ``n_j = (-1)^j det(A without column j)``; it is zero when rank A < 3.
+
+    Raises:
+        ValueError: A is not a finite (3, 4) array.
     """
-    a = np.asarray(A, dtype=float)
-    cols = [0, 1, 2, 3]
-    out = np.empty(4)
-    for j in range(4):
-        keep = [c for c in cols if c != j]
-        out[j] = (-1.0) ** j * float(np.linalg.det(a[:, keep]))
-    return out
+    flat = _flat(A, (3, 4), "A")
+    cols: list[Vec3] = [(flat[j], flat[4 + j], flat[8 + j]) for j in range(4)]
+    return np.array(_null4(cols))
 
 
-def _bounds(value: ArrayLike | None, default: float, name: str) -> FloatArray:
+def _bounds(value: ArrayLike | None, default: float, name: str) -> list[float]:
     if value is None:
-        return np.full(4, default)
+        return [default] * 4
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isnan(value):
+        return [float(value)] * 4
     arr = np.asarray(value, dtype=float)
     if arr.shape == ():
         arr = np.full(4, float(arr))
     if arr.shape != (4,) or np.any(np.isnan(arr)):
         raise ValueError(f"{name} must be a number or four numbers [N*m/rad], got {value!r}")
-    return arr
+    out: list[float] = arr.tolist()
+    return out
 
 
-def _vec(K: FloatArray) -> FloatArray:
-    return np.array([K[0, 0], 0.5 * (K[0, 1] + K[1, 0]), K[1, 1]])
-
-
-def _check_request(K_desired: ArrayLike) -> FloatArray:
+def _check_request(K_desired: ArrayLike) -> tuple[float, float, float]:
+    """(k_xx, k_xy, k_yy) of a valid request [N/m], else the error with its nearest stiffness."""
     K = np.asarray(K_desired, dtype=float)
     if K.shape != (2, 2):
         raise ValueError(f"K_desired must have shape (2, 2), got {K.shape}")
-    if not np.all(np.isfinite(K)):
+    kxx, kxy, kyx, kyy = K.ravel().tolist()
+    if not all(map(math.isfinite, (kxx, kxy, kyx, kyy))):
         nearest = np.where(np.isfinite(K), K, 0.0)
         raise StiffnessInfeasibleError(
             "K_desired is not finite (non-finite entries shown as 0)", nearest, math.inf
         )
-    scale = float(np.abs(K).max())
-    asym = abs(K[0, 1] - K[1, 0])
-    if asym > SYMMETRY_RTOL * max(scale, 1.0):
+    scale = max(abs(kxx), abs(kxy), abs(kyx), abs(kyy))
+    if abs(kxy - kyx) > SYMMETRY_RTOL * max(scale, 1.0):
         sym = 0.5 * (K + K.T)
         raise StiffnessInfeasibleError(
-            f"K_desired is not symmetric (k_xy - k_yx = {K[0, 1] - K[1, 0]:.6g} N/m); "
+            f"K_desired is not symmetric (k_xy - k_yx = {kxy - kyx:.6g} N/m); "
             "eq 34 only realises its symmetric part",
             sym,
             float(np.linalg.norm(K - sym)),
         )
-    sym = 0.5 * (K + K.T)
-    eig, vecs = np.linalg.eigh(sym)
-    if eig[0] <= 0.0:
+    off = 0.5 * (kxy + kyx)
+    if not (kxx > 0.0 and kxx * kyy - off * off > 0.0):
+        sym = 0.5 * (K + K.T)
+        eig, vecs = np.linalg.eigh(sym)
         floor = max(1e-9 * float(np.abs(eig).max()), 1e-12)
         nearest = (vecs * np.maximum(eig, floor)) @ vecs.T
         raise StiffnessInfeasibleError(
@@ -158,7 +181,7 @@ def _check_request(K_desired: ArrayLike) -> FloatArray:
             nearest,
             float(np.linalg.norm(nearest - sym)),
         )
-    return np.asarray(sym, dtype=float)
+    return kxx, off, kyy
 
 
 def synthesize_joint_stiffness(  # noqa: PLR0917 (the signature of the issue)
@@ -197,66 +220,101 @@ def synthesize_joint_stiffness(  # noqa: PLR0917 (the signature of the issue)
             Frobenius norm).
         ValueError: G, H, tau, weights or bounds are malformed.
     """
-    g = _matrix(G, (4, 2), "G")
-    h = _matrix(H, (4, 2, 2), "H")
-    t = _matrix(tau, (4,), "tau")
-    Kd = _check_request(K_desired)
+    g = _flat(G, (4, 2), "G")
+    h = _flat(H, (4, 2, 2), "H")
+    t = _flat(tau, (4,), "tau")
+    kxx, kxy, kyy = _check_request(K_desired)
     if weights is None:
-        w = np.ones(4)
+        winv = [1.0] * 4
     else:
-        w = _matrix(weights, (4,), "weights")
-        if np.any(w <= 0.0):
-            raise ValueError(f"weights must be positive, got {w.tolist()}")
+        w = _flat(weights, (4,), "weights")
+        if min(w) <= 0.0:
+            raise ValueError(f"weights must be positive, got {w}")
+        winv = [1.0 / v for v in w]
     lo = _bounds(k_min, -math.inf, "k_min")
     hi = _bounds(k_max, math.inf, "k_max")
-    if np.any(lo > hi):
-        raise ValueError(f"k_min must not exceed k_max (k_min={lo.tolist()}, k_max={hi.tolist()})")
-    A = stiffness_map(g)
-    rhs = _vec(Kd) + _vec(preload_term(h, t))
-    winv = 1.0 / w
-    AW = A * winv  # A W^-1
-    M = AW @ A.T
-    scale = max(float(np.abs(rhs).max()), 1.0)
-    n = null_vector(A)
-    a_norm = float(np.linalg.norm(A))
-    full_rank = float(np.linalg.norm(n)) > 1e-10 * a_norm**3 and abs(float(np.linalg.det(M))) > 0.0
-    if full_rank:
-        k40 = AW.T @ np.linalg.solve(M, rhs)
-        if not np.all(np.isfinite(k40)):
-            full_rank = False
-    if full_rank and np.all(np.isinf(lo)) and np.all(np.isinf(hi)):
-        return np.asarray(k40, dtype=float)
-    if full_rank:
-        n = n / np.linalg.norm(n)
-        t_lo, t_hi = -math.inf, math.inf
-        feasible = True
-        for i in range(4):
-            if abs(n[i]) < 1e-12:
-                if not lo[i] <= k40[i] <= hi[i]:
-                    feasible = False
-                continue
-            a_ = (lo[i] - k40[i]) / n[i]
-            b_ = (hi[i] - k40[i]) / n[i]
-            if a_ > b_:
-                a_, b_ = b_, a_
-            t_lo, t_hi = max(t_lo, a_), min(t_hi, b_)
-        if feasible and t_lo <= t_hi:
-            tt = min(max(0.0, t_lo), t_hi)
-            k = k40 + tt * n
-            return np.clip(k, lo, hi)
-    # No exact admissible solution along a one-dimensional null space: best bounded fit.
-    k_fit = _bounded_fit(A, rhs, lo, hi)
-    resid_vec = A @ k_fit - rhs
-    if float(np.linalg.norm(resid_vec)) <= REALISATION_RTOL * scale and full_rank is False:
+    if any(a > b for a, b in zip(lo, hi, strict=True)):
+        raise ValueError(f"k_min must not exceed k_max (k_min={lo}, k_max={hi})")
+    # Columns of A (eq 37) and the right-hand side K_u + h(tau).
+    cols: list[Vec3] = [(g[2 * i] ** 2, g[2 * i] * g[2 * i + 1], g[2 * i + 1] ** 2) for i in range(4)]
+    r0, r1, r2 = kxx, kxy, kyy
+    for i in range(4):
+        r0 += t[i] * h[4 * i]
+        r1 += t[i] * 0.5 * (h[4 * i + 1] + h[4 * i + 2])
+        r2 += t[i] * h[4 * i + 3]
+    rhs = (r0, r1, r2)
+    n = _null4(cols)
+    n_norm = math.sqrt(sum(v * v for v in n))
+    a_norm = math.sqrt(sum(v * v for c in cols for v in c))
+    k40 = _eq40(cols, winv, rhs) if n_norm > 1e-10 * a_norm**3 else None
+    if k40 is not None:
+        if all(math.isinf(v) for v in lo) and all(math.isinf(v) for v in hi):
+            return np.array(k40)
+        k_line = _on_line(k40, [v / n_norm for v in n], lo, hi)
+        if k_line is not None:
+            return np.array(k_line)
+    # No exact admissible solution on a one-dimensional solution line: best bounded fit.
+    A = np.array(cols).T
+    rhs_arr = np.array(rhs)
+    lo_arr, hi_arr = np.array(lo), np.array(hi)
+    k_fit = _bounded_fit(A, rhs_arr, lo_arr, hi_arr)
+    scale = max(abs(rhs[0]), abs(rhs[1]), abs(rhs[2]), 1.0)
+    if k40 is None and float(np.linalg.norm(A @ k_fit - rhs_arr)) <= REALISATION_RTOL * scale:
         return k_fit
-    nearest = operational_stiffness(g, h, k_fit, t)
+    Kd = np.array([[kxx, kxy], [kxy, kyy]])
+    nearest = operational_stiffness(G, H, k_fit, tau)
     residual = float(np.linalg.norm(nearest - Kd))
     raise StiffnessInfeasibleError(
-        f"no joint stiffness within k_min={lo.tolist()}, k_max={hi.tolist()} N*m/rad realises "
-        f"K_desired={Kd.tolist()} N/m",
+        f"no joint stiffness within k_min={lo}, k_max={hi} N*m/rad realises K_desired={Kd.tolist()} N/m",
         nearest,
         residual,
     )
+
+
+def _eq40(cols: list[Vec3], winv: list[float], rhs: Vec3) -> list[float] | None:
+    """Eq 40, k = W^-1 A^T (A W^-1 A^T)^-1 rhs, with the 3 x 3 solve by the adjugate; None if singular."""
+    m00 = m01 = m02 = m11 = m12 = m22 = 0.0
+    for c, wi in zip(cols, winv, strict=True):
+        m00 += wi * c[0] * c[0]
+        m01 += wi * c[0] * c[1]
+        m02 += wi * c[0] * c[2]
+        m11 += wi * c[1] * c[1]
+        m12 += wi * c[1] * c[2]
+        m22 += wi * c[2] * c[2]
+    i00 = m11 * m22 - m12 * m12
+    i01 = m02 * m12 - m01 * m22
+    i02 = m01 * m12 - m02 * m11
+    i11 = m00 * m22 - m02 * m02
+    i12 = m01 * m02 - m00 * m12
+    i22 = m00 * m11 - m01 * m01
+    det = m00 * i00 + m01 * i01 + m02 * i02
+    if not det > 0.0:  # M is positive definite when A has full rank
+        return None
+    r0, r1, r2 = rhs
+    l0 = (i00 * r0 + i01 * r1 + i02 * r2) / det
+    l1 = (i01 * r0 + i11 * r1 + i12 * r2) / det
+    l2 = (i02 * r0 + i12 * r1 + i22 * r2) / det
+    k = [wi * (c[0] * l0 + c[1] * l1 + c[2] * l2) for c, wi in zip(cols, winv, strict=True)]
+    return k if all(map(math.isfinite, k)) else None
+
+
+def _on_line(k40: list[float], n: list[float], lo: list[float], hi: list[float]) -> list[float] | None:
+    """The point of k40 + t n inside [lo, hi] with the smallest |t|, or None when there is none."""
+    t_lo, t_hi = -math.inf, math.inf
+    for i in range(4):
+        if abs(n[i]) < 1e-12:
+            if not lo[i] <= k40[i] <= hi[i]:
+                return None
+            continue
+        a = (lo[i] - k40[i]) / n[i]
+        b = (hi[i] - k40[i]) / n[i]
+        if a > b:
+            a, b = b, a
+        t_lo, t_hi = max(t_lo, a), min(t_hi, b)
+    if t_lo > t_hi:
+        return None
+    tt = min(max(0.0, t_lo), t_hi)
+    return [min(max(k40[i] + tt * n[i], lo[i]), hi[i]) for i in range(4)]
 
 
 def _bounded_fit(A: FloatArray, rhs: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:

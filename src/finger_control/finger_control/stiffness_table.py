@@ -32,9 +32,9 @@ HEADER = (
     f"{'mu1':>9} {'mu2':>6} {'Kxx':>8} {'Kxy':>8} {'Kyy':>7} {'|dK|':>8} {'Fx':>6} {'Fy':>6} {'it':>3}"
 )
 UNITS = (
-    f"{'[mm]':>7} {'[mm]':>6} {'[deg]':>7} {'[deg]':>7} {'[deg]':>7} {'[deg]':>7} {'[deg]':>7} {'[-]':>5} "
-    f"{'[N*m/rad]':>31} {'[N*m/rad]':>7} "
-    f"{'[1/m^4]':>9} {'[-]':>6} {'[N/m]':>8} {'[N/m]':>8} {'[N/m]':>7} {'[N/m]':>8} {'[N]':>6} {'[N]':>6} {'':>3}"
+    "units: x, y [mm]; th1..th5 [deg]; cond = cond(d(x,y)/d(th1,th3)) [-]; k1, k3, k4, k5, min40 [N*m/rad]; "
+    "mu1 = mu' [rad^4/m^4]; mu2 = mu'' [-]; Kxx, Kxy, Kyy, |dK| [N/m]; Fx, Fy (tip on wall) [N]; "
+    "it = fixed-point iterations"
 )
 
 
@@ -64,16 +64,18 @@ def write_table(
     out.write(
         "Five-bar finger, wall experiment (seed 000 section 5): joint-based stiffness synthesis\n"
         f"geometry [mm]: l1={g.l1 * 1e3:g} l2={g.l2 * 1e3:g} l3={g.l3 * 1e3:g} l4={g.l4 * 1e3:g} "
-        f"l5={g.l5 * 1e3:g} base3=({g.base3[0] * 1e3:g}, {g.base3[1] * 1e3:g}); mode (sign sin th2, th4, th5) = "
+        f"l5={g.l5 * 1e3:g} base3=({g.base3[0] * 1e3:g}, {g.base3[1] * 1e3:g}); "
+        "mode (sign sin th2, th4, th5) = "
         f"({g.left_elbow:+d}, {g.right_elbow:+d}, {g.coupler:+d}); max_condition={g.max_condition:g}\n"
         f"wall y >= {experiment.wall_y * 1e3:g} mm, slide x {experiment.x_start * 1e3:g} -> "
-        f"{experiment.x_end * 1e3:g} mm; desired K = [[{K[0, 0]:g}, {K[0, 1]:g}], [{K[1, 0]:g}, {K[1, 1]:g}]] N/m; "
+        f"{experiment.x_end * 1e3:g} mm; "
+        f"desired K = [[{K[0, 0]:g}, {K[0, 1]:g}], [{K[1, 0]:g}, {K[1, 1]:g}]] N/m; "
         f"force {experiment.force:g} N from a commanded penetration of {experiment.penetration * 1e3:g} mm\n"
         f"joint stiffness bounds {experiment.k_min:g} .. {experiment.k_max:g} N*m/rad (joints 1, 3, 4, 5); "
         "K recomputed with eq 34 from (k, tau), tau = k*(phi_cmd - phi) at the fixed point; "
         "min40 = smallest joint stiffness of eq 40 alone\n"
     )
-    out.write(HEADER + "\n" + UNITS + "\n")
+    out.write(UNITS + "\n" + HEADER + "\n")
     for sample in samples:
         out.write(format_row(sample) + "\n")
     worst = max(s.stiffness_error for s in samples)

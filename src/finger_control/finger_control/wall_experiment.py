@@ -108,7 +108,9 @@ class WallExperiment:
             raise ExperimentConfigError(f"samples must be an integer >= 2, got {self.samples!r}")
         k = np.asarray(self.k_desired, dtype=float)
         if k.shape != (2, 2) or not np.all(np.isfinite(k)) or k[0, 1] != k[1, 0]:
-            raise ExperimentConfigError(f"k_desired must be a finite symmetric 2x2 matrix, got {self.k_desired!r}")
+            raise ExperimentConfigError(
+                f"k_desired must be a finite symmetric 2x2 matrix, got {self.k_desired!r}"
+            )
         if k[1, 1] <= 0.0:
             raise ExperimentConfigError(f"k_yy must be positive to set a penetration, got {k[1, 1]} N/m")
         if not self.force > 0.0:
@@ -147,7 +149,9 @@ class WallExperiment:
         try:
             weights = tuple(float(w) for w in raw_weights)
         except (TypeError, ValueError) as err:
-            raise ExperimentConfigError(f"experiment.weights must be four numbers, got {raw_weights!r}") from err
+            raise ExperimentConfigError(
+                f"experiment.weights must be four numbers, got {raw_weights!r}"
+            ) from err
         if len(weights) != 4:
             raise ExperimentConfigError(f"experiment.weights must be four numbers, got {raw_weights!r}")
         return cls(
@@ -239,25 +243,31 @@ def solve_sample(finger: FiveBar, experiment: WallExperiment, x: float) -> WallS
     q_cmd = finger.inverse(tip + np.array([0.0, experiment.penetration]))
     G = finger.actuated_jacobian(q)
     H = finger.actuated_hessian(q)
-    dphi = np.array([math.remainder(c - a, 2.0 * math.pi) for c, a in zip(q_cmd[_ACTUATED], q[_ACTUATED], strict=True)])
+    dphi = np.array(
+        [math.remainder(c - a, 2.0 * math.pi) for c, a in zip(q_cmd[_ACTUATED], q[_ACTUATED], strict=True)]
+    )
     K = experiment.k_matrix
     weights = np.array(experiment.weights)
     tau = np.zeros(4)
     change = math.inf
-    for iteration in range(1, experiment.fixed_point_max_iter + 1):
-        k = synthesize_joint_stiffness(G, H, K, tau, weights=weights, k_min=experiment.k_min, k_max=experiment.k_max)
+    iterations = 0
+    while change > experiment.fixed_point_tol:
+        if iterations == experiment.fixed_point_max_iter:
+            raise FixedPointError(
+                f"stiffness/torque fixed point at x={x:.6g} m did not converge in "
+                f"{experiment.fixed_point_max_iter} iterations (last change {change:.3g} N*m)"
+            )
+        k = synthesize_joint_stiffness(
+            G, H, K, tau, weights=weights, k_min=experiment.k_min, k_max=experiment.k_max
+        )
         tau_next = k * dphi
         change = float(np.max(np.abs(tau_next - tau)))
         tau = tau_next
-        if change <= experiment.fixed_point_tol:
-            break
-    else:
-        raise FixedPointError(
-            f"stiffness/torque fixed point at x={x:.6g} m did not converge in "
-            f"{experiment.fixed_point_max_iter} iterations (last change {change:.3g} N*m)"
-        )
+        iterations += 1
     # k belongs to the final tau (re-synthesise once so that eq 34 holds with this exact pair)
-    k = synthesize_joint_stiffness(G, H, K, tau, weights=weights, k_min=experiment.k_min, k_max=experiment.k_max)
+    k = synthesize_joint_stiffness(
+        G, H, K, tau, weights=weights, k_min=experiment.k_min, k_max=experiment.k_max
+    )
     k_eq40 = synthesize_joint_stiffness(G, H, K, tau, weights=weights)
     measures = manipulability(G)
     return WallSample(
@@ -273,7 +283,7 @@ def solve_sample(finger: FiveBar, experiment: WallExperiment, x: float) -> WallS
         mu_prime=measures.mu_prime,
         mu_double_prime=measures.mu_double_prime,
         condition=finger.condition_number(q),
-        iterations=iteration,
+        iterations=iterations,
     )
 
 

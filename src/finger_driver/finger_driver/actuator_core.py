@@ -555,6 +555,7 @@ class ActuatorDriverCore:
         """Drives off (lifecycle deactivate/cleanup). A latched fault or estop stays latched."""
         if self._mode in (DriverMode.ENABLED, DriverMode.ENABLING):
             self._mode = DriverMode.DISABLED
+        self._enabled_since = None
 
     def estop(self) -> str:
         """Latch the emergency stop: drives off until :meth:`reset`.
@@ -737,6 +738,12 @@ class ActuatorDriverCore:
         self._counters.error_frames += 1
         if bus_off:
             self.on_bus_error(now, "bus-off error frame")
+
+    def on_foreign_frame(self) -> None:
+        """A frame that cannot be a protocol frame (extended identifier, remote frame)
+        arrived: ignored and counted with the unknown identifiers."""
+        self._counters.frames_received += 1
+        self._counters.unknown_ids += 1
 
     # ---------------------------------------------------------------- frames
     def on_frame(self, can_id: int, data: bytes | bytearray | memoryview, now: float) -> CycleOutput | None:

@@ -94,7 +94,7 @@ GEOMETRY_PARAMS: tuple[ParamSpec, ...] = (
 """The finger geometry (``config/finger.yaml``); optional, for the closure residual only."""
 
 DRIVER_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("autostart", "bool", False, "configure and activate at start-up (demo)"),
+    ParamSpec("autostart", "bool", False, "configure and activate at start-up (demo)", read_only=True),
     ParamSpec(
         "configure_timeout",
         "double",
@@ -125,7 +125,7 @@ DRIVER_PARAMS: tuple[ParamSpec, ...] = (
         "enable_timeout", "double", 0.2, "[s] all drives must show on this soon after enabling", 0.001, 10.0
     ),
     ParamSpec("heartbeat_timeout", "double", 0.5, "[s] heartbeat age reported as lost (warning)", 0.01, 10.0),
-    ParamSpec("diagnostics_period", "double", 1.0, "[s] /diagnostics period", 0.05, 60.0),
+    ParamSpec("diagnostics_period", "double", 1.0, "[s] /diagnostics period", 0.05, 60.0, read_only=True),
     ParamSpec(
         "closure_tolerance", "double", 0.002, "[m] loop-closure residual reported as a warning", 0.0, 1.0
     ),
@@ -350,7 +350,7 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             if message.is_error_frame:
                 core.on_error_frame(now, bus_off=bool(message.arbitration_id & CAN_ERR_BUSOFF))
             elif message.is_extended_id or message.is_remote_frame:
-                core.on_frame(0x800, b"", now)  # not a protocol identifier: counted as unknown
+                core.on_foreign_frame()
             else:
                 out: CycleOutput | None = core.on_frame(message.arbitration_id, message.data, now)
                 if out is not None:

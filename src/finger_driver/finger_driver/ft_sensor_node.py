@@ -56,12 +56,24 @@ FT_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("tare_window", "double", 0.1, "[s] window a tare averages", 0.004, 10.0),
     ParamSpec("tare_max_std_force", "double", 0.05, "[N] largest force std for a tare (steady)", 1e-6, 100.0),
     ParamSpec("tare_max_std_torque", "double", 0.005, "[N*m] largest torque std for a tare", 1e-7, 10.0),
-    ParamSpec("diagnostics_period", "double", 1.0, "[s] /diagnostics period", 0.05, 60.0),
+    ParamSpec("diagnostics_period", "double", 1.0, "[s] /diagnostics period", 0.05, 60.0, read_only=True),
     ParamSpec(
-        "reconnect_period", "double", 1.0, "[s] retry period when the bus cannot be opened", 0.05, 60.0
+        "reconnect_period",
+        "double",
+        1.0,
+        "[s] retry period when the bus cannot be opened",
+        0.05,
+        60.0,
+        read_only=True,
     ),
     ParamSpec(
-        "idle_period", "double", 0.005, "[s] receive timeout and period of the stale check", 0.0001, 0.1
+        "idle_period",
+        "double",
+        0.005,
+        "[s] receive timeout and period of the stale check",
+        0.0001,
+        0.1,
+        read_only=True,
     ),
 )
 """The node's own parameters (``config/driver.yaml``, ``ft_sensor:``)."""

@@ -145,12 +145,14 @@ class SqliteRecovery(NamedTuple):
         counts: topic id -> messages.
         time_range: (first, last) receive time in ns, (0, 0) without messages.
         definitions: type -> (encoding, definition text).
+        closed: the writer had stored its metadata row (it was closed properly).
     """
 
     topics: dict[int, tuple[str, str, str, str]]
     counts: dict[int, int]
     time_range: tuple[int, int]
     definitions: dict[str, tuple[str, str]]
+    closed: bool
 
 
 def recover_sqlite(path: Path, *, dry_run: bool = False) -> SqliteRecovery:
@@ -194,11 +196,12 @@ def recover_sqlite(path: Path, *, dry_run: bool = False) -> SqliteRecovery:
                 "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
             )
         }
+        closed = bool(conn.execute("SELECT COUNT(*) FROM metadata").fetchone()[0])
     except sqlite3.Error as err:
         raise BagError(f"{path} is not a readable rosbag2 sqlite3 file: {err}") from err
     finally:
         conn.close()
-    return SqliteRecovery(topics, counts, (int(lo or 0), int(hi or 0)), definitions)
+    return SqliteRecovery(topics, counts, (int(lo or 0), int(hi or 0)), definitions, closed)
 
 
 def store_sqlite_metadata(path: Path, rosbag2_metadata: str) -> None:

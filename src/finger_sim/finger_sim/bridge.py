@@ -6,8 +6,9 @@ python-can and no clock of its own: the caller passes the simulated time
 it on a python-can bus. Behaviour is the one ``docs/can_protocol.md`` specifies:
 
 * **Boot.** :meth:`Bridge.power_on` (and a reboot): state ``BOOT`` for
-  ``boot_time`` (heartbeats only), then ``READY``; drives off, counters restarted,
-  boot count incremented.
+  ``boot_time`` (heartbeats only, commands ignored), then ``READY``; drives off,
+  counters restarted, boot count incremented. As after the watchdog, a command with
+  every enable flag clear must come before one that enables.
 * **Cycle.** Every ``1 / cycle_rate`` the two feedback frames, every
   ``1 / ft_rate`` the F/T pair (force then torque, one sequence number), every
   ``1 / heartbeat_rate`` a heartbeat, and one more at once whenever the state
@@ -346,7 +347,7 @@ class Bridge:
         self._boot_count = (self._boot_count + 1) % 256
         self._state = BridgeState.BOOT
         self._boot_until = now + self.config.boot_time
-        self._need_clear = False
+        self._need_clear = True  # a host streaming enabled commands must not re-enable a rebooted bridge
         self._last_command_time = -math.inf
         self._rx = CounterTracker()
         for key in self._tx_counter:
@@ -382,18 +383,20 @@ class Bridge:
 
     # ------------------------------------------------------------------ receive
 
-    def receive(self, can_id: int, data: bytes, now: float, is_error: bool = False) -> None:
+    def receive(
+        self, can_id: int, data: bytes, now: float, is_error: bool = False, is_extended: bool = False
+    ) -> None:
         """Take one frame heard on the bus at time ``now`` [s].
 
-        Frames outside the protocol are counted and ignored, and so is everything the
-        bridge sends itself; commands are checked and applied (see the module
-        docstring). Nothing is heard while off (before :meth:`power_on`), bus-off or
-        booting.
+        Frames outside the protocol (other identifiers, 29-bit identifiers) are counted
+        and ignored, and so is everything the bridge sends itself; error frames are
+        ignored; commands are checked and applied (see the module docstring). Nothing is
+        heard while off (before :meth:`power_on`), bus-off or booting.
         """
         if not self._powered or self.bus_off or is_error:
             return
-        if can_id != TORQUE_COMMAND_ID:
-            if can_id not in PROTOCOL_IDS:
+        if can_id != TORQUE_COMMAND_ID or is_extended:
+            if can_id not in PROTOCOL_IDS or is_extended:
                 self._unknown += 1
             return
         if self._state is BridgeState.BOOT:
@@ -426,9 +429,13 @@ class Bridge:
     # ------------------------------------------------------------------ faults
 
     def _active(self, kind: FaultKind, actuator: int | None = None) -> _ActiveFault | None:
+        if not self._faults:  # the common case, and Enum hashing is not free
+            return None
         return self._faults.get((kind, actuator))
 
     def _frame_fault(self, kind: FaultKind, can_id: int) -> Fault | None:
+        if not self._faults:
+            return None
         entry = self._faults.get((kind, None))
         if entry is None or (entry.fault.can_id is not None and entry.fault.can_id != can_id):
             return None
@@ -585,7 +592,7 @@ class Bridge:
 
     def _next_counter(self, can_id: int) -> int:
         counter = self._tx_counter[can_id]
-        stale = self._faults.get((FaultKind.STALE_COUNTER, None))
+        stale = self._active(FaultKind.STALE_COUNTER)
         frozen = stale is not None and (
             stale.fault.can_id == can_id or (stale.fault.can_id is None and can_id in FEEDBACK_IDS)
         )
@@ -640,7 +647,7 @@ class Bridge:
         if self._active(FaultKind.FT_FAULT) is not None:
             status |= FtStatus.FAULT
         force, torque = ft_sample_frames(counts, self._ft_seq, status)
-        stale = self._faults.get((FaultKind.STALE_COUNTER, None))
+        stale = self._active(FaultKind.STALE_COUNTER)
         if stale is None or stale.fault.can_id not in (FT_FORCE_ID, FT_TORQUE_ID):
             self._ft_seq = (self._ft_seq + 1) % 64
         return [encode(force), encode(torque)]

@@ -40,7 +40,7 @@ import selectors
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -79,16 +79,17 @@ class HubStats:
     dropped_clients: int
 
 
-def frame_text(message: can.Message) -> bytes:
+def frame_text(message: can.Message, timestamp: float | None = None) -> bytes:
     """The socketcand text the hub sends for a received frame.
 
     Args:
-        message: a data or error frame, its ``timestamp`` [s, UNIX time] set.
+        message: a data or error frame.
+        timestamp: [s, UNIX time] the reception time; ``message.timestamp`` if ``None``.
 
     Returns:
         ``< frame ID SEC.USEC DATA >`` or ``< error ID SEC.USEC >`` as ASCII.
     """
-    stamp = f"{message.timestamp:.6f}"
+    stamp = f"{message.timestamp if timestamp is None else timestamp:.6f}"
     if message.is_error_frame:
         return f"< error {message.arbitration_id & 0x1FFFFFFF:08X} {stamp} >".encode("ascii")
     ident = (
@@ -189,7 +190,19 @@ class HubBus(can.BusABC):  # type: ignore[misc]  # python-can is untyped here
         """
         if self._is_shutdown:
             raise can.CanOperationError("hub bus is shut down")
-        self._hub._publish(msg, self.channel, source=self)
+        self._hub._publish((msg,), self.channel, source=self)
+
+    def send_many(self, messages: Sequence[can.Message]) -> None:
+        """Put several frames on the bus, in order, as one delivery (one TCP write per
+        client instead of one per frame: what the bridge does with a cycle's frames).
+
+        Raises:
+            can.CanOperationError: the bus or the hub was shut down.
+        """
+        if self._is_shutdown:
+            raise can.CanOperationError("hub bus is shut down")
+        if messages:
+            self._hub._publish(messages, self.channel, source=self)
 
     @property
     def pending(self) -> int:
@@ -393,30 +406,24 @@ class CanHub:
 
     # ------------------------------------------------------------------ bus semantics
 
-    def _publish(self, message: can.Message, channel: str, source: HubBus | _TcpClient | None) -> None:
-        """Deliver one frame to every client of ``channel`` but its source."""
+    def _publish(
+        self, messages: Sequence[can.Message], channel: str, source: HubBus | _TcpClient | None
+    ) -> None:
+        """Deliver frames, in order, to every client of ``channel`` but their source (a
+        TCP client gets them in one write)."""
         stamp = time.time()
-        out = can.Message(
-            timestamp=stamp,
-            arbitration_id=message.arbitration_id,
-            is_extended_id=message.is_extended_id,
-            is_error_frame=message.is_error_frame,
-            is_remote_frame=message.is_remote_frame,
-            dlc=message.dlc,
-            data=message.data,
-            channel=channel,
-            is_rx=True,
-        )
         text: bytes | None = None
         need_wake = False
+        count = len(messages)
         with self._lock:
             if self._closed:
                 raise can.CanOperationError("the CAN hub is shut down")
-            self._frames_in += 1
+            self._frames_in += count
             for bus in self._locals:
                 if bus.channel == channel and (bus is not source or bus.receive_own_messages):
-                    bus._deliver(_copy(out))
-                    self._deliveries += 1
+                    for message in messages:
+                        bus._deliver(_received(message, stamp, channel))
+                    self._deliveries += count
             now = time.monotonic()
             for client in self._clients.values():
                 if (
@@ -427,9 +434,9 @@ class CanHub:
                 ):
                     continue
                 if text is None:
-                    text = frame_text(out)
+                    text = b"".join(frame_text(message, stamp) for message in messages)
                 need_wake |= self._queue_text(client, text, now)
-                self._deliveries += 1
+                self._deliveries += count
         if need_wake:
             self._wake()
 
@@ -614,7 +621,7 @@ class CanHub:
                 LOG.warning("CAN hub: malformed frame from %s: %s", client.address, err)
                 return
             try:
-                self._publish(message, client.channel, source=client)
+                self._publish((message,), client.channel, source=client)
             except can.CanOperationError:
                 return
             return
@@ -652,15 +659,16 @@ class CanHub:
                 self._selector.modify(client.sock, selectors.EVENT_READ, client)
 
 
-def _copy(message: can.Message) -> can.Message:
+def _received(message: can.Message, timestamp: float, channel: str) -> can.Message:
+    """A receiver's own copy of a frame, stamped with the hub's reception time [s]."""
     return can.Message(
-        timestamp=message.timestamp,
+        timestamp=timestamp,
         arbitration_id=message.arbitration_id,
         is_extended_id=message.is_extended_id,
         is_error_frame=message.is_error_frame,
         is_remote_frame=message.is_remote_frame,
         dlc=message.dlc,
         data=message.data,
-        channel=message.channel,
+        channel=channel,
         is_rx=True,
     )

@@ -59,12 +59,7 @@ from typing import Any, NamedTuple
 
 from finger_control.errors import FingerKinematicsError
 from finger_control.kinematics import FiveBar
-from finger_sim.errors import FingerSimError, SimConfigError
-
-
-class PlantSingularityError(FingerSimError, RuntimeError):
-    """The mechanism reached a pose the closure cannot resolve (singular,
-    out of the working mode, or the loop cannot close)."""
+from finger_sim.errors import PlantSingularityError, SimConfigError
 
 
 class LinkInertia(NamedTuple):

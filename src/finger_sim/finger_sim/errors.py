@@ -17,3 +17,8 @@ class SimConfigError(FingerSimError, ValueError):
 
 class BagError(FingerSimError, OSError):
     """A bag cannot be opened, written, recovered or replayed."""
+
+
+class PlantSingularityError(FingerSimError, RuntimeError):
+    """The simulated mechanism reached a pose the closure cannot resolve
+    (singular, out of the working mode, or the loop cannot close)."""

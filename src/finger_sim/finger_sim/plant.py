@@ -46,13 +46,12 @@ from finger_sim.contact import Wall
 from finger_sim.dynamics import (
     FiveBarDynamics,
     FiveBarTerms,
-    PlantSingularityError,
     RigidBodyParams,
     Rk4,
     read_float,
     read_floats,
 )
-from finger_sim.errors import SimConfigError
+from finger_sim.errors import PlantSingularityError, SimConfigError
 from finger_sim.sensors import ForceTorqueSensor, Potentiometers
 
 FloatArray = NDArray[np.float64]
@@ -120,7 +119,8 @@ class FingerPlant:
         wall_y = read_float(params, "experiment.wall_y")
         offset = read_floats(params, "ft_model.origin_offset", 3)
         origin = (offset[0], wall_y + offset[1], offset[2])
-        self.wall = Wall(wall_y, read_float(params, "wall.stiffness"), read_float(params, "wall.damping"), origin)
+        stiffness, damping = read_float(params, "wall.stiffness"), read_float(params, "wall.damping")
+        self.wall = Wall(wall_y, stiffness, damping, origin)
         if self.wall.stiffness < 0.0 or self.wall.damping < 0.0:
             raise SimConfigError("wall.stiffness and wall.damping must be >= 0")
         rate = read_float(params, "integrator_rate")

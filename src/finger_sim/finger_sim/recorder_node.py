@@ -50,7 +50,7 @@ from std_srvs.srv import Trigger
 
 from finger_control.ros_env import ensure_local_ros_env
 from finger_sim.bag_recorder import RecorderCore, TopicCounts
-from finger_sim.bag_ros import message_class, profile_from_choice, qos_from_profile
+from finger_sim.bag_ros import message_class, profile_from_choice, qos_from_profile, spin
 from finger_sim.bag_types import BagTypeError, TypeResolver, subscription_qos
 from finger_sim.bag_writer import StorageId, TopicSpec, WriterSettings
 from finger_sim.errors import BagError
@@ -331,8 +331,7 @@ def main(args: list[str] | None = None) -> int:
         node = RecorderNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        spin(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -41,7 +41,7 @@ from std_srvs.srv import Trigger
 
 from finger_control.ros_env import ensure_local_ros_env
 from finger_sim.bag_replay import NS, BagSource, ReplayCore, ReplayError, parse_remaps, select_topics
-from finger_sim.bag_ros import message_class, profile_from_choice
+from finger_sim.bag_ros import message_class, profile_from_choice, spin
 from finger_sim.bag_types import publisher_qos
 from finger_sim.errors import BagError
 
@@ -151,6 +151,10 @@ class ReplayNode(Node):  # type: ignore[misc]  # rclpy is untyped
     def _apply(self, params: list[Parameter]) -> None:
         """All parameters are read-only after start: nothing to apply at run time."""
 
+    def subscriber_counts(self) -> dict[str, int]:
+        """Published topic (after remapping) -> subscriptions matched so far."""
+        return {pub.topic_name: int(pub.get_subscription_count()) for pub in self._bag_publishers.values()}
+
     @property
     def finished(self) -> bool:
         """Every message has been published (never while looping)."""
@@ -196,13 +200,16 @@ def main(args: list[str] | None = None) -> int:
         node = ReplayNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        ended: float | None = None
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-            if node.exit_at_end and node.finished:
-                ended = time.monotonic() if ended is None else ended
-                if time.monotonic() - ended > LINGER:  # let the last messages go out
-                    break
+        ended: list[float] = []
+
+        def done() -> bool:
+            if not (node is not None and node.exit_at_end and node.finished):
+                return False
+            if not ended:
+                ended.append(time.monotonic())
+            return time.monotonic() - ended[0] > LINGER  # let the last messages go out
+
+        spin(executor, done)
         print(f"finger-replay: published {node.core.published} messages", flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -43,6 +43,23 @@ Fault injection:
 * ``~/reset_plant`` (std_srvs/Trigger): the links back to the start pose at rest,
   every fault cleared, a jam (the plant reached a singular pose) released.
 
+Threads: the simulation thread (plant + bridge, one cycle per tick), the CAN
+hub's thread (socket I/O and parsing) and the executor's thread share the GIL.
+The simulation thread waits for its next deadline inside ``bus.recv`` (GIL
+released) and holds the runner's lock only while stepping; the ROS callbacks
+take that lock briefly to read the ground truth or change a fault. ``main()``
+lowers Python's switch interval to 0.5 ms so that the simulation thread, when
+it wakes, gets the GIL back within a fraction of its period (the default 5 ms
+would cost several 1 kHz cycles). ``bench/bench_sim.py`` gives the figures.
+
+Node parameters (defaults): ``config_dir`` (''), ``transport`` (hub),
+``channel`` (can0), ``bus_kwargs`` (''), ``hub.host`` (127.0.0.1), ``hub.port``
+(29536), ``hub.port_file`` (''), ``publish_rate`` (200 Hz), ``diagnostics_rate``
+(1 Hz), ``base_frame`` (finger_base), ``ft_frame`` (ft_sensor), ``faults``
+(unset: none). Bridge timing comes from ``can.*`` of hardware.yaml, the
+torque limits from ``actuators.torque_limit``; ``bridge.boot_time`` [s] and
+``bridge.overtemp_c`` [degC] may be added (defaults 0.05, 80).
+
 Plant and bridge parameters: every parameter of ``finger.yaml``,
 ``hardware.yaml`` and the ``sim`` section of ``sim.yaml`` in ``config_dir``
 (default :func:`finger_control.params_file.default_config_dir`) is declared

@@ -38,9 +38,8 @@ from numpy.typing import NDArray
 from finger_control.params_file import load_params
 from finger_driver.can_bus import open_bus
 from finger_sim.bridge import Bridge, BridgeConfig, BridgeStats, WireFrame
-from finger_sim.can_hub import CanHub
-from finger_sim.dynamics import PlantSingularityError
-from finger_sim.errors import FingerSimError
+from finger_sim.can_hub import CanHub, HubBus
+from finger_sim.errors import FingerSimError, PlantSingularityError
 from finger_sim.faults import Fault, FaultKind
 
 if TYPE_CHECKING:
@@ -232,7 +231,11 @@ class SimBridgeRunner:
     def _handle(self, message: can.Message, now: float) -> None:
         self._rx += 1
         self.bridge.receive(
-            message.arbitration_id, bytes(message.data), now, is_error=bool(message.is_error_frame)
+            message.arbitration_id,
+            bytes(message.data),
+            now,
+            is_error=bool(message.is_error_frame),
+            is_extended=bool(message.is_extended_id or message.is_remote_frame),
         )
 
     def _drain(self) -> None:
@@ -243,16 +246,27 @@ class SimBridgeRunner:
             self._handle(message, self._time)
 
     def _send(self, frames: list[WireFrame]) -> None:
+        if not frames:
+            return
+        if isinstance(self.bus, HubBus):
+            try:
+                self.bus.send_many([_to_message(frame) for frame in frames])
+                self._tx += len(frames)
+            except can.CanError as err:
+                self._send_failed(len(frames), frames[0].can_id, err)
+            return
         for frame in frames:
             try:
                 self.bus.send(_to_message(frame))
                 self._tx += 1
             except (can.CanError, OSError, ValueError) as err:
-                self._send_errors += 1
-                if self._send_errors in (1, 10, 100, 1000) or self._send_errors % 10000 == 0:
-                    LOG.warning(
-                        "bridge: sending 0x%X failed (%d so far): %s", frame.can_id, self._send_errors, err
-                    )
+                self._send_failed(1, frame.can_id, err)
+
+    def _send_failed(self, count: int, can_id: int, err: Exception) -> None:
+        before = self._send_errors
+        self._send_errors += count
+        if before == 0 or self._send_errors // 1000 != before // 1000:
+            LOG.warning("bridge: sending 0x%X failed (%d frames so far): %s", can_id, self._send_errors, err)
 
     @property
     def time(self) -> float:
