@@ -219,6 +219,30 @@ def _as_pair(value: ArrayLike, what: str) -> tuple[float, float]:
     return float(arr[0]), float(arr[1])
 
 
+Sym2 = tuple[float, float, float]
+
+
+def _sym_comb(
+    wa: float,
+    a: tuple[float, float],
+    b: tuple[float, float],
+    wc: float,
+    c: tuple[float, float],
+    d: tuple[float, float],
+) -> Sym2:
+    """Symmetric part of ``wa a b^T + wc c d^T`` as (xx, xy, yy)."""
+    return (
+        wa * a[0] * b[0] + wc * c[0] * d[0],
+        0.5 * (wa * (a[0] * b[1] + a[1] * b[0]) + wc * (c[0] * d[1] + c[1] * d[0])),
+        wa * a[1] * b[1] + wc * c[1] * d[1],
+    )
+
+
+def _quad(m: Sym2, u: tuple[float, float], v: tuple[float, float]) -> float:
+    """``u^T M v`` for the symmetric M = (xx, xy, yy)."""
+    return u[0] * v[0] * m[0] + (u[0] * v[1] + u[1] * v[0]) * m[1] + u[1] * v[1] * m[2]
+
+
 class FiveBar:
     """Forward/inverse kinematics, Jacobians and Hessian of the five-bar finger.
 
@@ -541,56 +565,37 @@ class FiveBar:
         grads = [g1, g3, g4, g5]
         if not hessian:
             return grads, []
-
-        def outer(a: tuple[float, float], b: tuple[float, float]) -> list[list[float]]:
-            return [[a[0] * b[0], a[0] * b[1]], [a[1] * b[0], a[1] * b[1]]]
-
-        def sym(m: list[list[float]]) -> list[list[float]]:
-            off = 0.5 * (m[0][1] + m[1][0])
-            return [[m[0][0], off], [off, m[1][1]]]
-
-        def comb(terms: list[tuple[float, list[list[float]]]]) -> list[list[float]]:
-            out = [[0.0, 0.0], [0.0, 0.0]]
-            for w, m in terms:
-                for i in range(2):
-                    for j in range(2):
-                        out[i][j] += w * m[i][j]
-            return out
-
-        # d(theta2) = dPhi - dtheta1; d(1/s2) = -c2/s2^2 dtheta2.
+        # Hessians as symmetric triples (d2/dx2, d2/dxdy, d2/dy2); each term is symmetrised,
+        # which is exact because the Hessians are symmetric and the operations linear.
         g2 = (gf[0] - g1[0], gf[1] - g1[1])
         nf = (nfx, nfy)
-        n1 = (-s1, c1)
-        ef = (cf, sf)
-        e1 = (c1, s1)
-        h1 = sym(comb([(1.0 / (l1 * s2), outer(nf, gf)), (-c2 / (l1 * s2 * s2), outer(ef, g2))]))
-        hf = sym(comb([(-1.0 / (l2 * s2), outer(n1, g1)), (c2 / (l2 * s2 * s2), outer(e1, g2))]))
-        # Right chain Hessians w.r.t. p5.
+        inv_a, inv_b = 1.0 / (l1 * s2), c2 / (l1 * s2 * s2)
+        h1 = _sym_comb(inv_a, nf, gf, -inv_b, (cf, sf), g2)
+        inv_a, inv_b = 1.0 / (l2 * s2), c2 / (l2 * s2 * s2)
+        hf = _sym_comb(-inv_a, (-s1, c1), g1, inv_b, (c1, s1), g2)
+        # Right chain Hessians with respect to p5.
         g4p = (gpp[0] - g3p[0], gpp[1] - g3p[1])
-        n3 = (-s3, c3)
-        npsi = (-sp, cp)
-        ep = (cp, sp)
-        e3 = (c3, s3)
-        h3p = comb([(1.0 / (l3 * s4), outer(npsi, gpp)), (-c4 / (l3 * s4 * s4), outer(ep, g4p))])
-        hpp = comb([(-1.0 / (l4 * s4), outer(n3, g3p)), (c4 / (l4 * s4 * s4), outer(e3, g4p))])
+        inv_a, inv_b = 1.0 / (l3 * s4), c4 / (l3 * s4 * s4)
+        h3p = _sym_comb(inv_a, (-sp, cp), gpp, -inv_b, (cp, sp), g4p)
+        inv_a, inv_b = 1.0 / (l4 * s4), c4 / (l4 * s4 * s4)
+        hpp = _sym_comb(-inv_a, (-s3, c3), g3p, inv_b, (c3, s3), g4p)
+        # Pull back through p5(u): P^T h P + sum_m g_m d^2 p5_m/du^2, with
         # d^2 p5_m / du_i du_j = l5 e(Phi)_m gf_i gf_j - l5 n(Phi)_m hf_ij.
-        gfgf = outer(gf, gf)
-        pmat = [[p00, p01], [p10, p11]]
+        col0 = (p00, p10)
+        col1 = (p01, p11)
+        gfgf = (gf[0] * gf[0], gf[0] * gf[1], gf[1] * gf[1])
 
-        def pulled(hp: list[list[float]], gpv: tuple[float, float]) -> list[list[float]]:
-            # P^T hp P + sum_m gpv_m d^2 p5_m / du^2
-            tmp = [[sum(hp[a][b] * pmat[b][j] for b in range(2)) for j in range(2)] for a in range(2)]
-            first = [[sum(pmat[a][i] * tmp[a][j] for a in range(2)) for j in range(2)] for i in range(2)]
-            ge = gpv[0] * ef[0] + gpv[1] * ef[1]
-            gn = gpv[0] * nf[0] + gpv[1] * nf[1]
-            return sym(comb([(1.0, first), (l5 * ge, gfgf), (-l5 * gn, hf)]))
+        def pulled(hp: Sym2, gpv: tuple[float, float]) -> Sym2:
+            ge = l5 * (gpv[0] * cf + gpv[1] * sf)
+            gn = -l5 * (gpv[0] * nfx + gpv[1] * nfy)
+            return (
+                _quad(hp, col0, col0) + ge * gfgf[0] + gn * hf[0],
+                _quad(hp, col0, col1) + ge * gfgf[1] + gn * hf[1],
+                _quad(hp, col1, col1) + ge * gfgf[2] + gn * hf[2],
+            )
 
         h3 = pulled(h3p, g3p)
         hp = pulled(hpp, gpp)
-        h4 = comb([(1.0, hp), (-1.0, h3)])
-        h5 = comb([(1.0, hf), (-1.0, hp)])
-
-        def tup(m: list[list[float]]) -> tuple[tuple[float, float], tuple[float, float]]:
-            return ((m[0][0], m[0][1]), (m[1][0], m[1][1]))
-
-        return grads, [tup(h1), tup(h3), tup(h4), tup(h5)]
+        h4 = (hp[0] - h3[0], hp[1] - h3[1], hp[2] - h3[2])
+        h5 = (hf[0] - hp[0], hf[1] - hp[1], hf[2] - hp[2])
+        return grads, [((m[0], m[1]), (m[1], m[2])) for m in (h1, h3, h4, h5)]
