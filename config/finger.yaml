@@ -2,6 +2,16 @@
 # and the wall experiment of seed 000 section 5.
 # Lengths in m, angles in rad, positions in the finger's base frame (x along
 # the wall, y towards it; origin at joint 1).
+#
+# Working mode (finger_control.kinematics): left_elbow = sign(sin theta2),
+# right_elbow = sign(sin theta4), coupler = sign(sin theta5). The values below
+# give a convex loop joint 1-2-5-4-3 with both elbows bent outwards. This
+# geometry was chosen (search over links of 20-100 mm) so that the wall
+# experiment below is realisable with every joint stiffness >= k_min along the
+# whole slide while cond(d(x,y)/d(theta1,theta3)) stays <= 3.6 in a band of
+# +-5 mm in x and -3..+9 mm in y around it (max_condition = 20: 5.5-fold
+# margin); no geometry with the right elbow folded in towards the left chain
+# met those conditions for K = diag(5000, 500) N/m.
 /**:
   ros__parameters:
     geometry:

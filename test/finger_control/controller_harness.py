@@ -166,7 +166,11 @@ def measure_stiffness(loop: Loop, base_force: tuple[float, float] = (0.0, 0.0),
     the compliance by central differences, its inverse the stiffness.
     """
     fx0, fy0 = base_force
-    loop.plant.set_external_force((fx0, fy0))
+    loop.settle(settle)                      # soft start and approach, unloaded
+    ramp = int(round(0.3 / DT))              # then the base load, ramped in over 0.3 s
+    for i in range(1, ramp + 1):
+        loop.plant.set_external_force((fx0 * i / ramp, fy0 * i / ramp))
+        loop.step()
     loop.settle(settle)
     cols = []
     for axis, df in enumerate(probe):
@@ -205,6 +209,8 @@ class WallRun(NamedTuple):
     max_error: float         # [N]
     mean_force: float        # [N]
     x_error_max: float       # largest |x - x_desired| during the slide [m]
+    dwell_force: float       # measured contact force, mean over the last 0.3 s of the dwell [N]
+    dwell_model_force: float  # the force the springs command then, G^T tau_spring (y) [N]
 
 
 def wall_experiment(case: str, sensor: str = "pots", speed: float = 0.02, approach: float = 0.8,
@@ -228,10 +234,14 @@ def wall_experiment(case: str, sensor: str = "pots", speed: float = 0.02, approa
     loop = Loop(plant, ctl, sensor)
     total = approach + dwell + task.slide_duration()
     n = int(math.ceil(total / DT))
-    ts, xs, fs, xerr = [], [], [], []
+    ts, xs, fs, xerr, dwell_f, model = [], [], [], [], [], []
+    dwell_end = approach + dwell
     for _ in range(n):
         loop.step()
         st = ctl.state
+        if st is not None and st.phase is TaskPhase.DWELL and plant.time > dwell_end - 0.3:
+            dwell_f.append(float(plant.contact_wrench()[1]))
+            model.append(st.tip_force[1])
         if st is not None and st.phase is TaskPhase.SLIDE:
             ts.append(plant.time)
             xs.append(float(plant.tip()[0]))
@@ -240,4 +250,5 @@ def wall_experiment(case: str, sensor: str = "pots", speed: float = 0.02, approa
     force = np.asarray(fs)
     err = force - settings.force.target
     return WallRun(case, np.asarray(ts), np.asarray(xs), force, float(np.sqrt(np.mean(err**2))),
-                   float(np.max(np.abs(err))), float(np.mean(force)), float(max(xerr)))
+                   float(np.max(np.abs(err))), float(np.mean(force)), float(max(xerr)),
+                   float(np.mean(dwell_f)), float(np.mean(model)))

@@ -204,9 +204,9 @@ def _as_joints(q: ArrayLike) -> tuple[float, float, float, float, float]:
     arr = np.asarray(q, dtype=float)
     if arr.shape != (5,):
         raise FingerKinematicsError(f"q must hold the five joint angles [rad], got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    t1, t2, t3, t4, t5 = arr.tolist()
+    if not all(map(math.isfinite, (t1, t2, t3, t4, t5))):
         raise FingerKinematicsError(f"q must be finite, got {arr.tolist()}")
-    t1, t2, t3, t4, t5 = (float(v) for v in arr)
     return t1, t2, t3, t4, t5
 
 
@@ -214,15 +214,16 @@ def _as_pair(value: ArrayLike, what: str) -> tuple[float, float]:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (2,):
         raise FingerKinematicsError(f"{what} must have two elements, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    a, b = arr.tolist()
+    if not (math.isfinite(a) and math.isfinite(b)):
         raise FingerKinematicsError(f"{what} must be finite, got {arr.tolist()}")
-    return float(arr[0]), float(arr[1])
+    return a, b
 
 
 Sym2 = tuple[float, float, float]
 
 
-def _sym_comb(
+def _sym_comb(  # noqa: PLR0917 (private scalar helper)
     wa: float,
     a: tuple[float, float],
     b: tuple[float, float],

@@ -199,7 +199,9 @@ def synthesize_joint_stiffness(  # noqa: PLR0917 (the signature of the issue)
     with ``W = diag(weights)``. With bounds it is the point of the solution
     line ``k40 + t n`` (n the null vector of A) closest to ``k40`` in the
     W-norm with ``k_min <= k <= k_max``; since k40 is W-orthogonal to n, that
-    is the admissible t of smallest magnitude.
+    is the admissible t of smallest magnitude. At a pose where A has rank < 3
+    (no solution line) a bounded least-squares fit (scipy ``lsq_linear``) is
+    returned if it realises the request exactly.
 
     Args:
         G: actuated Jacobian (4, 2) [rad/m].

@@ -54,8 +54,13 @@ class RecorderProcess:
         params_file: an optional ``--params-file``.
     """
 
-    def __init__(self, params: Mapping[str, Any], log_path: Path, env: Mapping[str, str] | None = None,
-                 params_file: Path | None = None) -> None:
+    def __init__(
+        self,
+        params: Mapping[str, Any],
+        log_path: Path,
+        env: Mapping[str, str] | None = None,
+        params_file: Path | None = None,
+    ) -> None:
         self.log_path = Path(log_path)
         args = [sys.executable, "-m", "finger_sim.recorder_node", "--ros-args"]
         if params_file is not None:
@@ -124,6 +129,7 @@ class RecorderProcess:
     def __enter__(self) -> RecorderProcess:
         return self.start()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.stop(signal.SIGKILL if exc_type is not None else signal.SIGINT)

@@ -81,8 +81,12 @@ class _Builder:
 
 
 def stack_messages(
-    duration: float, rate: float = 1000.0, *, start_ns: int = 1_700_000_000_000_000_000,
-    target_force: float = 3.0, resolver: TypeResolver | None = None,
+    duration: float,
+    rate: float = 1000.0,
+    *,
+    start_ns: int = 1_700_000_000_000_000_000,
+    target_force: float = 3.0,
+    resolver: TypeResolver | None = None,
 ) -> Iterator[Sample]:
     """The stack's messages for ``duration`` s at ``rate`` Hz (9 topics per cycle).
 
@@ -113,14 +117,20 @@ def stack_messages(
         yield Sample("/compliance_controller/tip", t_ns + 210_000, b.point(t_ns, x, y))
         yield Sample("/compliance_controller/tip_force", t_ns + 220_000, b.wrench(t_ns, 0.0, fy, "base"))
         yield Sample(
-            "/compliance_controller/stiffness", t_ns + 230_000,
+            "/compliance_controller/stiffness",
+            t_ns + 230_000,
             b.array([200.0, 0.0, 500.0 * (0.9 + 0.1 * s)], ["K_xx", "K_xy", "K_yy"]),
         )
 
 
 def write_synthetic_bag(
-    path: Path, *, storage: StorageId = StorageId.MCAP, duration: float = 1.0, rate: float = 1000.0,
-    settings: WriterSettings | None = None, topics: list[str] | None = None,
+    path: Path,
+    *,
+    storage: StorageId = StorageId.MCAP,
+    duration: float = 1.0,
+    rate: float = 1000.0,
+    settings: WriterSettings | None = None,
+    topics: list[str] | None = None,
 ) -> dict[str, int]:
     """Write a bag of :func:`stack_messages`; returns the count per topic.
 

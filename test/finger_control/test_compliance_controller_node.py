@@ -1,0 +1,228 @@
+"""The compliance controller node with real rclpy nodes.
+
+A test-side node publishes /joint_states (a fixed pose 2 mm from the hold
+target, so the springs command steady, non-zero torques), listens to
+/finger/effort_command, and sets parameters through the node's parameter
+services (rclpy's AsyncParameterClient), singly and atomically. Checked: what
+is accepted, what is rejected and why, that a rejected value leaves the
+parameters and the commanded torques unchanged, and that stale joint states
+or a driver fault on /diagnostics stop commanding.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from finger_control.compliance_controller_node import NODE_NAME, STIFFNESS_LABELS, ComplianceControllerNode  # noqa: E402
+from finger_control.kinematics import FiveBar, FiveBarGeometry  # noqa: E402
+from finger_control.params_file import load_params  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+CONFIG = Path(__file__).resolve().parents[2] / "config"
+SHARED = load_params(CONFIG / "finger.yaml")
+FINGER = FiveBar(FiveBarGeometry.from_params(SHARED))
+WALL_Y = float(SHARED["experiment.wall_y"])
+POSE = FINGER.inverse((-0.010, WALL_Y - 0.010))
+HOLD = (-0.010, WALL_Y - 0.008)
+
+
+class Rig:
+    """Controller node + test node (joint-state publisher, command listener, parameter client)."""
+
+    def __init__(self, context: Any) -> None:
+        values = load_params([CONFIG / "finger.yaml", CONFIG / "controller.yaml"], NODE_NAME)
+        values.update({"task.mode": "hold", "task.hold_x": HOLD[0], "task.hold_y": HOLD[1],
+                       "task.approach_time": 0.05, "stiffness.ramp_time": 0.05,
+                       "joint_state_timeout": 0.2})
+        overrides = [Parameter(k, value=v) for k, v in values.items()]
+        self.controller = ComplianceControllerNode(context=context, parameter_overrides=overrides)
+        self.node = Node("controller_test_client", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.controller)
+        self.executor.add_node(self.node)
+        self.commands: list[list[float]] = []
+        self.stiffness: list[list[float]] = []
+        self.publishing = True
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(Float64MultiArray, "/finger/effort_command",
+                                      lambda m: self.commands.append(list(m.data)), reliable)
+        self.node.create_subscription(Float64MultiArray, f"/{NODE_NAME}/stiffness",
+                                      lambda m: self.stiffness.append(list(m.data)), qos_profile_sensor_data)
+        self._js_pub = self.node.create_publisher(JointState, "/joint_states", qos_profile_sensor_data)
+        self.diag_pub = self.node.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+        self.node.create_timer(0.005, self._publish)
+        self.client = AsyncParameterClient(self.node, NODE_NAME)
+
+    def _publish(self) -> None:
+        if not self.publishing:
+            return
+        msg = JointState()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.name = ["joint1", "joint2", "joint3", "joint4", "joint5"]
+        msg.position = [float(v) for v in POSE]
+        msg.velocity = [0.0] * 5
+        self._js_pub.publish(msg)
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
+        import time
+
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.005)
+        return bool(predicate())
+
+    def call(self, future: Any) -> Any:
+        assert self.spin_until(future.done, 5.0), "parameter service did not answer"
+        return future.result()
+
+    def set(self, **values: float | str) -> list[Any]:
+        params = [Parameter(k.replace("__", "."), value=v) for k, v in values.items()]
+        return list(self.call(self.client.set_parameters(params)).results)
+
+    def set_atomically(self, **values: float | str) -> Any:
+        params = [Parameter(k.replace("__", "."), value=v) for k, v in values.items()]
+        return self.call(self.client.set_parameters_atomically(params)).result
+
+    def get(self, *names: str) -> list[Any]:
+        resp = self.call(self.client.get_parameters(list(names)))
+        return [_value(v) for v in resp.values]
+
+    def steady_command(self, window: int = 20) -> np.ndarray:
+        """Wait for ``window`` fresh commands that agree, return them."""
+        def steady() -> bool:
+            if len(self.commands) < window:
+                return False
+            tail = np.array(self.commands[-window:])
+            return bool(np.ptp(tail, axis=0).max() < 1e-9)
+        assert self.spin_until(steady, 5.0), f"commands not steady: {self.commands[-3:]}"
+        return np.array(self.commands[-1])
+
+    def close(self) -> None:
+        self.executor.remove_node(self.controller)
+        self.executor.remove_node(self.node)
+        self.controller.destroy_node()
+        self.node.destroy_node()
+        self.executor.shutdown()
+
+
+def _value(v: Any) -> Any:
+    from rclpy.parameter import parameter_value_to_python
+
+    return parameter_value_to_python(v)
+
+
+@pytest.fixture
+def rig(ros_context: Any) -> Iterator[Rig]:
+    r = Rig(ros_context)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def test_commands_and_labelled_stiffness(rig: Rig) -> None:
+    tau = rig.steady_command()
+    assert tau.shape == (4,) and np.all(np.isfinite(tau)) and np.abs(tau).max() > 0.0
+    assert rig.spin_until(lambda: len(rig.stiffness) > 0)
+    k = rig.stiffness[-1]
+    assert len(k) == len(STIFFNESS_LABELS)
+    np.testing.assert_allclose(k[4:8], [5000.0, 0.0, 0.0, 500.0])   # desired K
+    np.testing.assert_allclose(k[0:4], [5000.0, 0.0, 0.0, 500.0], rtol=0.05, atol=30.0)  # realised (eq 34)
+
+
+def test_valid_single_change_is_applied(rig: Rig) -> None:
+    before = rig.steady_command()
+    (res,) = rig.set(stiffness__k_yy=800.0)
+    assert res.successful, res.reason
+    assert rig.get("stiffness.k_yy") == [800.0]
+    rig.commands.clear()
+    after = rig.steady_command()
+    assert np.abs(after - before).max() > 1e-4              # the new stiffness acts (ramped in)
+    assert rig.spin_until(lambda: rig.stiffness and abs(rig.stiffness[-1][7] - 800.0) < 1e-9)
+
+
+@pytest.mark.parametrize(
+    ("values", "why"),
+    [
+        ({"stiffness__k_xy": 3000.0}, "positive definite"),           # det < 0
+        ({"stiffness__k_yy": 60000.0}, "nearest achievable"),          # beyond the joint bounds
+        ({"stiffness__k_yy": math.nan}, ""),                           # non-finite (range check)
+        ({"scheme": "impedance"}, "scheme"),
+        ({"damping": [0.01, 0.01, 0.01]}, "four"),
+    ],
+)
+def test_invalid_single_change_is_rejected_and_changes_nothing(rig: Rig, values: dict[str, Any], why: str) -> None:
+    before = rig.steady_command()
+    names = [k.replace("__", ".") for k in values]
+    old = rig.get(*names)
+    (res,) = rig.set(**values)
+    assert not res.successful
+    assert why in res.reason
+    assert rig.get(*names) == old
+    rig.commands.clear()
+    np.testing.assert_allclose(rig.steady_command(), before, atol=1e-12)   # torques unchanged
+
+
+def test_atomic_batch_accepted_as_a_whole(rig: Rig) -> None:
+    # K_yy = 60000 N/m is beyond the joint springs' bounds, so alone it is rejected; the former
+    # operational scheme maps any positive definite K, so together with it the batch is valid.
+    (alone,) = rig.set(stiffness__k_yy=60000.0)
+    assert not alone.successful
+    res = rig.set_atomically(scheme="operational", stiffness__k_yy=60000.0, stiffness__k_xy=100.0)
+    assert res.successful, res.reason
+    assert rig.get("scheme", "stiffness.k_yy", "stiffness.k_xy") == ["operational", 60000.0, 100.0]
+    # ... and going back to joint_based alone is now the unrealisable change.
+    (back,) = rig.set(scheme="joint_based")
+    assert not back.successful and "nearest achievable" in back.reason
+    assert rig.get("scheme") == ["operational"]
+
+
+def test_rejected_atomic_batch_changes_nothing(rig: Rig) -> None:
+    before = rig.steady_command()
+    res = rig.set_atomically(stiffness__k_xx=4500.0, stiffness__k_yy=700.0, stiffness__k_xy=3000.0)
+    assert not res.successful and "positive definite" in res.reason
+    assert rig.get("stiffness.k_xx", "stiffness.k_yy", "stiffness.k_xy") == [5000.0, 500.0, 0.0]
+    rig.commands.clear()
+    np.testing.assert_allclose(rig.steady_command(), before, atol=1e-12)
+
+
+def test_stale_joint_states_and_driver_fault_stop_commanding(rig: Rig) -> None:
+    rig.steady_command()
+    rig.publishing = False
+    assert rig.spin_until(lambda: not rig.controller.commanding, 2.0)
+    assert "older" in (rig.controller.stop_reason or "")
+    n = len(rig.commands)
+    rig.spin_until(lambda: False, 0.1)
+    assert len(rig.commands) == n                          # nothing published while stale
+    rig.publishing = True
+    assert rig.spin_until(lambda: rig.controller.commanding and len(rig.commands) > n + 5, 3.0)
+    fault = DiagnosticArray()
+    status = DiagnosticStatus(name="actuator_driver: actuators", message="actuator 2 fault")
+    status.level = DiagnosticStatus.ERROR
+    fault.status = [status]
+    rig.diag_pub.publish(fault)
+    assert rig.spin_until(lambda: not rig.controller.commanding, 2.0)
+    assert "driver fault" in (rig.controller.stop_reason or "")
+    status.level = DiagnosticStatus.OK
+    rig.diag_pub.publish(fault)
+    assert rig.spin_until(lambda: rig.controller.commanding, 2.0)
