@@ -46,7 +46,8 @@ compliance_controller:
       feedback_gain: 0.0         # [m/(N*s)] closed-loop force correction from /ft_sensor/wrench; 0 = open loop
       correction_limit: 0.005    # [m] bound on that correction
     # --- node
-    control_mode: on_message     # on_message | timer (bench/bench_controller.py measures both)
+    control_mode: on_message     # on_message | timer: equal median latency (bench/bench_controller.py);
+                                 # on_message has no timer-phase wait and no idle wake-ups
     control_rate: 1000.0         # [Hz] timer mode only
     joint_state_timeout: 0.02    # [s] older joint states stop commanding
     wrench_timeout: 0.05         # [s] older wrenches are ignored by the force correction

@@ -36,9 +36,10 @@ CONTROLLER_FILES = [CONFIG / "finger.yaml", CONFIG / "controller.yaml"]
 ACT = [0, 2, 3, 4]
 #: Control period of these runs [s] (the stack's 1 kHz cycle).
 DT = 0.001
-#: Smoothing of the pot-difference velocity: a 50 Hz first-order low-pass at DT (config/driver.yaml).
-import os
-VELOCITY_ALPHA = 1.0 - math.exp(-2.0 * math.pi * float(os.environ.get("VCUT", "50")) * DT)
+#: Smoothing of the pot-difference velocity the driver publishes: a 50 Hz first-order low-pass at DT
+#: (config/driver.yaml velocity_cutoff). Used by the ``pots`` sensor only when the controller takes the
+#: given velocities (velocity_cutoff 0).
+VELOCITY_ALPHA = 1.0 - math.exp(-2.0 * math.pi * 50.0 * DT)
 
 #: The three cases of the paper's comparison (seed 000 section 5, Figs 6-7, section 2).
 CASES: dict[str, dict[str, Any]] = {
@@ -59,8 +60,9 @@ def controller_settings(**changes: Any) -> ControllerSettings:
     return replace(settings, **changes) if changes else settings
 
 
-def make_plant(frictionless: bool = False, wall: bool = True, start: tuple[float, float] | None = None,
-               **overrides: Any) -> Any:
+def make_plant(
+    frictionless: bool = False, wall: bool = True, start: tuple[float, float] | None = None, **overrides: Any
+) -> Any:
     """The simulator plant, starting above the slide's start point.
 
     Args:
@@ -77,7 +79,7 @@ def make_plant(frictionless: bool = False, wall: bool = True, start: tuple[float
     shared = shared_params()
     params = load_params(PLANT_FILES, "sim")
     wall_y = float(shared["experiment.wall_y"])
-    params["experiment.wall_y"] = wall_y if wall else 10.0   # the plant's wall surface
+    params["experiment.wall_y"] = wall_y if wall else 10.0  # the plant's wall surface
     if start is None:
         start = (float(shared["experiment.x_start"]), wall_y - 0.010)
     params["initial.tip"] = [float(start[0]), float(start[1])]
@@ -147,8 +149,8 @@ class Loop:
 
     def settle(self, seconds: float, average: float = 0.1) -> np.ndarray:
         """Run ``seconds``; the mean tip position [m] over the last ``average`` seconds."""
-        n = int(round(seconds / DT))
-        m = max(1, int(round(average / DT)))
+        n = round(seconds / DT)
+        m = max(1, round(average / DT))
         self.step(n - m)
         tips = np.empty((m, 2))
         for i in range(m):
@@ -157,8 +159,12 @@ class Loop:
         return tips.mean(axis=0)
 
 
-def measure_stiffness(loop: Loop, base_force: tuple[float, float] = (0.0, 0.0),
-                      probe: tuple[float, float] = (2.0, 0.5), settle: float = 0.5) -> np.ndarray:
+def measure_stiffness(
+    loop: Loop,
+    base_force: tuple[float, float] = (0.0, 0.0),
+    probe: tuple[float, float] = (2.0, 0.5),
+    settle: float = 0.5,
+) -> np.ndarray:
     """The tip stiffness [N/m] the closed loop shows at its equilibrium under ``base_force``.
 
     Small forces ``+-probe[0]`` along x and ``+-probe[1]`` along y [N] are
@@ -166,8 +172,8 @@ def measure_stiffness(loop: Loop, base_force: tuple[float, float] = (0.0, 0.0),
     the compliance by central differences, its inverse the stiffness.
     """
     fx0, fy0 = base_force
-    loop.settle(settle)                      # soft start and approach, unloaded
-    ramp = int(round(0.3 / DT))              # then the base load, ramped in over 0.3 s
+    loop.settle(settle)  # soft start and approach, unloaded
+    ramp = round(0.3 / DT)  # then the base load, ramped in over 0.3 s
     for i in range(1, ramp + 1):
         loop.plant.set_external_force((fx0 * i / ramp, fy0 * i / ramp))
         loop.step()
@@ -202,19 +208,25 @@ class WallRun(NamedTuple):
     """The contact force along the slide of one wall experiment."""
 
     case: str
-    t: np.ndarray            # [s]
-    x: np.ndarray            # tip x [m]
-    force: np.ndarray        # contact force the tip applies to the wall, +y [N]
-    rms_error: float         # [N] against the target
-    max_error: float         # [N]
-    mean_force: float        # [N]
-    x_error_max: float       # largest |x - x_desired| during the slide [m]
-    dwell_force: float       # measured contact force, mean over the last 0.3 s of the dwell [N]
+    t: np.ndarray  # [s]
+    x: np.ndarray  # tip x [m]
+    force: np.ndarray  # contact force the tip applies to the wall, +y [N]
+    rms_error: float  # [N] against the target
+    max_error: float  # [N]
+    mean_force: float  # [N]
+    x_error_max: float  # largest |x - x_desired| during the slide [m]
+    dwell_force: float  # measured contact force, mean over the last 0.3 s of the dwell [N]
     dwell_model_force: float  # the force the springs command then, G^T tau_spring (y) [N]
 
 
-def wall_experiment(case: str, sensor: str = "pots", speed: float = 0.02, approach: float = 0.8,
-                    dwell: float = 0.7, **changes: Any) -> WallRun:
+def wall_experiment(
+    case: str,
+    sensor: str = "pots",
+    speed: float = 0.02,
+    approach: float = 0.8,
+    dwell: float = 0.7,
+    **changes: Any,
+) -> WallRun:
     """The paper's hybrid experiment on the plant: slide 30 mm along the wall at ``force.target``.
 
     The finger starts 10 mm in front of the slide start, approaches in
@@ -225,15 +237,22 @@ def wall_experiment(case: str, sensor: str = "pots", speed: float = 0.02, approa
     from finger_control.hybrid_task import TaskPhase
 
     base = controller_settings()
-    task = replace(base.task, mode=TaskMode.WALL_SLIDE, speed=speed, duration=0.0, approach_time=approach,
-                   dwell_time=dwell, back_and_forth=False)
+    task = replace(
+        base.task,
+        mode=TaskMode.WALL_SLIDE,
+        speed=speed,
+        duration=0.0,
+        approach_time=approach,
+        dwell_time=dwell,
+        back_and_forth=False,
+    )
     settings = replace(base, task=task, **CASES[case], **changes)
     geometry = FiveBarGeometry.from_params(shared_params())
     ctl = ComplianceController(geometry, settings)
     plant = make_plant()
     loop = Loop(plant, ctl, sensor)
     total = approach + dwell + task.slide_duration()
-    n = int(math.ceil(total / DT))
+    n = math.ceil(total / DT)
     ts, xs, fs, xerr, dwell_f, model = [], [], [], [], [], []
     dwell_end = approach + dwell
     for _ in range(n):
@@ -249,6 +268,15 @@ def wall_experiment(case: str, sensor: str = "pots", speed: float = 0.02, approa
             xerr.append(abs(float(plant.tip()[0]) - st.tip_desired[0]))
     force = np.asarray(fs)
     err = force - settings.force.target
-    return WallRun(case, np.asarray(ts), np.asarray(xs), force, float(np.sqrt(np.mean(err**2))),
-                   float(np.max(np.abs(err))), float(np.mean(force)), float(max(xerr)),
-                   float(np.mean(dwell_f)), float(np.mean(model)))
+    return WallRun(
+        case,
+        np.asarray(ts),
+        np.asarray(xs),
+        force,
+        float(np.sqrt(np.mean(err**2))),
+        float(np.max(np.abs(err))),
+        float(np.mean(force)),
+        float(max(xerr)),
+        float(np.mean(dwell_f)),
+        float(np.mean(model)),
+    )

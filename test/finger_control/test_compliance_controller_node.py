@@ -49,9 +49,16 @@ class Rig:
 
     def __init__(self, context: Any) -> None:
         values = load_params([CONFIG / "finger.yaml", CONFIG / "controller.yaml"], NODE_NAME)
-        values.update({"task.mode": "hold", "task.hold_x": HOLD[0], "task.hold_y": HOLD[1],
-                       "task.approach_time": 0.05, "stiffness.ramp_time": 0.05,
-                       "joint_state_timeout": 0.2})
+        values.update(
+            {
+                "task.mode": "hold",
+                "task.hold_x": HOLD[0],
+                "task.hold_y": HOLD[1],
+                "task.approach_time": 0.05,
+                "stiffness.ramp_time": 0.05,
+                "joint_state_timeout": 0.2,
+            }
+        )
         overrides = [Parameter(k, value=v) for k, v in values.items()]
         self.controller = ComplianceControllerNode(context=context, parameter_overrides=overrides)
         self.node = Node("controller_test_client", context=context)
@@ -62,10 +69,18 @@ class Rig:
         self.stiffness: list[list[float]] = []
         self.publishing = True
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.node.create_subscription(Float64MultiArray, "/finger/effort_command",
-                                      lambda m: self.commands.append(list(m.data)), reliable)
-        self.node.create_subscription(Float64MultiArray, f"/{NODE_NAME}/stiffness",
-                                      lambda m: self.stiffness.append(list(m.data)), qos_profile_sensor_data)
+        self.node.create_subscription(
+            Float64MultiArray,
+            "/finger/effort_command",
+            lambda m: self.commands.append(list(m.data)),
+            reliable,
+        )
+        self.node.create_subscription(
+            Float64MultiArray,
+            f"/{NODE_NAME}/stiffness",
+            lambda m: self.stiffness.append(list(m.data)),
+            qos_profile_sensor_data,
+        )
         self._js_pub = self.node.create_publisher(JointState, "/joint_states", qos_profile_sensor_data)
         self.diag_pub = self.node.create_publisher(DiagnosticArray, "/diagnostics", reliable)
         self.node.create_timer(0.005, self._publish)
@@ -109,11 +124,13 @@ class Rig:
 
     def steady_command(self, window: int = 20) -> np.ndarray:
         """Wait for ``window`` fresh commands that agree, return them."""
+
         def steady() -> bool:
             if len(self.commands) < window:
                 return False
             tail = np.array(self.commands[-window:])
             return bool(np.ptp(tail, axis=0).max() < 1e-9)
+
         assert self.spin_until(steady, 5.0), f"commands not steady: {self.commands[-3:]}"
         return np.array(self.commands[-1])
 
@@ -146,8 +163,10 @@ def test_commands_and_labelled_stiffness(rig: Rig) -> None:
     assert rig.spin_until(lambda: len(rig.stiffness) > 0)
     k = rig.stiffness[-1]
     assert len(k) == len(STIFFNESS_LABELS)
-    np.testing.assert_allclose(k[4:8], [5000.0, 0.0, 0.0, 500.0])   # desired K
-    np.testing.assert_allclose(k[0:4], [5000.0, 0.0, 0.0, 500.0], rtol=0.05, atol=30.0)  # realised (eq 34)
+    np.testing.assert_allclose(k[4:8], [5000.0, 0.0, 0.0, 500.0])  # desired K
+    # realised (eq 34 at the measured pose, 2 mm from the target: the spring torques' T.H term shows)
+    realised = np.array(k[0:4]).reshape(2, 2)
+    assert np.linalg.norm(realised - np.diag([5000.0, 500.0])) < 0.03 * np.linalg.norm([5000.0, 500.0])
 
 
 def test_valid_single_change_is_applied(rig: Rig) -> None:
@@ -157,21 +176,23 @@ def test_valid_single_change_is_applied(rig: Rig) -> None:
     assert rig.get("stiffness.k_yy") == [800.0]
     rig.commands.clear()
     after = rig.steady_command()
-    assert np.abs(after - before).max() > 1e-4              # the new stiffness acts (ramped in)
+    assert np.abs(after - before).max() > 1e-4  # the new stiffness acts (ramped in)
     assert rig.spin_until(lambda: rig.stiffness and abs(rig.stiffness[-1][7] - 800.0) < 1e-9)
 
 
 @pytest.mark.parametrize(
     ("values", "why"),
     [
-        ({"stiffness__k_xy": 3000.0}, "positive definite"),           # det < 0
-        ({"stiffness__k_yy": 60000.0}, "nearest achievable"),          # beyond the joint bounds
-        ({"stiffness__k_yy": math.nan}, ""),                           # non-finite (range check)
+        ({"stiffness__k_xy": 3000.0}, "positive definite"),  # det < 0
+        ({"stiffness__k_yy": 60000.0}, "nearest achievable"),  # beyond the joint bounds
+        ({"stiffness__k_yy": math.nan}, ""),  # non-finite (range check)
         ({"scheme": "impedance"}, "scheme"),
         ({"damping": [0.01, 0.01, 0.01]}, "four"),
     ],
 )
-def test_invalid_single_change_is_rejected_and_changes_nothing(rig: Rig, values: dict[str, Any], why: str) -> None:
+def test_invalid_single_change_is_rejected_and_changes_nothing(
+    rig: Rig, values: dict[str, Any], why: str
+) -> None:
     before = rig.steady_command()
     names = [k.replace("__", ".") for k in values]
     old = rig.get(*names)
@@ -180,7 +201,7 @@ def test_invalid_single_change_is_rejected_and_changes_nothing(rig: Rig, values:
     assert why in res.reason
     assert rig.get(*names) == old
     rig.commands.clear()
-    np.testing.assert_allclose(rig.steady_command(), before, atol=1e-12)   # torques unchanged
+    np.testing.assert_allclose(rig.steady_command(), before, atol=1e-12)  # torques unchanged
 
 
 def test_atomic_batch_accepted_as_a_whole(rig: Rig) -> None:
@@ -213,7 +234,7 @@ def test_stale_joint_states_and_driver_fault_stop_commanding(rig: Rig) -> None:
     assert "older" in (rig.controller.stop_reason or "")
     n = len(rig.commands)
     rig.spin_until(lambda: False, 0.1)
-    assert len(rig.commands) == n                          # nothing published while stale
+    assert len(rig.commands) == n  # nothing published while stale
     rig.publishing = True
     assert rig.spin_until(lambda: rig.controller.commanding and len(rig.commands) > n + 5, 3.0)
     fault = DiagnosticArray()

@@ -36,7 +36,7 @@ def test_exact_pots_give_the_pose(finger: FiveBar) -> None:
     for q in _poses(finger):
         r = est.estimate(q[ACT])
         assert r.consistent and r.suspect is None
-        np.testing.assert_allclose(r.q, q, atol=1e-7)     # theta2 included
+        np.testing.assert_allclose(r.q, q, atol=1e-7)  # theta2 included
         assert r.rms < 1e-7
 
 
@@ -71,11 +71,13 @@ def test_a_failing_pot_is_detected_and_not_trusted(finger: FiveBar, bad: int) ->
     est = JointStateEstimator(finger)
     for q in _poses(finger, 10):
         m = q[ACT].copy()
-        m[bad] += 0.25                             # drifted / broken pot
+        m[bad] += 0.25  # drifted / broken pot
         r = est.estimate(m, initial=(q[0], q[2]))
         assert r.suspect == bad
         assert r.consistent
-        np.testing.assert_allclose(r.q, q, atol=1e-5)   # the other three give the pose (GN stops at 1e-6 rad steps)
+        np.testing.assert_allclose(
+            r.q, q, atol=1e-5
+        )  # the other three give the pose (GN stops at 1e-6 rad steps)
         assert abs(r.residual[bad]) == pytest.approx(0.25, abs=1e-4)
 
 
@@ -118,4 +120,4 @@ def test_bad_input_raises(finger: FiveBar) -> None:
     with pytest.raises(ValueError):
         EstimationSettings(residual_threshold=0.0)
     with pytest.raises(EstimationError):
-        est.estimate([3.0, 3.0, 3.0, 3.0])   # no closable pose near these
+        est.estimate([3.0, 3.0, 3.0, 3.0])  # no closable pose near these

@@ -26,7 +26,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from controller_harness import CASES, wall_experiment  # noqa: E402
+from controller_harness import CASES, wall_experiment
 
 
 @pytest.mark.slow
@@ -34,10 +34,12 @@ def test_wall_slide_three_cases() -> None:
     runs = {case: wall_experiment(case) for case in CASES}
     print()
     for case, r in runs.items():
-        print(f"[wall 30 mm, 3 N] {case:28s} RMS error {r.rms_error:.3f} N, max error {r.max_error:.3f} N, "
-              f"mean force {r.mean_force:.3f} N, max |x error| {1e3 * r.x_error_max:.2f} mm, "
-              f"dwell force {r.dwell_force:.3f} N (springs command {r.dwell_model_force:.3f} N)")
+        print(
+            f"[wall 30 mm, 3 N] {case:28s} RMS error {r.rms_error:.3f} N, max error {r.max_error:.3f} N, "
+            f"mean force {r.mean_force:.3f} N, max |x error| {1e3 * r.x_error_max:.2f} mm, "
+            f"dwell force {r.dwell_force:.3f} N (springs command {r.dwell_model_force:.3f} N)"
+        )
     best = runs["joint_based+correction"]
     assert len(best.force) > 100
-    assert best.force.min() > 0.0                                   # contact kept along the slide
+    assert best.force.min() > 0.0  # contact kept along the slide
     assert abs(best.dwell_force - best.dwell_model_force) < 0.05 * best.dwell_model_force  # statics

@@ -105,7 +105,7 @@ def test_contact_with_the_wall(vertical_plant: FingerPlant, config_dir: Path) ->
     x_mid, wall_y = _experiment(config_dir)
     q = plant.kinematics.inverse((x_mid, wall_y - 0.0005))
     plant.set_state((q[0], q[2]), (0.0, 0.0))
-    for _ in range(400):
+    for _ in range(1000):
         x, vx = plant.tip()[0], plant.tip_velocity()[0]
         plant.set_motor_commands(_press(plant, 2.0, 200.0 * (x_mid - x) - 2.0 * vx).tolist(), [True] * 4)
         plant.step(0.001)

@@ -16,15 +16,21 @@ Thin wiring around :class:`finger_control.controller.ComplianceController`:
   ``state_decimation``-th cycle, and its own ``/diagnostics`` at 1 Hz.
 
 Control runs on each ``/joint_states`` message (``control_mode:
-on_message``, the default) or on a timer at ``control_rate``
-(``control_mode: timer``); ``bench/bench_controller.py`` measures the
-sample-to-command latency of both (on-message avoids the up to one period the
-timer waits for, at the same CPU cost when the driver publishes at the
-control rate). No joint state for ``joint_state_timeout``, a driver status at
-ERROR or STALE on ``/diagnostics`` (name starting with
-``driver_diagnostic_name``) or an inconsistent pose stop commanding (nothing
-is published: the driver's own command timeout ramps the torques to zero);
-commanding resumes with the torques ramped in from zero.
+on_message``, the default) or on a timer at ``control_rate`` (``control_mode:
+timer``; a cycle without a new joint state is skipped).
+``bench/bench_controller.py`` measures the sample-to-command latency of both,
+alternating them: the medians agree within the run-to-run spread (1.4 ms each
+on a lightly loaded 2-core machine, transport included; about 9 ms each when
+other processes starve the node below 1 kHz) and the tails go either way. The
+default follows what is left: on-message adds no timer-phase wait (up to one
+period), no executor wake-ups without new data (CPU the loaded machine lacks),
+and stops commanding by itself when the samples stop.
+
+No joint state for ``joint_state_timeout``, a driver status at ERROR or
+STALE on ``/diagnostics`` (name starting with ``driver_diagnostic_name``) or
+an inconsistent pose stop commanding (nothing is published: the driver's own
+command timeout ramps the torques to zero); commanding resumes with the
+torques ramped in from zero.
 
 Live tuning, e.g. ``ros2 param set /compliance_controller stiffness.k_yy 800.0``:
 the on-set callback builds the candidate settings as a whole (no side effect)
@@ -55,7 +61,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from finger_control.controller import ComplianceController, ControllerStatus
-from finger_control.controller_settings import PARAMETERS, ControllerConfigError, ControllerSettings, ParamSpec
+from finger_control.controller_settings import (
+    PARAMETERS,
+    ControllerConfigError,
+    ControllerSettings,
+    ParamSpec,
+)
 from finger_control.errors import FingerControlError
 from finger_control.kinematics import FiveBarGeometry
 from finger_control.params_file import default_config_dir, load_params
@@ -66,31 +77,91 @@ NODE_NAME = "compliance_controller"
 JOINT_NAMES = ("joint1", "joint3", "joint4", "joint5")
 #: Entries of ``~/stiffness``, in order.
 STIFFNESS_LABELS = (
-    "K_realised_xx", "K_realised_xy", "K_realised_yx", "K_realised_yy",        # [N/m], eq 34
-    "K_desired_xx", "K_desired_xy", "K_desired_yx", "K_desired_yy",            # [N/m], ramped
-    "k_joint1", "k_joint3", "k_joint4", "k_joint5",                            # [N*m/rad]
+    "K_realised_xx",
+    "K_realised_xy",
+    "K_realised_yx",
+    "K_realised_yy",  # [N/m], eq 34
+    "K_desired_xx",
+    "K_desired_xy",
+    "K_desired_yx",
+    "K_desired_yy",  # [N/m], ramped
+    "k_joint1",
+    "k_joint3",
+    "k_joint4",
+    "k_joint5",  # [N*m/rad]
 )
 CONTROL_MODES = ("on_message", "timer")
 _CORE_NAMES = frozenset(spec.name for spec in PARAMETERS)
 #: Changes of these may change what is realisable: they are checked against the kinematics.
-_STIFFNESS_RELEVANT = ("stiffness", "scheme", "preload_correction", "weights", "k_min", "k_max", "task", "force",
-                       "check_samples")
+_STIFFNESS_RELEVANT = (
+    "stiffness",
+    "scheme",
+    "preload_correction",
+    "weights",
+    "k_min",
+    "k_max",
+    "task",
+    "force",
+    "check_samples",
+)
 
 #: Node-only parameters (name, kind, default, description, lo, hi, choices, read_only).
 NODE_PARAMETERS: tuple[tuple[ParamSpec, Any], ...] = (
-    (ParamSpec("control_mode", "string", "run the control law on each /joint_states message or on a timer",
-               choices=CONTROL_MODES, read_only=True), "on_message"),
-    (ParamSpec("control_rate", "double", "timer rate of control_mode timer [Hz]", 1.0, 5000.0, read_only=True),
-     1000.0),
-    (ParamSpec("joint_state_timeout", "double", "joint states older than this stop commanding [s]", 1e-4, 10.0),
-     0.02),
-    (ParamSpec("wrench_timeout", "double", "F/T wrench older than this is ignored by the force correction [s]",
-               1e-4, 10.0), 0.05),
-    (ParamSpec("driver_diagnostic_name", "string", "a /diagnostics status whose name starts with this at ERROR "
-               "or STALE is a driver fault (stop commanding)"), "actuator_driver"),
-    (ParamSpec("frame_id", "string", "frame of ~/tip and ~/tip_force (the finger's base frame)"), "finger_base"),
-    (ParamSpec("state_decimation", "integer", "publish ~/tip, ~/tip_force, ~/stiffness every n-th cycle [1]",
-               1, 10000), 10),
+    (
+        ParamSpec(
+            "control_mode",
+            "string",
+            "run the control law on each /joint_states message or on a timer",
+            choices=CONTROL_MODES,
+            read_only=True,
+        ),
+        "on_message",
+    ),
+    (
+        ParamSpec(
+            "control_rate", "double", "timer rate of control_mode timer [Hz]", 1.0, 5000.0, read_only=True
+        ),
+        1000.0,
+    ),
+    (
+        ParamSpec(
+            "joint_state_timeout", "double", "joint states older than this stop commanding [s]", 1e-4, 10.0
+        ),
+        0.02,
+    ),
+    (
+        ParamSpec(
+            "wrench_timeout",
+            "double",
+            "F/T wrench older than this is ignored by the force correction [s]",
+            1e-4,
+            10.0,
+        ),
+        0.05,
+    ),
+    (
+        ParamSpec(
+            "driver_diagnostic_name",
+            "string",
+            "a /diagnostics status whose name starts with this at ERROR "
+            "or STALE is a driver fault (stop commanding)",
+        ),
+        "actuator_driver",
+    ),
+    (
+        ParamSpec("frame_id", "string", "frame of ~/tip and ~/tip_force (the finger's base frame)"),
+        "finger_base",
+    ),
+    (
+        ParamSpec(
+            "state_decimation",
+            "integer",
+            "publish ~/tip, ~/tip_force, ~/stiffness every n-th cycle [1]",
+            1,
+            10000,
+        ),
+        10,
+    ),
 )
 _NODE_NAMES = frozenset(spec.name for spec, _ in NODE_PARAMETERS)
 
@@ -98,8 +169,8 @@ _NODE_NAMES = frozenset(spec.name for spec, _ in NODE_PARAMETERS)
 class _Sample(NamedTuple):
     positions: tuple[float, float, float, float]
     velocities: tuple[float, float, float, float] | None
-    received: float     # time.monotonic() [s]
-    stamp: Any          # builtin_interfaces/Time of the message
+    received: float  # time.monotonic() [s]
+    stamp: Any  # builtin_interfaces/Time of the message
 
 
 def _descriptor(spec: ParamSpec, extra: str = "") -> ParameterDescriptor:
@@ -108,7 +179,9 @@ def _descriptor(spec: ParamSpec, extra: str = "") -> ParameterDescriptor:
         d.additional_constraints = "one of: " + ", ".join(spec.choices)
     if spec.kind in ("double", "double_array") and spec.lo is not None and spec.hi is not None:
         if spec.kind == "double":
-            d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)]
+            d.floating_point_range = [
+                FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)
+            ]
         else:
             d.additional_constraints = f"four elements, each in [{spec.lo:g}, {spec.hi:g}]"
     if spec.kind == "integer" and spec.lo is not None and spec.hi is not None:
@@ -125,14 +198,18 @@ def _check_spec(spec: ParamSpec, value: Any) -> str | None:
         if len(items) != 4:
             return f"{spec.name} must have four elements (joints 1, 3, 4, 5), got {len(items)}"
         for v in items:
-            if not math.isfinite(v) or (spec.lo is not None and v < spec.lo) or (spec.hi is not None and v > spec.hi):
+            if (
+                not math.isfinite(v)
+                or (spec.lo is not None and v < spec.lo)
+                or (spec.hi is not None and v > spec.hi)
+            ):
                 return f"{spec.name} elements must be finite and in [{spec.lo:g}, {spec.hi:g}], got {items}"
     if spec.kind == "double" and not math.isfinite(value):
         return f"{spec.name} must be finite, got {value!r}"
     return None
 
 
-class ComplianceControllerNode(Node):
+class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type stubs
     """The compliance controller node (see the module docstring).
 
     Args:
@@ -174,7 +251,8 @@ class ComplianceControllerNode(Node):
         self._decimation = int(p("state_decimation").value)
 
         self._sample: _Sample | None = None
-        self._wrench: tuple[float, float, float] | None = None   # fx, fy, received
+        self._used: _Sample | None = None
+        self._wrench: tuple[float, float, float] | None = None  # fx, fy, received
         self._driver_faults: dict[str, str] = {}
         self._stopped: str | None = "no joint states yet"
         self._name_index: tuple[tuple[str, ...], tuple[int, int, int, int]] | None = None
@@ -202,15 +280,21 @@ class ComplianceControllerNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
 
         self._cmd_msg = Float64MultiArray()
-        self._cmd_msg.layout.dim = [MultiArrayDimension(label="joint1,joint3,joint4,joint5 [N*m]", size=4, stride=4)]
+        self._cmd_msg.layout.dim = [
+            MultiArrayDimension(label="joint1,joint3,joint4,joint5 [N*m]", size=4, stride=4)
+        ]
         self._k_msg = Float64MultiArray()
-        self._k_msg.layout.dim = [MultiArrayDimension(label=",".join(STIFFNESS_LABELS), size=len(STIFFNESS_LABELS),
-                                                      stride=len(STIFFNESS_LABELS))]
+        self._k_msg.layout.dim = [
+            MultiArrayDimension(
+                label=",".join(STIFFNESS_LABELS), size=len(STIFFNESS_LABELS), stride=len(STIFFNESS_LABELS)
+            )
+        ]
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
         self.get_logger().info(
-            f"compliance controller ready: scheme {settings.scheme.value}, K = {tuple(settings.stiffness)} N/m, "
-            f"control {self._mode}" + (f" at {self._rate:g} Hz" if self._mode == "timer" else "")
+            f"compliance controller ready: scheme {settings.scheme.value}, "
+            f"K = {tuple(settings.stiffness)} N/m, control {self._mode}"
+            + (f" at {self._rate:g} Hz" if self._mode == "timer" else "")
         )
 
     # ------------------------------------------------------------ parameters
@@ -224,8 +308,12 @@ class ComplianceControllerNode(Node):
         for name, value in defaults.items():
             if not (name.startswith("geometry.") or name.startswith("experiment.")):
                 continue
-            desc = ParameterDescriptor(name=name, read_only=True, dynamic_typing=True,
-                                       description="shared finger parameter (config/finger.yaml), read-only")
+            desc = ParameterDescriptor(
+                name=name,
+                read_only=True,
+                dynamic_typing=True,
+                description="shared finger parameter (config/finger.yaml), read-only",
+            )
             shared[name] = self.declare_parameter(name, value, desc).value
         return shared
 
@@ -296,8 +384,9 @@ class ComplianceControllerNode(Node):
             return
         vel = msg.velocity
         velocities = (vel[i[0]], vel[i[1]], vel[i[2]], vel[i[3]]) if len(vel) == len(names) else None
-        self._sample = _Sample((pos[i[0]], pos[i[1]], pos[i[2]], pos[i[3]]), velocities, time.monotonic(),
-                               msg.header.stamp)
+        self._sample = _Sample(
+            (pos[i[0]], pos[i[1]], pos[i[2]], pos[i[3]]), velocities, time.monotonic(), msg.header.stamp
+        )
         if self._mode == "on_message":
             self._control()
 
@@ -344,6 +433,9 @@ class ComplianceControllerNode(Node):
         if self._driver_faults:
             self._stop("driver fault: " + "; ".join(f"{k}: {v}" for k, v in self._driver_faults.items()))
             return
+        if sample is self._used and self._stopped is None:
+            return  # timer mode: no new joint state since the last cycle, nothing new to command
+        self._used = sample
         w = self._wrench
         wrench = (w[0], w[1]) if w is not None and now - w[2] <= self._wrench_timeout else None
         t0 = time.perf_counter()
@@ -372,7 +464,9 @@ class ComplianceControllerNode(Node):
         st = self.controller.state
         if st is None:
             return
-        stamp = sample.stamp if (sample.stamp.sec or sample.stamp.nanosec) else self.get_clock().now().to_msg()
+        stamp = (
+            sample.stamp if (sample.stamp.sec or sample.stamp.nanosec) else self.get_clock().now().to_msg()
+        )
         tip = PointStamped()
         tip.header.stamp = stamp
         tip.header.frame_id = self._frame_id

@@ -18,24 +18,34 @@ Per cycle:
 4. *Torques*, by the active scheme:
 
    - ``joint_based`` (the paper's proposal): every actuator is a spring-damper
-     about its joint target, ``tau_i = k_i (phi_d,i - phi_i) - d_i phi_i'``,
-     with the joint stiffnesses ``k = synthesize_joint_stiffness(G, H, K, tau)``
-     at the current pose (eqs 34-40), bounded to ``[k_min, k_max]``. With
-     ``preload_correction`` the ``tau`` fed to eq 34 is the spring torque the
-     actuators apply at this pose (clipped to the torque limits), so the
-     ``T_phi . H`` term is compensated (Fig 7); without it ``tau = 0``
-     (Fig 6).
+     about its joint target, ``tau_i = k_i (phi_d,i - phi_i) - d_i phi_i'``
+     plus an optional tip-force-free prestress (:mod:`finger_control.prestress`),
+     with the joint stiffnesses from eqs 34-40 (the scalar fast path
+     :func:`finger_control.joint_synthesis.fast_synthesize`, equal to
+     ``synthesize_joint_stiffness``), bounded to ``[k_min, k_max]``, at the
+     current pose of the task: ``stiffness_pose`` ``planned`` (default) takes
+     the equilibrium the task plans (the desired tip, on the wall surface while
+     pressing), ``measured`` the estimated pose (whose pose dependence adds
+     ``G^T diag(e) dk/du`` to the stiffness under load: 3.7 % at 3 N on the
+     simulator against 0.1 % planned). With ``preload_correction`` the
+     ``tau`` fed to eq 34 is the spring torque the actuators apply there
+     (clipped to the torque limits; a fixed point over the cycles), so the
+     ``T_phi . H`` term is compensated (Fig 7); without it ``tau = 0`` (Fig 6).
    - ``operational`` (the former scheme, eqs 1-3): the joint-space stiffness
      ``K_phiphi = J^T K J`` of the two base joints, ``J = d(x, y)/d(theta1,
-     theta3)`` at the current pose, ``tau_a = K_phiphi (theta_a,d - theta_a)
+     theta3)`` at the same pose, ``tau_a = K_phiphi (theta_a,d - theta_a)
      - d theta_a'``; joints 4 and 5 idle (zero torque, drive enabled).
+
+   Damping uses the joint rates given to :meth:`ComplianceController.update`,
+   or with ``velocity_cutoff > 0`` the differentiated fused pose.
 
 5. *Limits and blends*: each scheme clips to its torque limits; stiffness and
    force-target changes follow ramps along a positive definite path
    (:mod:`finger_control.stiffness_ramp`); a change of scheme, preload
    switch, weights, bounds, damping or limits blends the torques of the old
    and the new law over ``ramp_time``; after (re)start the torque scale rises
-   from 0 to 1 over ``ramp_time``.
+   from 0 to 1 over ``ramp_time``; then the drives' dead zone is
+   pre-compensated (``deadband_compensation``).
 
 Reported ``realised`` stiffness: eq 34 with the joint stiffnesses and the
 spring torques actually commanded (physics always has the ``T_phi . H``
@@ -49,7 +59,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -75,13 +85,13 @@ MAX_DT = 0.05
 DEADBAND_LINEAR_FRACTION = 0.05
 
 
-class ControllerStatus(str, Enum):
+class ControllerStatus(StrEnum):
     """What the controller did in the last update."""
 
-    IDLE = "idle"                  # no update yet
-    RUNNING = "running"            # commanding
-    DEGRADED = "degraded"          # commanding, but a pot is left out or the stiffness is the previous one
-    FAULT = "fault"                # not commanding (zero torques): no consistent pose
+    IDLE = "idle"  # no update yet
+    RUNNING = "running"  # commanding
+    DEGRADED = "degraded"  # commanding, but a pot is left out or the stiffness is the previous one
+    FAULT = "fault"  # not commanding (zero torques): no consistent pose
 
 
 class ControllerState(NamedTuple):
@@ -150,17 +160,28 @@ class LawConfig:
     @classmethod
     def from_settings(cls, s: ControllerSettings) -> LawConfig:
         """The law part of the controller settings."""
-        return cls(s.scheme, s.preload_correction, s.weights, s.k_min, s.k_max, s.damping, s.torque_limit,
-                   s.prestress)
+        return cls(
+            s.scheme,
+            s.preload_correction,
+            s.weights,
+            s.k_min,
+            s.k_max,
+            s.damping,
+            s.torque_limit,
+            s.prestress,
+        )
 
 
 class _Context(NamedTuple):
     q: FloatArray
-    rates: Quad          # actuated joint rates [rad/s]
-    err: Quad            # phi_d - phi, actuated [rad]
-    G: list[list[float]]            # (4, 2) [rad/m]
-    H: list[list[list[float]]]      # (4, 2, 2) [rad/m^2]
+    rates: Quad  # actuated joint rates [rad/s]
+    err: Quad  # phi_d - phi, actuated [rad]
+    G: list[list[float]]  # (4, 2) [rad/m], at the measured pose
+    H: list[list[list[float]]]  # (4, 2, 2) [rad/m^2], at the measured pose
     K: Stiffness2
+    Gp: list[list[float]]  # G at the pose the stiffness is scheduled on
+    Hp: list[list[list[float]]]  # H there
+    errp: Quad  # phi_d - phi there [rad]
 
 
 class LawOutput(NamedTuple):
@@ -169,7 +190,7 @@ class LawOutput(NamedTuple):
     tau: Quad
     tau_spring: Quad
     k: Quad
-    realised: tuple[float, float, float]   # xx, xy, yy [N/m]
+    realised: tuple[float, float, float]  # xx, xy, yy [N/m]
     tip_force: tuple[float, float]
     infeasible: bool
 
@@ -188,7 +209,9 @@ def _clip(v: float, lim: float) -> float:
     return lim if v > lim else (-lim if v < -lim else v)
 
 
-def _realised(G: list[list[float]], H: list[list[list[float]]], k: Quad, tau: Quad) -> tuple[float, float, float]:
+def _realised(
+    G: list[list[float]], H: list[list[list[float]]], k: Quad, tau: Quad
+) -> tuple[float, float, float]:
     """Eq 34 in scalar form: G^T diag(k) G - tau . H -> (xx, xy, yy) [N/m]."""
     kxx = kxy = kyy = 0.0
     for i in range(4):
@@ -229,17 +252,25 @@ class JointBasedLaw:
         cfg = self.config
         lim = cfg.torque_limit
         e = ctx.err
+        ep = ctx.errp
         kp = self._k
         if cfg.preload_correction and kp is not None:
-            # The torques the springs apply at this pose (eq 34's T_phi), as commanded.
-            tau_h: Quad = (_clip(kp[0] * e[0], lim[0]), _clip(kp[1] * e[1], lim[1]),
-                           _clip(kp[2] * e[2], lim[2]), _clip(kp[3] * e[3], lim[3]))
+            # The torques the springs apply at the scheduling pose (eq 34's T_phi), as commanded
+            # (a fixed point over the cycles).
+            tau_h: Quad = (
+                _clip(kp[0] * ep[0], lim[0]),
+                _clip(kp[1] * ep[1], lim[1]),
+                _clip(kp[2] * ep[2], lim[2]),
+                _clip(kp[3] * ep[3], lim[3]),
+            )
         else:
             tau_h = _ZERO4
         infeasible = False
         Kt = (ctx.K.xx, ctx.K.xy, ctx.K.yy)
         try:
-            kq = fast_synthesize(ctx.G, ctx.H, Kt, tau_h, cfg.weights, cfg.k_min, cfg.k_max)
+            kq = fast_synthesize(
+                ctx.Gp, ctx.Hp, Kt, tau_h, weights=cfg.weights, k_min=cfg.k_min, k_max=cfg.k_max
+            )
         except StiffnessInfeasibleError:
             infeasible = True
             kq = self._fallback(ctx, Kt)
@@ -263,7 +294,9 @@ class JointBasedLaw:
             _clip(spring[2] + pre[2] - d[2] * rates[2], lim[2]),
             _clip(spring[3] + pre[3] - d[3] * rates[3], lim[3]),
         )
-        return LawOutput(tau, spring, kq, _realised(ctx.G, ctx.H, kq, spring), _tip_force(ctx.G, spring), infeasible)
+        return LawOutput(
+            tau, spring, kq, _realised(ctx.G, ctx.H, kq, spring), _tip_force(ctx.G, spring), infeasible
+        )
 
     def _fallback(self, ctx: _Context, Kt: tuple[float, float, float]) -> Quad:
         """Joint stiffness when eq 34 has no admissible solution: the previous one, else the unloaded one,
@@ -272,10 +305,14 @@ class JointBasedLaw:
         if self._k is not None:
             return self._k
         try:
-            return fast_synthesize(ctx.G, ctx.H, Kt, _ZERO4, cfg.weights, cfg.k_min, cfg.k_max)
+            return fast_synthesize(
+                ctx.Gp, ctx.Hp, Kt, _ZERO4, weights=cfg.weights, k_min=cfg.k_min, k_max=cfg.k_max
+            )
         except StiffnessInfeasibleError:
             kmat = np.array([[Kt[0], Kt[1]], [Kt[1], Kt[2]]])
-            k40 = synthesize_joint_stiffness(np.array(ctx.G), np.array(ctx.H), kmat, np.zeros(4), cfg.weights)
+            k40 = synthesize_joint_stiffness(
+                np.array(ctx.Gp), np.array(ctx.Hp), kmat, np.zeros(4), cfg.weights
+            )
             kc = np.clip(k40, cfg.k_min, cfg.k_max)
             return float(kc[0]), float(kc[1]), float(kc[2]), float(kc[3])
 
@@ -303,8 +340,8 @@ class OperationalLaw:
         cfg = self.config
         lim = cfg.torque_limit
         G, K = ctx.G, ctx.K
-        # J = d(x, y)/d(theta1, theta3) = inverse of the rows of joints 1, 3 of G.
-        (a0, b0), (a1, b1) = G[0], G[1]
+        # J = d(x, y)/d(theta1, theta3) = inverse of the rows of joints 1, 3 of G (at the scheduling pose).
+        (a0, b0), (a1, b1) = ctx.Gp[0], ctx.Gp[1]
         det = a0 * b1 - b0 * a1
         j00, j01, j10, j11 = b1 / det, -b0 / det, -a1 / det, a0 / det
         # K_phiphi = J^T K J (eq 1).
@@ -428,6 +465,9 @@ class ComplianceController:
         #: width of the linear zone of the dead-zone compensation, as a fraction of the dead zone.
         self._db_eps = DEADBAND_LINEAR_FRACTION
         self._qa_rate: tuple[float, float] = (0.0, 0.0)
+        self._plan_cache: (
+            tuple[tuple[float, float], Quad, list[list[float]], list[list[list[float]]], Quad] | None
+        ) = None
         self._qa_rate_prev: tuple[float, float, float] | None = None
 
     # ---------------------------------------------------------- properties
@@ -461,7 +501,9 @@ class ComplianceController:
             q = np.array(st.q)
             if candidate.preload_correction:
                 tau = np.array(st.tau_spring)
-        return candidate.check_stiffness(self.finger, candidate.stiffness, q, tau, anchor=self._settings.stiffness)
+        return candidate.check_stiffness(
+            self.finger, candidate.stiffness, q_current=q, tau_current=tau, anchor=self._settings.stiffness
+        )
 
     def apply_settings(self, settings: ControllerSettings, t: float) -> None:
         """Put new settings in force at ``t`` [s] without a step.
@@ -524,7 +566,9 @@ class ComplianceController:
         else:
             vel = np.asarray(joint_velocities, dtype=float)
             if vel.shape != (4,):
-                raise ValueError(f"joint_velocities must hold joints 1, 3, 4, 5 [rad/s], got shape {vel.shape}")
+                raise ValueError(
+                    f"joint_velocities must hold joints 1, 3, 4, 5 [rad/s], got shape {vel.shape}"
+                )
         fy_meas: float | None = None
         if wrench is not None:
             w = np.asarray(wrench, dtype=float).ravel()
@@ -543,8 +587,11 @@ class ComplianceController:
         except EstimationError as err:
             return self._fault(t, f"no pose from the pots: {err}", None)
         if not est.consistent:
-            return self._fault(t, f"pots inconsistent with the closure (residual {[round(r, 4) for r in est.residual]} rad)",
-                               est)
+            return self._fault(
+                t,
+                f"pots inconsistent with the closure (residual {[round(r, 4) for r in est.residual]} rad)",
+                est,
+            )
         q = est.q
         try:
             if settings.velocity_cutoff > 0.0:
@@ -595,8 +642,10 @@ class ComplianceController:
         phi_d = self._phi_d
         err_q = tuple(math.remainder(phi_d[i] - float(q[j]), _TWO_PI) for i, j in enumerate(ACTUATED_JOINTS))
         rates = tuple(float(qdot[j]) for j in ACTUATED_JOINTS)
-        ctx = _Context(q, (rates[0], rates[1], rates[2], rates[3]), (err_q[0], err_q[1], err_q[2], err_q[3]),
-                       G.tolist(), H.tolist(), K)
+        err4: Quad = (err_q[0], err_q[1], err_q[2], err_q[3])
+        Gl, Hl = G.tolist(), H.tolist()
+        Gp, Hp, errp = self._schedule_pose(point, phi_d, Gl, Hl, err4)
+        ctx = _Context(q, (rates[0], rates[1], rates[2], rates[3]), err4, Gl, Hl, K, Gp, Hp, errp)
 
         # 4. torques
         law = self._law
@@ -609,20 +658,72 @@ class ComplianceController:
         scale = self._scale.value(t)
         tau = self._compensate(out.tau, scale)
         if out.infeasible:
-            message = message or "desired stiffness not realisable at this pose: keeping the previous joint stiffness"
-        status = ControllerStatus.DEGRADED if (est.suspect is not None or out.infeasible or message) else ControllerStatus.RUNNING
+            message = (
+                message
+                or "desired stiffness not realisable at this pose: keeping the previous joint stiffness"
+            )
+        status = (
+            ControllerStatus.DEGRADED
+            if (est.suspect is not None or out.infeasible or message)
+            else ControllerStatus.RUNNING
+        )
         if est.suspect is not None and not message:
             message = f"pot of joint {(1, 3, 4, 5)[est.suspect]} does not fit the closure: left out"
         rea = out.realised
         self._state = ControllerState(
-            t=t, status=status, message=message, q=tuple(float(v) for v in q), tip=tipt,
-            tip_desired=(point.x, point.y), phase=point.phase, stiffness_desired=K,
-            stiffness_realised=((rea[0], rea[1]), (rea[1], rea[2])), joint_stiffness=out.k,
-            scheme=self._law.config.scheme, preload_correction=self._law.config.preload_correction,
-            blending=blending, tau=tau, tau_spring=out.tau_spring, tip_force=out.tip_force,
-            penetration=penetration, force_correction=self._corr, force_target=f_target, estimate=est,
+            t=t,
+            status=status,
+            message=message,
+            q=tuple(float(v) for v in q),
+            tip=tipt,
+            tip_desired=(point.x, point.y),
+            phase=point.phase,
+            stiffness_desired=K,
+            stiffness_realised=((rea[0], rea[1]), (rea[1], rea[2])),
+            joint_stiffness=out.k,
+            scheme=self._law.config.scheme,
+            preload_correction=self._law.config.preload_correction,
+            blending=blending,
+            tau=tau,
+            tau_spring=out.tau_spring,
+            tip_force=out.tip_force,
+            penetration=penetration,
+            force_correction=self._corr,
+            force_target=f_target,
+            estimate=est,
         )
         return np.array(tau)
+
+    def _schedule_pose(
+        self, point: TaskPoint, phi_d: Quad, G: list[list[float]], H: list[list[list[float]]], err: Quad
+    ) -> tuple[list[list[float]], list[list[list[float]]], Quad]:
+        """G, H and joint errors at the pose the joint stiffness is synthesised for.
+
+        ``measured``: the estimated pose. ``planned``: the equilibrium the task
+        plans, the desired tip with y limited to the wall surface while
+        pressing (``wall_slide``), else the desired tip itself. Scheduling on
+        the plan keeps k independent of the measured pose, so the stiffness
+        the springs show under a perturbation is exactly eq 34 (scheduling on
+        the measured pose adds ``G^T diag(e) dk/du`` under load).
+        """
+        s = self._settings
+        if s.stiffness_pose == "measured":
+            return G, H, err
+        task = s.task
+        uc = (point.x, min(point.y, task.wall_y)) if task.presses() else (point.x, point.y)
+        cached = self._plan_cache
+        if cached is not None and cached[0] == uc and cached[1] == phi_d:
+            return cached[2], cached[3], cached[4]
+        try:
+            qc = self.finger.inverse(uc)
+            Gp = self.finger.actuated_jacobian(qc).tolist()
+            Hp = self.finger.actuated_hessian(qc).tolist()
+        except FingerKinematicsError:
+            return G, H, err
+        ep = tuple(math.remainder(phi_d[i] - float(qc[j]), _TWO_PI) for i, j in enumerate(ACTUATED_JOINTS))
+        errp: Quad = (ep[0], ep[1], ep[2], ep[3])
+        self._plan_cache = (uc, phi_d, Gp, Hp, errp)
+        return Gp, Hp, errp
 
     def _differentiate(self, q: FloatArray, t: float) -> FloatArray:
         """Joint rates from successive fused poses, low-passed at ``velocity_cutoff`` [rad/s]."""
@@ -632,8 +733,10 @@ class ComplianceController:
         if prev is not None and t > prev[0]:
             dt = t - prev[0]
             alpha = 1.0 - math.exp(-2.0 * math.pi * self._settings.velocity_cutoff * dt)
-            w = (w[0] + alpha * (math.remainder(qa[0] - prev[1], _TWO_PI) / dt - w[0]),
-                 w[1] + alpha * (math.remainder(qa[1] - prev[2], _TWO_PI) / dt - w[1]))
+            w = (
+                w[0] + alpha * (math.remainder(qa[0] - prev[1], _TWO_PI) / dt - w[0]),
+                w[1] + alpha * (math.remainder(qa[1] - prev[2], _TWO_PI) / dt - w[1]),
+            )
         self._qa_rate = w
         self._qa_rate_prev = (t, qa[0], qa[1])
         jc = self.finger.closure_jacobian(q)
@@ -675,13 +778,25 @@ class ComplianceController:
         K = self._kramp.value(t)
         zero2 = (0.0, 0.0)
         self._state = ControllerState(
-            t=t, status=ControllerStatus.FAULT, message=message,
+            t=t,
+            status=ControllerStatus.FAULT,
+            message=message,
             q=tuple(float(v) for v in est.q) if est is not None else (prev.q if prev else ()),
-            tip=prev.tip if prev else zero2, tip_desired=prev.tip_desired if prev else zero2,
-            phase=prev.phase if prev else TaskPhase.APPROACH, stiffness_desired=K,
-            stiffness_realised=((0.0, 0.0), (0.0, 0.0)), joint_stiffness=_ZERO4,
-            scheme=self._settings.scheme, preload_correction=self._settings.preload_correction,
-            blending=False, tau=_ZERO4, tau_spring=_ZERO4, tip_force=zero2, penetration=0.0,
-            force_correction=self._corr, force_target=self._force.value(t), estimate=est,
+            tip=prev.tip if prev else zero2,
+            tip_desired=prev.tip_desired if prev else zero2,
+            phase=prev.phase if prev else TaskPhase.APPROACH,
+            stiffness_desired=K,
+            stiffness_realised=((0.0, 0.0), (0.0, 0.0)),
+            joint_stiffness=_ZERO4,
+            scheme=self._settings.scheme,
+            preload_correction=self._settings.preload_correction,
+            blending=False,
+            tau=_ZERO4,
+            tau_spring=_ZERO4,
+            tip_force=zero2,
+            penetration=0.0,
+            force_correction=self._corr,
+            force_target=self._force.value(t),
+            estimate=est,
         )
         return np.zeros(4)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
-from enum import Enum
+from enum import Enum, StrEnum
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -37,13 +37,17 @@ from finger_control.stiffness import synthesize_joint_stiffness
 from finger_control.stiffness_ramp import Stiffness2
 
 Quad = tuple[float, float, float, float]
+#: The paper's wall-experiment stiffness, diag(5000, 500) N/m (seed 000 section 5).
+DEFAULT_STIFFNESS = Stiffness2(5000.0, 0.0, 500.0)
+#: Choices of ControllerSettings.stiffness_pose.
+STIFFNESS_POSES = ("planned", "measured")
 
 
 class ControllerConfigError(FingerControlError, ValueError):
     """A controller setting, or the settings as a whole, are invalid."""
 
 
-class Scheme(str, Enum):
+class Scheme(StrEnum):
     """How the tip stiffness is produced.
 
     ``joint_based``: the paper's proposal, four independent joint springs
@@ -100,6 +104,11 @@ class ControllerSettings:
             low-pass at this cutoff [Hz] (a 50 Hz filter lags the 5000 N/m
             tip mode at ~110 Hz by 65 degrees and turns the damping into an
             instability; >= 300 Hz keeps it).
+        stiffness_pose: where the joint stiffnesses are synthesised:
+            ``planned`` (the equilibrium the task plans: the desired tip, on
+            the wall surface while pressing) or ``measured`` (the estimated
+            pose; under load its pose dependence adds ``G^T diag(e) dk/du`` to
+            the realised stiffness).
         task: the fingertip trajectory.
         force: the force along y and its optional correction.
         estimation: tolerances of the pot fusion.
@@ -111,7 +120,7 @@ class ControllerSettings:
             finite, symmetric positive definite.
     """
 
-    stiffness: Stiffness2 = Stiffness2(5000.0, 0.0, 500.0)
+    stiffness: Stiffness2 = DEFAULT_STIFFNESS
     ramp_time: float = 0.5
     scheme: Scheme = Scheme.JOINT_BASED
     preload_correction: bool = True
@@ -123,6 +132,7 @@ class ControllerSettings:
     deadband_compensation: Quad = (0.0, 0.0, 0.0, 0.0)
     prestress: float = 0.0
     velocity_cutoff: float = 0.0
+    stiffness_pose: str = "planned"
     task: TaskSettings = field(default_factory=TaskSettings)
     force: ForceSettings = field(default_factory=ForceSettings)
     estimation: EstimationSettings = field(default_factory=EstimationSettings)
@@ -135,7 +145,12 @@ class ControllerSettings:
             raise ControllerConfigError(
                 f"scheme must be one of {[s.value for s in Scheme]}, got {self.scheme!r}"
             ) from err
-        k = Stiffness2(*(_num(v, f"stiffness.{n}") for v, n in zip(self.stiffness, ("k_xx", "k_xy", "k_yy"), strict=True)))
+        k = Stiffness2(
+            *(
+                _num(v, f"stiffness.{n}")
+                for v, n in zip(self.stiffness, ("k_xx", "k_xy", "k_yy"), strict=True)
+            )
+        )
         object.__setattr__(self, "stiffness", k)
         if not k.is_positive_definite():
             raise ControllerConfigError(
@@ -145,7 +160,9 @@ class ControllerSettings:
             )
         ramp = _num(self.ramp_time, "stiffness.ramp_time")
         if ramp <= 0.0:
-            raise ControllerConfigError(f"stiffness.ramp_time must be > 0 s (a change is never a step), got {ramp}")
+            raise ControllerConfigError(
+                f"stiffness.ramp_time must be > 0 s (a change is never a step), got {ramp}"
+            )
         object.__setattr__(self, "ramp_time", ramp)
         if not isinstance(self.preload_correction, bool):
             raise ControllerConfigError(f"preload_correction must be a bool, got {self.preload_correction!r}")
@@ -176,12 +193,26 @@ class ControllerSettings:
         object.__setattr__(self, "prestress", pre)
         cut = _num(self.velocity_cutoff, "velocity_cutoff")
         if cut < 0.0:
-            raise ControllerConfigError(f"velocity_cutoff must be >= 0 Hz (0: use the given velocities), got {cut}")
+            raise ControllerConfigError(
+                f"velocity_cutoff must be >= 0 Hz (0: use the given velocities), got {cut}"
+            )
         object.__setattr__(self, "velocity_cutoff", cut)
-        for name, kind in (("task", TaskSettings), ("force", ForceSettings), ("estimation", EstimationSettings)):
+        if self.stiffness_pose not in STIFFNESS_POSES:
+            raise ControllerConfigError(
+                f"stiffness_pose must be one of {list(STIFFNESS_POSES)}, got {self.stiffness_pose!r}"
+            )
+        for name, kind in (
+            ("task", TaskSettings),
+            ("force", ForceSettings),
+            ("estimation", EstimationSettings),
+        ):
             if not isinstance(getattr(self, name), kind):
                 raise ControllerConfigError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
-        if isinstance(self.check_samples, bool) or int(self.check_samples) != self.check_samples or self.check_samples < 2:
+        if (
+            isinstance(self.check_samples, bool)
+            or int(self.check_samples) != self.check_samples
+            or self.check_samples < 2
+        ):
             raise ControllerConfigError(f"check_samples must be an integer >= 2, got {self.check_samples!r}")
         object.__setattr__(self, "check_samples", int(self.check_samples))
 
@@ -208,6 +239,7 @@ class ControllerSettings:
             "deadband_compensation": list(self.deadband_compensation),
             "prestress": self.prestress,
             "velocity_cutoff": self.velocity_cutoff,
+            "stiffness_pose": self.stiffness_pose,
             "check_samples": self.check_samples,
             "estimation.residual_threshold": self.estimation.residual_threshold,
         }
@@ -219,7 +251,9 @@ class ControllerSettings:
         return out
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any], base: ControllerSettings | None = None) -> ControllerSettings:
+    def from_params(
+        cls, params: Mapping[str, Any], base: ControllerSettings | None = None
+    ) -> ControllerSettings:
         """Settings from flat parameter names (those of :data:`PARAMETERS`).
 
         Names missing from ``params`` keep their value in ``base``; without a
@@ -239,8 +273,12 @@ class ControllerSettings:
         try:
             task = TaskSettings(**{f.name: merged[f"task.{f.name}"] for f in fields(TaskSettings)})
             force = ForceSettings(**{f.name: merged[f"force.{f.name}"] for f in fields(ForceSettings)})
-            estimation = replace(base.estimation, residual_threshold=_num(
-                merged["estimation.residual_threshold"], "estimation.residual_threshold"))
+            estimation = replace(
+                base.estimation,
+                residual_threshold=_num(
+                    merged["estimation.residual_threshold"], "estimation.residual_threshold"
+                ),
+            )
         except (TaskConfigError, ValueError, TypeError) as err:
             raise ControllerConfigError(str(err)) from err
         return cls(
@@ -260,6 +298,7 @@ class ControllerSettings:
             deadband_compensation=merged["deadband_compensation"],
             prestress=merged["prestress"],
             velocity_cutoff=merged["velocity_cutoff"],
+            stiffness_pose=merged["stiffness_pose"],
             task=task,
             force=force,
             estimation=estimation,
@@ -271,6 +310,7 @@ class ControllerSettings:
         self,
         finger: FiveBar,
         stiffness: Stiffness2 | None = None,
+        *,
         q_current: ArrayLike | None = None,
         tau_current: ArrayLike | None = None,
         q_target: ArrayLike | None = None,
@@ -303,13 +343,16 @@ class ControllerSettings:
         """
         k = stiffness if stiffness is not None else self.stiffness
         if not k.is_finite():
-            return StiffnessCheck(False, self.stiffness, f"K {_fmt(k)} N/m is not finite; keeping {_fmt(self.stiffness)}")
+            return StiffnessCheck(
+                False, self.stiffness, f"K {_fmt(k)} N/m is not finite; keeping {_fmt(self.stiffness)}"
+            )
         if not k.is_positive_definite():
             near = _nearest_pd(k)
             return StiffnessCheck(
-                False, near,
-                f"K {_fmt(k)} N/m is not positive definite (smallest eigenvalue {k.min_eigenvalue():.6g} N/m); "
-                f"nearest achievable {_fmt(near)} N/m",
+                False,
+                near,
+                f"K {_fmt(k)} N/m is not positive definite "
+                f"(smallest eigenvalue {k.min_eigenvalue():.6g} N/m); nearest achievable {_fmt(near)} N/m",
             )
         if self.scheme is Scheme.OPERATIONAL:
             return StiffnessCheck(True, k, "")
@@ -319,8 +362,10 @@ class ControllerSettings:
         failure = self._first_failure(poses, k)
         if failure is None:
             return StiffnessCheck(True, k, "")
-        reason = (f"K {_fmt(k)} N/m needs a joint stiffness outside [{self.k_min:g}, {self.k_max:g}] N*m/rad "
-                  f"at {failure[0]}")
+        reason = (
+            f"K {_fmt(k)} N/m needs a joint stiffness outside [{self.k_min:g}, {self.k_max:g}] N*m/rad "
+            f"at {failure[0]}"
+        )
         candidate = failure[1]
         for _ in range(8):  # alternating projections on the (convex) realisable sets of the poses
             failure = self._first_failure(poses, candidate)
@@ -353,8 +398,11 @@ class ControllerSettings:
                 qt = np.asarray(q_target, dtype=float)
                 err = np.array([_wrap(float(qt[j] - q[j])) for j in ACTUATED_JOINTS])
             try:
-                poses.append(_CheckPose("the current pose", finger.actuated_jacobian(q),
-                                        finger.actuated_hessian(q), tau, err))
+                poses.append(
+                    _CheckPose(
+                        "the current pose", finger.actuated_jacobian(q), finger.actuated_hessian(q), tau, err
+                    )
+                )
             except FingerKinematicsError as exc:
                 return f"the current pose is singular: {exc}"
         task = self.task
@@ -366,8 +414,15 @@ class ControllerSettings:
                 if task.presses():
                     qd = finger.inverse((x, y + dy))
                     err = np.array([_wrap(float(qd[j] - q[j])) for j in ACTUATED_JOINTS])
-                poses.append(_CheckPose(f"the task pose ({x * 1e3:.1f}, {y * 1e3:.1f}) mm",
-                                        finger.actuated_jacobian(q), finger.actuated_hessian(q), None, err))
+                poses.append(
+                    _CheckPose(
+                        f"the task pose ({x * 1e3:.1f}, {y * 1e3:.1f}) mm",
+                        finger.actuated_jacobian(q),
+                        finger.actuated_hessian(q),
+                        None,
+                        err,
+                    )
+                )
             except FingerKinematicsError as exc:
                 return f"the task passes through an unreachable or singular pose ({x:.4g}, {y:.4g}) m: {exc}"
         return poses
@@ -376,7 +431,7 @@ class ControllerSettings:
         K = np.array([[k.xx, k.xy], [k.xy, k.yy]])
         for pose in poses:
             try:
-                self.joint_stiffness(pose.G, pose.H, K, pose.tau, pose.err)
+                self.joint_stiffness(pose.G, pose.H, K, tau=pose.tau, err=pose.err)
             except StiffnessInfeasibleError as exc:
                 n = np.asarray(exc.nearest, dtype=float)
                 return pose.where, Stiffness2(float(n[0, 0]), 0.5 * float(n[0, 1] + n[1, 0]), float(n[1, 1]))
@@ -387,6 +442,7 @@ class ControllerSettings:
         G: np.ndarray,
         H: np.ndarray,
         K: np.ndarray,
+        *,
         tau: np.ndarray | None = None,
         err: np.ndarray | None = None,
         iterations: int = 3,
@@ -499,30 +555,80 @@ class ParamSpec(NamedTuple):
 
 #: The core's parameters (the node adds its own: rates, timeouts, topics).
 PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec("scheme", "string", "stiffness scheme: joint_based (seed 000 eqs 34-40, four joint springs) or "
-              "operational (the former scheme, eqs 1-3, two base joints)", choices=tuple(s.value for s in Scheme)),
+    ParamSpec(
+        "scheme",
+        "string",
+        "stiffness scheme: joint_based (seed 000 eqs 34-40, four joint springs) or "
+        "operational (the former scheme, eqs 1-3, two base joints)",
+        choices=tuple(s.value for s in Scheme),
+    ),
     ParamSpec("preload_correction", "bool", "include the T_phi . H term of eq 34 with the applied torques"),
-    ParamSpec("stiffness.k_xx", "double", "desired tip stiffness K_xx [N/m] (base frame, x along the wall)", 1.0, 1e5),
+    ParamSpec(
+        "stiffness.k_xx",
+        "double",
+        "desired tip stiffness K_xx [N/m] (base frame, x along the wall)",
+        1.0,
+        1e5,
+    ),
     ParamSpec("stiffness.k_xy", "double", "desired tip stiffness K_xy = K_yx [N/m]", -1e5, 1e5),
     ParamSpec("stiffness.k_yy", "double", "desired tip stiffness K_yy [N/m] (y into the wall)", 1.0, 1e5),
-    ParamSpec("stiffness.ramp_time", "double", "time over which a change of K, force target, scheme or gains "
-              "is blended [s]", 0.01, 60.0),
+    ParamSpec(
+        "stiffness.ramp_time",
+        "double",
+        "time over which a change of K, force target, scheme or gains is blended [s]",
+        0.01,
+        60.0,
+    ),
     ParamSpec("weights", "double_array", "diagonal of W in eq 40 for joints 1, 3, 4, 5 [1] (> 0)", 1e-6, 1e6),
     ParamSpec("k_min", "double", "lower bound of each joint stiffness [N*m/rad]", 0.0, 1e4),
     ParamSpec("k_max", "double", "upper bound of each joint stiffness [N*m/rad]", 0.0, 1e4),
     ParamSpec("damping", "double_array", "joint damping of joints 1, 3, 4, 5 [N*m*s/rad]", 0.0, 10.0),
     ParamSpec("torque_limit", "double_array", "torque bound of actuators 1, 3, 4, 5 [N*m]", 1e-3, 2.0),
-    ParamSpec("deadband_compensation", "double_array", "command dead zone of the drives, added to every "
-              "torque command, joints 1, 3, 4, 5 [N*m]", 0.0, 0.5),
-    ParamSpec("prestress", "double", "least internal (tip-force-free) preload of every actuator, joint_based "
-              "only (seed 001 eqs 14-16) [N*m]", 0.0, 1.0),
-    ParamSpec("velocity_cutoff", "double", "0: damp with the /joint_states velocities; > 0: differentiate the "
-              "fused pose through a low-pass at this cutoff [Hz]", 0.0, 5000.0),
+    ParamSpec(
+        "deadband_compensation",
+        "double_array",
+        "command dead zone of the drives, added to every torque command, joints 1, 3, 4, 5 [N*m]",
+        0.0,
+        0.5,
+    ),
+    ParamSpec(
+        "prestress",
+        "double",
+        "least internal (tip-force-free) preload of every actuator, joint_based "
+        "only (seed 001 eqs 14-16) [N*m]",
+        0.0,
+        1.0,
+    ),
+    ParamSpec(
+        "velocity_cutoff",
+        "double",
+        "0: damp with the /joint_states velocities; > 0: differentiate the "
+        "fused pose through a low-pass at this cutoff [Hz]",
+        0.0,
+        5000.0,
+    ),
+    ParamSpec(
+        "stiffness_pose",
+        "string",
+        "pose the joint stiffnesses are synthesised at: planned (the task's "
+        "equilibrium, on the wall while pressing) or measured",
+        choices=("planned", "measured"),
+        read_only=True,
+    ),
     ParamSpec("check_samples", "integer", "poses along the slide where a stiffness is checked [1]", 2, 200),
-    ParamSpec("estimation.residual_threshold", "double", "largest pot deviation from the closure fit "
-              "before a pot is flagged [rad]", 1e-4, 0.5),
-    ParamSpec("task.mode", "string", "task: wall_slide (seed 000 section 5) or hold",
-              choices=tuple(m.value for m in TaskMode)),
+    ParamSpec(
+        "estimation.residual_threshold",
+        "double",
+        "largest pot deviation from the closure fit before a pot is flagged [rad]",
+        1e-4,
+        0.5,
+    ),
+    ParamSpec(
+        "task.mode",
+        "string",
+        "task: wall_slide (seed 000 section 5) or hold",
+        choices=tuple(m.value for m in TaskMode),
+    ),
     ParamSpec("task.wall_y", "double", "wall surface y [m] (the wall occupies y >= wall_y)", -1.0, 1.0),
     ParamSpec("task.x_start", "double", "slide start x [m]", -1.0, 1.0),
     ParamSpec("task.x_end", "double", "slide end x [m]", -1.0, 1.0),
@@ -534,7 +640,15 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("task.hold_x", "double", "hold mode target x [m]", -1.0, 1.0),
     ParamSpec("task.hold_y", "double", "hold mode target y [m]", -1.0, 1.0),
     ParamSpec("force.target", "double", "force the tip applies to the wall along +y [N] (eq 41)", 0.0, 30.0),
-    ParamSpec("force.feedback_gain", "double", "integral gain of the closed-loop force correction of the "
-              "penetration [m/(N*s)]; 0 is the paper's open-loop force", 0.0, 1.0),
-    ParamSpec("force.correction_limit", "double", "bound on the force correction of the penetration [m]", 0.0, 0.05),
+    ParamSpec(
+        "force.feedback_gain",
+        "double",
+        "integral gain of the closed-loop force correction of the "
+        "penetration [m/(N*s)]; 0 is the paper's open-loop force",
+        0.0,
+        1.0,
+    ),
+    ParamSpec(
+        "force.correction_limit", "double", "bound on the force correction of the penetration [m]", 0.0, 0.05
+    ),
 )

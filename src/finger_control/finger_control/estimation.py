@@ -70,7 +70,9 @@ class EstimationSettings:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.residual_threshold) and self.residual_threshold > 0.0):
-            raise ValueError(f"estimation.residual_threshold must be > 0 rad, got {self.residual_threshold!r}")
+            raise ValueError(
+                f"estimation.residual_threshold must be > 0 rad, got {self.residual_threshold!r}"
+            )
         if not (math.isfinite(self.tolerance) and self.tolerance > 0.0):
             raise ValueError(f"estimation.tolerance must be > 0 rad, got {self.tolerance!r}")
         if int(self.max_iterations) < 1:

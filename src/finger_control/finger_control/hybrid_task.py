@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from typing import NamedTuple
 
 from finger_control.errors import FingerControlError
@@ -43,14 +43,14 @@ class TaskConfigError(FingerControlError, ValueError):
     """A task or force setting is out of its range."""
 
 
-class TaskMode(str, Enum):
+class TaskMode(StrEnum):
     """What the fingertip does."""
 
     HOLD = "hold"
     WALL_SLIDE = "wall_slide"
 
 
-class TaskPhase(str, Enum):
+class TaskPhase(StrEnum):
     """Where in its timeline the task is."""
 
     APPROACH = "approach"
@@ -107,8 +107,17 @@ class TaskSettings:
             raise TaskConfigError(
                 f"task.mode must be one of {[m.value for m in TaskMode]}, got {self.mode!r}"
             ) from err
-        for name in ("wall_y", "x_start", "x_end", "speed", "duration", "approach_time", "dwell_time",
-                     "hold_x", "hold_y"):
+        for name in (
+            "wall_y",
+            "x_start",
+            "x_end",
+            "speed",
+            "duration",
+            "approach_time",
+            "dwell_time",
+            "hold_x",
+            "hold_y",
+        ):
             object.__setattr__(self, name, _finite(getattr(self, name), f"task.{name}"))
         if not isinstance(self.back_and_forth, bool):
             raise TaskConfigError(f"task.back_and_forth must be a bool, got {self.back_and_forth!r}")
@@ -117,7 +126,9 @@ class TaskSettings:
         if self.duration < 0.0:
             raise TaskConfigError(f"task.duration must be >= 0 s (0: from speed), got {self.duration}")
         if self.approach_time <= 0.0:
-            raise TaskConfigError(f"task.approach_time must be > 0 s (no jump to the start), got {self.approach_time}")
+            raise TaskConfigError(
+                f"task.approach_time must be > 0 s (no jump to the start), got {self.approach_time}"
+            )
         if self.dwell_time < 0.0:
             raise TaskConfigError(f"task.dwell_time must be >= 0 s, got {self.dwell_time}")
 
@@ -143,9 +154,7 @@ class TaskSettings:
         if self.mode is TaskMode.HOLD:
             return [(self.hold_x, self.hold_y)]
         n = max(int(samples), 2)
-        return [
-            (self.x_start + (self.x_end - self.x_start) * i / (n - 1), self.wall_y) for i in range(n)
-        ]
+        return [(self.x_start + (self.x_end - self.x_start) * i / (n - 1), self.wall_y) for i in range(n)]
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,7 @@ def fast_synthesize(
     H: Sequence[Sequence[Sequence[float]]],
     K: tuple[float, float, float],
     tau: Sequence[float],
+    *,
     weights: Sequence[float],
     k_min: float,
     k_max: float,
@@ -87,8 +88,8 @@ def fast_synthesize(
     # Null vector of A: n_j = (-1)^j det(A without column j).
     n = (_det3(c1, c2, c3), -_det3(c0, c2, c3), _det3(c0, c1, c3), -_det3(c0, c1, c2))
     n_norm = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] + n[3] * n[3])
-    if not n_norm > RANK_RTOL * a_norm2 ** 1.5:
-        return _reference(G, H, K, tau, weights, k_min, k_max)
+    if not n_norm > RANK_RTOL * a_norm2**1.5:
+        return _reference(G, H, K, tau, weights=weights, k_min=k_min, k_max=k_max)
     # M = A W^-1 A^T (symmetric 3x3).
     m00 = m01 = m02 = m11 = m12 = m22 = 0.0
     for i in range(4):
@@ -109,7 +110,7 @@ def fast_synthesize(
     i22 = m00 * m11 - m01 * m01
     det = m00 * i00 + m01 * i01 + m02 * i02
     if det == 0.0 or not math.isfinite(det):
-        return _reference(G, H, K, tau, weights, k_min, k_max)
+        return _reference(G, H, K, tau, weights=weights, k_min=k_min, k_max=k_max)
     y0 = (i00 * r0 + i01 * r1 + i02 * r2) / det
     y1 = (i01 * r0 + i11 * r1 + i12 * r2) / det
     y2 = (i02 * r0 + i12 * r1 + i22 * r2) / det
@@ -120,7 +121,7 @@ def fast_synthesize(
         ni = n[i] / n_norm
         if abs(ni) < 1e-12:
             if not k_min <= k40[i] <= k_max:
-                return _reference(G, H, K, tau, weights, k_min, k_max)
+                return _reference(G, H, K, tau, weights=weights, k_min=k_min, k_max=k_max)
             continue
         lo_t = (k_min - k40[i]) / ni
         hi_t = (k_max - k40[i]) / ni
@@ -129,7 +130,7 @@ def fast_synthesize(
         t_lo = max(t_lo, lo_t)
         t_hi = min(t_hi, hi_t)
     if not t_lo <= t_hi:
-        return _reference(G, H, K, tau, weights, k_min, k_max)
+        return _reference(G, H, K, tau, weights=weights, k_min=k_min, k_max=k_max)
     tt = min(max(0.0, t_lo), t_hi)
     out = []
     for i in range(4):
@@ -143,11 +144,19 @@ def _reference(
     H: Sequence[Sequence[Sequence[float]]],
     K: tuple[float, float, float],
     tau: Sequence[float],
+    *,
     weights: Sequence[float],
     k_min: float,
     k_max: float,
 ) -> Quad:
     Km = np.array([[K[0], K[1]], [K[1], K[2]]])
-    k = synthesize_joint_stiffness(np.asarray(G, dtype=float), np.asarray(H, dtype=float), Km,
-                                   np.asarray(tau, dtype=float), np.asarray(weights, dtype=float), k_min, k_max)
+    k = synthesize_joint_stiffness(
+        np.asarray(G, dtype=float),
+        np.asarray(H, dtype=float),
+        Km,
+        np.asarray(tau, dtype=float),
+        np.asarray(weights, dtype=float),
+        k_min,
+        k_max,
+    )
     return float(k[0]), float(k[1]), float(k[2]), float(k[3])

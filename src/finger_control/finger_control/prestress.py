@@ -83,7 +83,7 @@ def prestress(G: Sequence[Sequence[float]], signs: Signs, magnitude: float) -> Q
             continue
         c = signs[i] * m / pii
         cand = (c * P[0][i], c * P[1][i], c * P[2][i], c * P[3][i])
-        best, best_norm = _keep(cand, signs, m, tol, best, best_norm)
+        best, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
     for i, j in itertools.combinations(range(4), 2):
         a, b, d = P[i][i], P[i][j], P[j][j]
         det = a * d - b * b
@@ -92,13 +92,19 @@ def prestress(G: Sequence[Sequence[float]], signs: Signs, magnitude: float) -> Q
         ri, rj = signs[i] * m, signs[j] * m
         x = (d * ri - b * rj) / det
         y = (a * rj - b * ri) / det
-        cand = (x * P[0][i] + y * P[0][j], x * P[1][i] + y * P[1][j],
-                x * P[2][i] + y * P[2][j], x * P[3][i] + y * P[3][j])
-        best, best_norm = _keep(cand, signs, m, tol, best, best_norm)
+        cand = (
+            x * P[0][i] + y * P[0][j],
+            x * P[1][i] + y * P[1][j],
+            x * P[2][i] + y * P[2][j],
+            x * P[3][i] + y * P[3][j],
+        )
+        best, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
     return best
 
 
-def _keep(cand: Quad, signs: Signs, m: float, tol: float, best: Quad | None, best_norm: float) -> tuple[Quad | None, float]:
+def _keep(
+    cand: Quad, signs: Signs, m: float, *, tol: float, best: Quad | None, best_norm: float
+) -> tuple[Quad | None, float]:
     if all(signs[k] * cand[k] >= m - tol for k in range(4)):
         norm = cand[0] ** 2 + cand[1] ** 2 + cand[2] ** 2 + cand[3] ** 2
         if norm < best_norm:

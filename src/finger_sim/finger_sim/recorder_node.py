@@ -16,7 +16,7 @@ Node name ``record``; parameters in ``config/recorder.yaml`` (section ``record``
 * ``queue_size`` [messages]: writer queue bound; beyond it messages are dropped and
   counted. ``subscription_depth`` [messages]: keep-last depth of the subscriptions.
 * ``drain_batch`` [messages]: a callback also takes up to this many messages already
-  waiting on its subscription (one executor dispatch per burst).
+  waiting on each recorded subscription (one executor dispatch per burst).
 * ``diagnostics_period`` [s]: period of the counts on ``/diagnostics``.
 * ``start_paused`` (bool).
 
@@ -103,21 +103,23 @@ def _int(desc: str, lo: int, hi: int) -> ParameterDescriptor:
 
 class _Drain:
     """The subscription callback of one topic: hand the raw bytes to the core, then take
-    whatever else is already waiting on the same subscription (up to ``batch`` messages),
-    so the executor's per-callback overhead is paid once per burst, not per message."""
+    whatever else is already waiting on every recorded subscription (up to ``batch``
+    messages each), so the executor's per-dispatch overhead is paid once per burst of
+    the whole stack's topics, not once per message. Order within a topic is kept."""
 
-    def __init__(self, core: RecorderCore, topic_id: int, batch: int) -> None:
+    def __init__(self, core: RecorderCore, topic_id: int, batch: int, group: list[_Drain]) -> None:
         self.offer = core.offer
         self.topic_id = topic_id
         self.batch = batch
+        self.group = group
         self.subscription: Any = None
 
-    def __call__(self, data: bytes) -> None:
-        offer, tid = self.offer, self.topic_id
-        offer(tid, data)
+    def take_waiting(self) -> None:
+        """Take up to ``batch`` messages already waiting on this subscription."""
         sub = self.subscription
         if sub is None:
             return
+        offer, tid = self.offer, self.topic_id
         handle, msg_type = sub.handle, sub.msg_type
         for _ in range(self.batch):
             with handle:
@@ -125,6 +127,11 @@ class _Drain:
             if taken is None:
                 return
             offer(tid, taken[0])
+
+    def __call__(self, data: bytes) -> None:
+        self.offer(self.topic_id, data)
+        for drain in self.group:
+            drain.take_waiting()
 
 
 class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
@@ -182,6 +189,7 @@ class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
             self.core.pause()
         self._resolver = TypeResolver()
         self._subscribed: dict[str, int] = {}
+        self._drains: list[_Drain] = []
         self._skipped: set[str] = set()
         self._closed = False
         self._diag_pub = self.create_publisher(
@@ -250,8 +258,9 @@ class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
             tid = self.core.add_topic(TopicSpec(topic, info, offered))
             depth = int(self.get_parameter("subscription_depth").value)
             qos = profile_from_choice(subscription_qos(offered, depth))
-            drain = _Drain(self.core, tid, int(self.get_parameter("drain_batch").value))
+            drain = _Drain(self.core, tid, int(self.get_parameter("drain_batch").value), self._drains)
             drain.subscription = self.create_subscription(cls, topic, drain, qos, raw=True)
+            self._drains.append(drain)
             self._subscribed[topic] = tid
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 
