@@ -32,6 +32,7 @@ install: $(PKGS_STAMP)
 
 run: install
 	$(VENV)/bin/finger-stiffness-table
+	$(VENV)/bin/finger-stack
 
 lint: install
 	$(PY) -m ruff check src test bench

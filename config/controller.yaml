@@ -4,8 +4,10 @@
 # SI units: N/m (tip stiffness, base frame: x along the wall, y into it), N*m/rad (joint
 # stiffness), N*m*s/rad (joint damping), N*m (torques), m, s. Arrays are in actuator order
 # (joints 1, 3, 4, 5). Every value can be changed live with `ros2 param set` except the
-# read-only ones (control_mode, control_rate); a stiffness is accepted only when it is
+# read-only ones (control_mode, control_rate, stiffness_pose); a stiffness is accepted only when it is
 # symmetric positive definite and realisable at the current pose and along the task.
+# On the command line next to this file, name the node: -p compliance_controller:stiffness.k_yy:=700.0
+# (a bare -p is a /** value, and node sections of params files take precedence over /**).
 compliance_controller:
   ros__parameters:
     # --- how the stiffness is produced
@@ -25,6 +27,9 @@ compliance_controller:
     prestress: 0.03              # [N*m] least internal preload per actuator (seed 001 eqs 14-16), tip-force free
     velocity_cutoff: 1000.0      # [Hz] damp with the differentiated fused pose (0: use /joint_states velocities;
                                  # a 50 Hz or even 300 Hz low-pass lags the ~110 Hz tip mode enough to destabilise it)
+    stiffness_pose: planned      # planned (the task's equilibrium, on the wall while pressing) | measured:
+                                 # where the joint k are synthesised; measured adds G^T diag(e) dk/du under
+                                 # load (3.7 % at 3 N on the sim, planned 0.1 %). Read-only.
     check_samples: 7             # poses along the slide at which a new stiffness is checked
     estimation:
       residual_threshold: 0.02   # [rad] a pot farther than this from the closure fit is suspect

@@ -61,7 +61,7 @@ def test_missing_file_is_a_value_error(tmp_path: Path) -> None:
 
 def test_require_names_the_missing_parameter() -> None:
     assert require({"a": 1}, "a") == 1
-    with pytest.raises(ParamsFileError, match="'geometry.l9'"):
+    with pytest.raises(ParamsFileError, match=r"'geometry\.l9'"):
         require({}, "geometry.l9", "finger.yaml")
 
 

@@ -50,7 +50,8 @@ def _console_scripts(pkg: str) -> dict[str, str]:
 def test_console_scripts_are_the_documented_names() -> None:
     names = set().union(*(_console_scripts(pkg) for pkg in PACKAGES))
     assert names >= PATH_EXECUTABLES
-    assert not names & {"sim", "record", "replay", "actuator_driver", "ft_sensor"}, "bare names collide on PATH"
+    bare = {"sim", "record", "replay", "actuator_driver", "ft_sensor"}
+    assert not names & bare, "bare names collide on PATH"
 
 
 def test_every_entry_point_resolves_to_a_main() -> None:

@@ -8,8 +8,8 @@ are flattened with dots, exactly as ROS 2 names the parameters
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
 import sys
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -50,8 +50,8 @@ def load_params(paths: str | Path | Iterable[str | Path], node_name: str | None 
     if isinstance(paths, (str, Path)):
         paths = [paths]
     merged: dict[str, Any] = {}
-    for path in paths:
-        path = Path(path)
+    for entry in paths:
+        path = Path(entry)
         try:
             document = yaml.safe_load(path.read_text(encoding="utf-8"))
         except OSError as err:
