@@ -66,8 +66,8 @@ def make_plant(
     """The simulator plant, starting above the slide's start point.
 
     Args:
-        frictionless: no Coulomb friction at the joints and a lossless gear
-            (efficiency 1). The smoothed friction of the plant vanishes at
+        frictionless: no Coulomb friction at the joints, a lossless gear
+            (efficiency 1) and no speed droop of the motors (a damping). The smoothed friction of the plant vanishes at
             rest, so the equilibria are those of the default plant; only the
             creep towards them (seconds under load) is gone.
         wall: put the wall at ``experiment.wall_y``; False moves it out of reach.
@@ -86,6 +86,7 @@ def make_plant(
     if frictionless:
         params["friction.coulomb"] = [0.0] * 5
         params["actuator_model.efficiency"] = [1.0] * 4
+        params["actuator_model.speed_droop"] = [0.0] * 4
     params.update(overrides)
     return FingerPlant(params)
 

@@ -450,7 +450,9 @@ def test_locked_weak_actuators_and_pot_faults(client: Client) -> None:
     runner = client.runner
     # Reference: the same torque on the unlocked joint 1 moves it (all drives on: a
     # disabled USM holds its joint, and any two held joints hold the 2-dof linkage).
-    heard = client.step(60, lambda: client.command((0.2, 0.0, 0.0, 0.0), (True,) * 4))
+    # (The motors' speed droop, 0.3 N*m*s/rad, and the three others' resisting it through
+    # the loop make the joint slow: 0.5 N*m for 0.3 s moves it ~0.1 rad.)
+    heard = client.step(300, lambda: client.command((0.5, 0.0, 0.0, 0.0), (True,) * 4))
     free = [f.pot_counts[0] for f in heard.feedback(0)]
     runner.reset_plant()
     runner.inject(Fault.parse("locked_actuator actuator=0"))
@@ -458,15 +460,15 @@ def test_locked_weak_actuators_and_pot_faults(client: Client) -> None:
     runner.inject(Fault.parse("pot_open_wire actuator=2 level=4095"))
     runner.inject(Fault.parse("pot_noise_burst actuator=3 std=300"))
     heard = client.reset_heard()
-    client.step(60, lambda: client.command((0.2, 0.2, 0.0, 0.0), (True,) * 4))
+    client.step(60, lambda: client.command((0.5, 0.2, 0.0, 0.0), (True,) * 4))
     first, second = heard.feedback(0), heard.feedback(1)
     assert first[-1].status[0] & ActuatorStatus.FAULT
     assert not first[-1].status[1] & ActuatorStatus.FAULT
     locked = [f.pot_counts[0] for f in first]
     # Locked: within backlash (2 mrad), mesh compliance (~3 mrad) and pot noise, about
-    # 10 counts at most; free: hundreds.
+    # 10 counts at most; free: many times that.
     assert max(locked) - min(locked) <= 16, "a locked joint must not move"
-    assert max(free) - min(free) > 100
+    assert max(free) - min(free) > 64
     assert runner.plant.drive_torques()[1] == pytest.approx((0.2 - 0.02) * 0.25, rel=0.05)
     assert all(f.pot_counts[0] == 4095 for f in second[-5:])
     spread = np.std([f.pot_counts[1] for f in second])

@@ -105,7 +105,7 @@ def test_contact_with_the_wall(vertical_plant: FingerPlant, config_dir: Path) ->
     x_mid, wall_y = _experiment(config_dir)
     q = plant.kinematics.inverse((x_mid, wall_y - 0.0005))
     plant.set_state((q[0], q[2]), (0.0, 0.0))
-    for _ in range(1000):
+    for _ in range(3000):
         x, vx = plant.tip()[0], plant.tip_velocity()[0]
         plant.set_motor_commands(_press(plant, 2.0, 200.0 * (x_mid - x) - 2.0 * vx).tolist(), [True] * 4)
         plant.step(0.001)
@@ -219,16 +219,22 @@ def test_set_state_and_singularity(plant: FingerPlant, config_dir: Path) -> None
         plant.set_state((0.0, 0.0), (0.0, 0.0))
 
 
-def test_unactuated_plant_is_passive_and_stops_keep_it_regular(vertical_plant: FingerPlant) -> None:
+@pytest.mark.parametrize("droop", [0.0, None])
+def test_unactuated_plant_is_passive_and_stops_keep_it_regular(config_dir: Path, droop: float | None) -> None:
     """Motors enabled at zero torque (no brake): under gravity the finger falls
     onto the wall and slides along it into a joint stop. Friction, gear losses,
-    wall damping: its energy must never grow; the stops keep it regular and
-    the loop stays closed to round-off."""
-    plant = vertical_plant
+    wall damping, the motors' speed droop: its energy must never grow; the
+    stops keep it regular and the loop stays closed to round-off. With the
+    configured droop the fall is slow (the droop is a strong damping), so it
+    runs longer."""
+    params = {**load_params(_files(config_dir), node_name="sim"), "gravity": [0.0, 9.81, 0.0]}
+    if droop is not None:
+        params["actuator_model.speed_droop"] = [droop] * 4
+    plant = FingerPlant(params)
     plant.set_motor_commands([0.0] * 4, [True] * 4)
     energies = [plant.energy()]
     touched = False
-    for _ in range(1000):
+    for _ in range(1000 if droop == 0.0 else 6000):
         plant.step(0.001)
         energies.append(plant.energy())
         touched = touched or plant.contact_normal_force() > 0.0

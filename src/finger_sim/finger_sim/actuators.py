@@ -82,6 +82,12 @@ class ActuatorParams:
         thermal_time_constant: [s].
         loss_per_torque: heat per drive torque [W/(N*m)].
         standby_power: heat while enabled [W].
+        speed_droop: slope of the driven motor's torque-speed line [N*m*s/rad,
+            joint side]: an ultrasonic motor is a friction drive whose torque
+            falls steeply with speed (stall torque over no-load speed). When it
+            is > 0 a driven rotor is massless against it (its rate follows
+            from the torque balance), which keeps the stiff rotor mode out of
+            the explicit integrator; 0 keeps the rotor's inertia.
 
     Raises:
         SimConfigError: a value out of its range.
@@ -105,13 +111,14 @@ class ActuatorParams:
     thermal_time_constant: float
     loss_per_torque: float
     standby_power: float
+    speed_droop: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         positive = ("gear_ratio", "time_constant", "max_torque", "rotor_inertia", "gear_stiffness")
         for name in positive:
             if min(getattr(self, name)) <= 0.0:
                 raise SimConfigError(f"actuators.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("dead_band", "hold_torque", "rotor_viscous", "backlash", "gear_damping"):
+        for name in ("dead_band", "hold_torque", "rotor_viscous", "backlash", "gear_damping", "speed_droop"):
             if min(getattr(self, name)) < 0.0:
                 raise SimConfigError(f"actuators.{name} must be >= 0, got {getattr(self, name)}")
         if not all(0.0 < e <= 1.0 for e in self.efficiency):
@@ -161,6 +168,7 @@ class ActuatorParams:
             thermal_time_constant=read_float(params, p + "thermal_time_constant"),
             loss_per_torque=read_float(params, p + "loss_per_torque"),
             standby_power=read_float(params, p + "standby_power"),
+            speed_droop=quad(p + "speed_droop") if p + "speed_droop" in params else (0.0, 0.0, 0.0, 0.0),
         )
 
 

@@ -148,6 +148,9 @@ class FingerPlant:
         self._loss = [1.0 - e for e in ap.efficiency]
         self._inv_eff_speed = 1.0 / ap.efficiency_speed
         self._rotor_visc = list(ap.rotor_viscous)
+        self._droop = list(ap.speed_droop)
+        self._massless = [False] * COUNT
+        self._rotor_rate = [0.0] * COUNT
         tip = read_floats(params, "initial.tip", 2)
         try:
             q = self.kinematics.inverse(tip)
@@ -223,6 +226,10 @@ class FingerPlant:
             act.update_drive(h)
             self._first_stage = True
             self._rk4.step(x, h)
+            massless = self._massless
+            for i in range(COUNT):
+                if massless[i]:
+                    x[8 + i] = self._rotor_rate[i]
             rates[0], rates[1], rates[2], rates[3] = x[8], x[9], x[10], x[11]
             act.settle_slip(rates)
             x[8], x[9], x[10], x[11] = rates
@@ -266,13 +273,32 @@ class FingerPlant:
             self._law = act.rotor_law()
         law_torque, law_inverse = self._law
         loss, inv_ws, visc = self._loss, self._inv_eff_speed, self._rotor_visc
+        droop, massless = self._droop, self._massless
         tanh = math.tanh
         for i in range(COUNT):
+            massless[i] = droop[i] > 0.0 and act.mode[i] is RotorMode.DRIVEN
+            if massless[i]:
+                # Driven USM against its torque-speed droop: a massless rotor whose rate
+                # balances drive, droop and mesh (the mesh spring-damper solved with it).
+                qdj = qd[ACTUATED[i]]
+                b = droop[i] + visc[i]
+                drive = law_torque[i]
+                gap, h = gaps[i], half[i]
+                edge = h if gap > h else (-h if gap < -h else 0.0)
+                w = drive / b
+                m = 0.0
+                if edge != 0.0:
+                    w_contact = (drive - kg[i] * (gap - edge) + cg[i] * qdj) / (b + cg[i])
+                    m_contact = kg[i] * (gap - edge) + cg[i] * (w_contact - qdj)
+                    if m_contact * edge > 0.0:  # teeth pressed in the gap's direction
+                        w, m = w_contact, m_contact
+                meshes[i] = m
+                self._rotor_rate[i] = w
             m = meshes[i]
             torques[i] = m - loss[i] * abs(m) * tanh(qd[ACTUATED[i]] * inv_ws)
-            w = x[8 + i]
+            w = self._rotor_rate[i] if massless[i] else x[8 + i]
             dx[4 + i] = w
-            dx[8 + i] = (law_torque[i] - m - visc[i] * w) * law_inverse[i]
+            dx[8 + i] = 0.0 if massless[i] else (law_torque[i] - m - visc[i] * w) * law_inverse[i]
         normal = self.wall.normal_force(terms.tip_y, terms.tip_vy)
         self._normal = normal
         u1, u3 = self.dynamics.generalized_force(terms, torques, self._f_ext[0], self._f_ext[1] - normal)
