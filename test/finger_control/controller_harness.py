@@ -67,9 +67,10 @@ def make_plant(
 
     Args:
         frictionless: no Coulomb friction at the joints, a lossless gear
-            (efficiency 1) and no speed droop of the motors (a damping). The smoothed friction of the plant vanishes at
-            rest, so the equilibria are those of the default plant; only the
-            creep towards them (seconds under load) is gone.
+            (efficiency 1) and no speed droop of the motors (a damping). The
+            smoothed friction of the plant vanishes at rest and the droop is
+            a damping, so the equilibria are those of the default plant; only
+            the creep towards them (seconds under load) is gone.
         wall: put the wall at ``experiment.wall_y``; False moves it out of reach.
         start: initial tip (x, y) [m]; default 10 mm in front of the slide start.
         **overrides: further flat plant parameters.

@@ -71,6 +71,7 @@ from finger_control.errors import FingerControlError
 from finger_control.kinematics import FiveBarGeometry
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.ros_env import ensure_local_ros_env
+from finger_control.ros_spin import shutdown, spin_until_shutdown
 
 NODE_NAME = "compliance_controller"
 #: Joint names of the actuated joints in /joint_states, actuator order.
@@ -533,8 +534,7 @@ def main(args: list[str] | None = None) -> int:
         node = ComplianceControllerNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except FingerControlError as err:
@@ -543,7 +543,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown()
     return 0
 
 

@@ -45,6 +45,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from finger_control.ros_env import ensure_local_ros_env
+from finger_control.ros_spin import shutdown, spin_until_shutdown
 from finger_driver.actuator_core import (
     JOINT_NAMES,
     ActuatorDriverConfig,
@@ -493,8 +494,7 @@ def main(args: list[str] | None = None) -> int:
         node = ActuatorDriverNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except FingerDriverError as err:
@@ -503,7 +503,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown()
     return 0
 
 

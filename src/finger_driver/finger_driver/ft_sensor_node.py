@@ -27,6 +27,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
 from finger_control.ros_env import ensure_local_ros_env
+from finger_control.ros_spin import shutdown, spin_until_shutdown
 from finger_driver.can_bus import open_bus
 from finger_driver.diagnostics_msg import to_diagnostic_array
 from finger_driver.driver_reports import Report, ft_reports
@@ -240,8 +241,7 @@ def main(args: list[str] | None = None) -> int:
         node = FtSensorNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except FtConfigError as err:
@@ -250,7 +250,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown()
     return 0
 
 

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
 from typing import Any
 
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos
 
@@ -56,22 +54,3 @@ def profile_from_choice(choice: QosChoice) -> QoSProfile:
         reliability=ReliabilityPolicy.RELIABLE if choice.reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if choice.transient_local else DurabilityPolicy.VOLATILE,
     )
-
-
-def spin(executor: Any, done: Callable[[], bool] = lambda: False, timeout_sec: float = 0.05) -> None:
-    """``spin_once`` until the context shuts down (SIGINT/SIGTERM) or ``done()``.
-
-    A signal shuts the context down asynchronously: if that happens between the
-    ``ok()`` check and the wait, ``spin_once`` raises an ``RCLError`` about an invalid
-    context rather than ``ExternalShutdownException``; that is a shutdown too.
-    """
-    context = executor.context
-    while context.ok() and not done():
-        try:
-            executor.spin_once(timeout_sec=timeout_sec)
-        except ExternalShutdownException:
-            return
-        except RuntimeError:  # rclpy's RCLError derives from RuntimeError
-            if context.ok():
-                raise
-            return

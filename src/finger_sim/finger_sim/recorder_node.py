@@ -49,8 +49,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from finger_control.ros_env import ensure_local_ros_env
+from finger_control.ros_spin import shutdown, spin_until_shutdown
 from finger_sim.bag_recorder import RecorderCore, TopicCounts
-from finger_sim.bag_ros import message_class, profile_from_choice, qos_from_profile, spin
+from finger_sim.bag_ros import message_class, profile_from_choice, qos_from_profile
 from finger_sim.bag_types import BagTypeError, TypeResolver, subscription_qos
 from finger_sim.bag_writer import StorageId, TopicSpec, WriterSettings
 from finger_sim.errors import BagError
@@ -340,7 +341,7 @@ def main(args: list[str] | None = None) -> int:
         node = RecorderNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        spin(executor, timeout_sec=0.1)
+        spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -350,7 +351,7 @@ def main(args: list[str] | None = None) -> int:
             for line in format_counts(counts):
                 print(f"finger-record:   {line}", flush=True)
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown()
     return 0
 
 

@@ -40,8 +40,9 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from finger_control.ros_env import ensure_local_ros_env
+from finger_control.ros_spin import shutdown, spin_until_shutdown
 from finger_sim.bag_replay import NS, BagSource, ReplayCore, ReplayError, parse_remaps, select_topics
-from finger_sim.bag_ros import message_class, profile_from_choice, spin
+from finger_sim.bag_ros import message_class, profile_from_choice
 from finger_sim.bag_types import publisher_qos
 from finger_sim.errors import BagError
 
@@ -209,7 +210,7 @@ def main(args: list[str] | None = None) -> int:
                 ended.append(time.monotonic())
             return time.monotonic() - ended[0] > LINGER  # let the last messages go out
 
-        spin(executor, done)
+        spin_until_shutdown(executor, done)
         print(f"finger-replay: published {node.core.published} messages", flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -219,7 +220,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown()
     return status
 
 

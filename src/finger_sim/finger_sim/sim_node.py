@@ -89,6 +89,7 @@ from std_srvs.srv import Trigger
 from finger_control.errors import FingerControlError
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.ros_env import ensure_local_ros_env
+from finger_control.ros_spin import shutdown, spin_until_shutdown
 from finger_driver.errors import FingerDriverError
 from finger_sim.errors import FingerSimError
 from finger_sim.faults import Fault, FaultKind, FaultSpecError, parse_faults
@@ -466,8 +467,7 @@ def main(args: list[str] | None = None) -> int:
         node = SimNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (FingerSimError, FingerDriverError, FingerControlError) as err:
@@ -476,7 +476,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown()
     return 0
 
 
