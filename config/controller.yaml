@@ -13,14 +13,10 @@ compliance_controller:
     # --- how the stiffness is produced
     scheme: joint_based          # joint_based (eqs 34-40, four joint springs) | operational (former, eqs 1-3)
     preload_correction: true     # include T_phi . H of eq 34 with the applied torques (Fig 7; false: Fig 6)
-    stiffness:
-      k_xx: 5000.0               # [N/m] = experiment.k_xx (stiff along the wall)
-      k_xy: 0.0                  # [N/m] = experiment.k_xy
-      k_yy: 500.0                # [N/m] = experiment.k_yy (compliant into the wall)
+    stiffness:                   # k_xx, k_xy, k_yy [N/m] default to experiment.* (config/finger.yaml)
       ramp_time: 0.5             # [s] K, force target and law changes are blended over this
     weights: [1.0, 1.0, 1.0, 1.0]   # diagonal of W in eq 40 (= experiment.weights)
-    k_min: 0.1                   # [N*m/rad] = experiment.k_min
-    k_max: 100.0                 # [N*m/rad] = experiment.k_max
+    # k_min, k_max [N*m/rad]: experiment.k_min, experiment.k_max (config/finger.yaml)
     damping: [0.03, 0.03, 0.03, 0.03]       # [N*m*s/rad] joint damping (stable 0.02-0.05 on the sim)
     torque_limit: [1.4, 1.4, 0.9, 0.9]      # [N*m] below the bridge's clamp (hardware.yaml 1.5, 1.5, 1.0, 1.0)
     deadband_compensation: [0.02, 0.02, 0.02, 0.02]  # [N*m] the USM command dead zone (sim.yaml actuator_model)
@@ -34,11 +30,8 @@ compliance_controller:
     estimation:
       residual_threshold: 0.02   # [rad] a pot farther than this from the closure fit is suspect
     # --- the hybrid task (seed 000 section 5): position along x, force along y
-    task:
+    task:                        # wall_y, x_start, x_end [m] default to experiment.* (config/finger.yaml)
       mode: wall_slide           # wall_slide | hold
-      wall_y: 0.090              # [m] = experiment.wall_y; the wall occupies y >= wall_y
-      x_start: -0.025            # [m] = experiment.x_start
-      x_end: 0.005               # [m] = experiment.x_end (30 mm slide)
       speed: 0.01                # [m/s] mean slide speed (duration 0: from the speed)
       duration: 0.0              # [s] slide time; 0 derives it from speed
       approach_time: 2.0         # [s] from the start-up pose to the slide start
@@ -46,8 +39,7 @@ compliance_controller:
       back_and_forth: true       # keep sliding between the ends (the demo)
       hold_x: -0.010             # [m] hold mode target
       hold_y: 0.080              # [m]
-    force:
-      target: 3.0                # [N] = experiment.force; penetration target / k_yy = 6 mm (eq 41)
+    force:                       # target [N] defaults to experiment.force (6 mm penetration at K_yy, eq 41)
       feedback_gain: 0.0         # [m/(N*s)] closed-loop force correction from /ft_sensor/wrench; 0 = open loop
       correction_limit: 0.005    # [m] bound on that correction
     # --- node

@@ -57,11 +57,12 @@ sim:
       slip_ratio: [0.8, 0.8, 0.8, 0.8]             # sliding / holding friction when it gives way
       rotor_inertia: [1.0e-7, 1.0e-7, 1.0e-7, 1.0e-7]  # [kg*m^2] motor side (x ratio^2 at the joint)
       rotor_viscous: [1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4]  # [N*m*s/rad] driven rotor
-      speed_droop: [0.3, 0.3, 0.3, 0.3]            # [N*m*s/rad] joint side: the driven USM's torque
+      speed_droop: [0.05, 0.05, 0.05, 0.05]        # [N*m*s/rad] joint side: the driven USM's torque
                                                    # falls with speed (a friction drive; stall torque
-                                                   # / no-load speed ~ 0.1 N*m / 30 rad/s motor side,
-                                                   # x 15^2). This is the damping that lets a
-                                                   # millisecond-late control loop hold a stiff tip.
+                                                   # / no-load speed ~ 0.01 N*m / 45 rad/s motor side,
+                                                   # x 15^2). This damping is what lets a control loop
+                                                   # 10 ms late hold a 5000 N/m tip (without it, one
+                                                   # cycle of delay at 1 kHz is unstable).
       backlash: [0.002, 0.002, 0.002, 0.002]       # [rad] total gap at the joint: ~0.1 mm at the
                                                    # tip, against the 6 mm of a 500 N/m, 3 N test
       gear_stiffness: [60.0, 60.0, 60.0, 60.0]     # [N*m/rad] mesh: ~4e4 N/m at the tip, 80x the
