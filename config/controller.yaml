@@ -22,7 +22,8 @@ compliance_controller:
     deadband_compensation: [0.02, 0.02, 0.02, 0.02]  # [N*m] the USM command dead zone (sim.yaml actuator_model)
     prestress: 0.03              # [N*m] least internal preload per actuator (seed 001 eqs 14-16), tip-force free
     velocity_cutoff: 1000.0      # [Hz] damp with the differentiated fused pose (0: use /joint_states velocities;
-                                 # a 50 Hz or even 300 Hz low-pass lags the ~110 Hz tip mode enough to destabilise it)
+                                 # a 50 Hz or even 300 Hz low-pass lagged the ~110 Hz tip mode of the plant
+                                 # without motor speed droop enough to destabilise it)
     stiffness_pose: planned      # planned (the task's equilibrium, on the wall while pressing) | measured:
                                  # where the joint k are synthesised; measured adds G^T diag(e) dk/du under
                                  # load (3.7 % at 3 N on the sim, planned 0.1 %). Read-only.

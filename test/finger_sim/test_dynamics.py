@@ -177,6 +177,7 @@ def test_statics_settle_where_actuator_and_tip_forces_balance(config_dir: Path) 
         "actuator_model.efficiency": [1.0] * 4,
         "friction.coulomb": [0.0] * 5,
         "friction.viscous": [1e-3] * 5,
+        "actuator_model.speed_droop": [0.0] * 4,  # a damping: same equilibrium, slower to reach
     })
     plant = FingerPlant(params)
     kin = plant.kinematics
