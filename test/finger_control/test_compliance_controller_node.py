@@ -241,6 +241,7 @@ def test_stale_joint_states_and_driver_fault_stop_commanding(rig: Rig) -> None:
     status = DiagnosticStatus(name="actuator_driver: actuators", message="actuator 2 fault")
     status.level = DiagnosticStatus.ERROR
     fault.status = [status]
+    assert rig.spin_until(lambda: rig.diag_pub.get_subscription_count() > 0, 3.0)
     rig.diag_pub.publish(fault)
     assert rig.spin_until(lambda: not rig.controller.commanding, 2.0)
     assert "driver fault" in (rig.controller.stop_reason or "")

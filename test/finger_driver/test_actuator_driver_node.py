@@ -136,6 +136,9 @@ class Rig:
         assert self.spin_until(lambda: all(self.drives()[1]))
 
     def command(self, torques: list[float]) -> None:
+        # A reliable message published before discovery matched the driver's
+        # subscription is lost: wait for the match first.
+        assert self.spin_until(lambda: self.commands.get_subscription_count() > 0), "driver not subscribed"
         self.commands.publish(Float64MultiArray(data=torques))
 
     def mode(self) -> DriverMode | None:
