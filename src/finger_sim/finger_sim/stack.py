@@ -161,21 +161,24 @@ def report(options: StackOptions) -> None:
     experiment = load_params(options.config_dir / "finger.yaml")
     target = float(experiment["experiment.force"])
     series = read_series(bag)
+    # The pressing phase: from the first sample at 90 % of the target to the last command
+    # (after it the drives are off and the finger only rests where it stopped).
+    end = float(series.torques.t[-1]) if not series.torques.empty else float("inf")
     for name, s in (("F/T sensor", series.force), ("simulator", series.sim_force)):
         if s.empty:
             print(f"finger-stack: no {name} force recorded")
             continue
         fy = s.v[:, 1]
-        contact = fy > 0.5 * target
-        if not np.any(contact):
+        reached = np.flatnonzero(fy >= 0.9 * target)
+        if reached.size == 0:
             print(f"finger-stack: {name}: the finger never pressed the wall (max Fy {fy.max():.2f} N)")
             continue
-        # The pressing phase: from the first to the last sample in contact.
-        first, last = np.flatnonzero(contact)[[0, -1]]
-        err = fy[first : last + 1] - target
-        print(f"finger-stack: {name} Fy while pressing ({s.t[last] - s.t[first]:.1f} s): "
-              f"mean {fy[first:last + 1].mean():.3f} N, RMS error {np.sqrt(np.mean(err**2)):.3f} N, "
-              f"max |error| {np.abs(err).max():.3f} N against {target:.2f} N")
+        window = (s.t >= s.t[reached[0]]) & (s.t <= end)
+        err = fy[window] - target
+        span = float(s.t[window][-1] - s.t[window][0])
+        print(f"finger-stack: {name} Fy while pressing ({span:.1f} s): mean {fy[window].mean():.3f} N, "
+              f"RMS error {np.sqrt(np.mean(err**2)):.3f} N, max |error| {np.abs(err).max():.3f} N "
+              f"against {target:.2f} N")
     if not series.sim_tip.empty:
         x = series.sim_tip.v[:, 0]
         print(f"finger-stack: fingertip x from {1e3 * x.min():.1f} to {1e3 * x.max():.1f} mm")

@@ -1,0 +1,43 @@
+"""finger_control.ros_spin: the spin loop ends on shutdown, and shutting down
+twice (the signal handler first, then main's finally) is not an error."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+from finger_control.ros_spin import shutdown, spin_until_shutdown  # noqa: E402
+
+
+def test_spin_ends_when_done_and_runs_callbacks(ros_context: Any) -> None:
+    node = rclpy.create_node("spin_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    ticks: list[int] = []
+    node.create_timer(0.001, lambda: ticks.append(1))
+    spin_until_shutdown(executor, lambda: len(ticks) >= 5, timeout_sec=0.01)
+    assert len(ticks) >= 5
+    node.destroy_node()
+
+
+def test_spin_ends_when_the_context_shuts_down(ros_context: Any) -> None:
+    node = rclpy.create_node("spin_probe2", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    node.create_timer(0.005, ros_context.shutdown)
+    spin_until_shutdown(executor, timeout_sec=0.01)  # returns instead of raising
+    assert not ros_context.ok()
+    node.destroy_node()
+
+
+def test_shutdown_twice_is_quiet() -> None:
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    context.shutdown()
+    shutdown(context)  # already shut down: no error
+    assert not context.ok()
