@@ -23,7 +23,7 @@ sim:
     links:
       # Links 1, 2 (joint 2 to the tip, incl. its outer part l5), 3, 4. The floating
       # actuators' stators are lumped in: motor 4 on link 3, motor 5 on link 4.
-      # Lengths in config/finger.yaml (l1 63, l2 56, l3 23, l4 77 mm).
+      # Lengths in config/finger.yaml (l1 65, l2 60, l3 25, l4 80 mm).
       mass: [0.020, 0.018, 0.028, 0.030]          # [kg]
       com_x: [0.030, 0.025, 0.017, 0.045]         # [m] along the link from its proximal joint
       com_y: [0.0, 0.002, 0.0, -0.001]            # [m] across the link (to its left)

@@ -232,9 +232,11 @@ def test_stale_joint_states_and_driver_fault_stop_commanding(rig: Rig) -> None:
     rig.publishing = False
     assert rig.spin_until(lambda: not rig.controller.commanding, 2.0)
     assert "older" in (rig.controller.stop_reason or "")
+    # On stopping it sends one zero command (the driver must not hold the last torque).
+    assert rig.spin_until(lambda: bool(rig.commands) and list(rig.commands[-1]) == [0.0] * 4, 2.0)
     n = len(rig.commands)
     rig.spin_until(lambda: False, 0.1)
-    assert len(rig.commands) == n  # nothing published while stale
+    assert len(rig.commands) == n  # nothing more published while stale
     rig.publishing = True
     assert rig.spin_until(lambda: rig.controller.commanding and len(rig.commands) > n + 5, 3.0)
     fault = DiagnosticArray()

@@ -112,8 +112,9 @@ def bridge(config: ActuatorDriverConfig) -> Bridge:
 
 
 def enabled_bridge(bridge: Bridge) -> Bridge:
+    """Enable, then run past the soft start (``ramp_time``): torques apply in full."""
     assert bridge.core.enable().ok
-    bridge.run(2)
+    bridge.run(2 + math.ceil(bridge.core.config.ramp_time / DT))
     assert bridge.core.mode is DriverMode.ENABLED
     return bridge
 
@@ -300,6 +301,30 @@ def test_estop_latches_until_reset(bridge: Bridge) -> None:
     bridge.core.set_command([0.3, 0.3, 0.3, 0.3], bridge.now)
     bridge.run(2)
     assert bridge.core.mode is DriverMode.ENABLED
+
+
+def test_reenabling_forgets_the_old_command_and_ramps_in(bridge: Bridge) -> None:
+    """A command stored while the drives were off (estop) must not come out as a
+    torque step when they come on again: it is dropped, and a new one ramps in
+    over ramp_time."""
+    enabled_bridge(bridge)
+    bridge.core.estop()
+    bridge.core.set_command([0.8, 0.8, 0.8, 0.8], bridge.now)  # arrives while braked
+    bridge.run(3)
+    assert bridge.core.reset(bridge.now, enable=True).ok
+    out = bridge.run(3)
+    assert out is not None and out.command is not None
+    assert bridge.core.mode is DriverMode.ENABLED
+    assert out.command.torques == (0.0,) * 4, "the command from before the reset is gone"
+    torques = []
+    for _ in range(math.ceil(bridge.core.config.ramp_time / DT) + 3):
+        bridge.core.set_command([0.8, 0.8, 0.8, 0.8], bridge.now)
+        cycle = bridge.cycle()
+        assert cycle is not None and cycle.command is not None
+        torques.append(cycle.command.torques[0])
+    assert 0.0 < torques[0] < 0.2, "soft start"
+    assert all(b >= a for a, b in itertools.pairwise(torques))
+    assert torques[-1] == 0.8
 
 
 def test_safe_command_is_all_clear(bridge: Bridge) -> None:
@@ -652,7 +677,8 @@ def test_drive_reported_off_after_all_were_on_is_fault(bridge: Bridge) -> None:
 
 
 def test_drives_not_on_within_enable_timeout_is_fault(bridge: Bridge, config: ActuatorDriverConfig) -> None:
-    enabled_bridge(bridge)  # the test bridge never reports ENABLED
+    assert bridge.core.enable().ok  # the test bridge never reports ENABLED
+    bridge.run(2)
     for _ in range(round(config.enable_timeout / DT) - 5):
         bridge.cycle()
         bridge.core.on_tick(bridge.now)

@@ -368,3 +368,11 @@ def test_send_many_keeps_order_in_one_delivery(hub: CanHub) -> None:
     finally:
         for bus in (client, sender, other):
             bus.shutdown()
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "::", "example.org", ""])
+def test_hub_refuses_a_non_loopback_address(host: str) -> None:
+    from finger_sim.can_hub import CanHubConfigError
+
+    with pytest.raises(CanHubConfigError, match="loopback"):
+        CanHub(host=host)

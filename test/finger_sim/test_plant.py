@@ -155,12 +155,16 @@ def test_rates_match_the_motion_in_contact(vertical_plant: FingerPlant, config_d
 
 def test_external_force_moves_the_tip(plant: FingerPlant) -> None:
     y0 = plant.tip()[1]
+    e0 = plant.energy()
     plant.set_motor_commands([0.0] * 4, [True] * 4)  # enabled, zero torque: no brake
     plant.set_external_force((0.0, -0.5))
     for _ in range(30):
         plant.step(0.001)
     assert plant.tip()[1] < y0 - 1e-4
-    assert plant.energy() == pytest.approx(plant.energy())
+    # Passive: the stored energy grew by no more than the work the force did on the tip.
+    work = -0.5 * (plant.tip()[1] - y0)
+    assert work > 0.0
+    assert plant.energy() - e0 <= work + 1e-9
 
 
 def test_fault_locked_actuator_holds_its_joint(plant: FingerPlant) -> None:

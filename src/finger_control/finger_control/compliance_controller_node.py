@@ -411,6 +411,11 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         if self._stopped is None:
             self.get_logger().warning(f"stopped commanding: {reason}")
             self.controller.reset()
+            if self._published:
+                # One zero command, so the driver does not hold the last torque on a
+                # state nobody trusts until its command_timeout ramps it down.
+                self._cmd_msg.data = [0.0, 0.0, 0.0, 0.0]
+                self._cmd_pub.publish(self._cmd_msg)
         self._stopped = reason
 
     def _check_stale(self) -> None:

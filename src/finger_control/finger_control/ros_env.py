@@ -21,6 +21,7 @@ def ensure_local_ros_env() -> None:
     Call it at the top of every ``main()`` before ``rclpy.init``.
     """
     for key, value in LOCALHOST_ENV.items():
-        os.environ.setdefault(key, value)
+        if not os.environ.get(key):  # unset or empty (rmw reads an empty value as its default)
+            os.environ[key] = value
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -548,8 +548,15 @@ class ActuatorDriverCore:
             return ReadyCheck(False, "estop latched; call reset first")
         if self._mode is not DriverMode.ENABLED:
             self._mode = DriverMode.ENABLING
+            self._forget_command()
         self._seen_active_since_enable = False
         return ReadyCheck(True, "")
+
+    def _forget_command(self) -> None:
+        """Drop the stored effort command: one received while the drives were off must
+        not come out as a torque step when they come on again."""
+        self._command = (0.0, 0.0, 0.0, 0.0)
+        self._command_time = None
 
     def disable(self) -> None:
         """Drives off (lifecycle deactivate/cleanup). A latched fault or estop stays latched."""
@@ -594,6 +601,7 @@ class ActuatorDriverCore:
         self._system_faults = SystemFault.NONE
         self._fault_reason = ""
         self._mode = DriverMode.ENABLING if enable else DriverMode.DISABLED
+        self._forget_command()
         self._seen_active_since_enable = False
         return ReadyCheck(True, "reset; drives " + ("enabling" if enable else "disabled"))
 
@@ -674,29 +682,35 @@ class ActuatorDriverCore:
 
     def _ramp_scale(self, now: float) -> float:
         """Factor applied to the stored command: 1 while fresh, then a linear ramp to
-        0 over ``ramp_time`` once older than ``command_timeout``."""
+        0 over ``ramp_time`` once older than ``command_timeout``; and a ramp from 0 to 1
+        over ``ramp_time`` after the drives came on (a soft start)."""
         if self._command_time is None:
             return 0.0
+        since = self._enabled_since
+        ramp = self.config.ramp_time
+        start = 1.0 if since is None or ramp <= 0.0 else min(1.0, max(0.0, (now - since) / ramp))
         late = now - self._command_time - self.config.command_timeout
         if late <= 0.0:
-            return 1.0
+            return start
         if not self._command_stale:
             self._command_stale = True
             self._counters.command_timeouts += 1
         if self.config.ramp_time <= 0.0:
             return 0.0
-        return max(0.0, 1.0 - late / self.config.ramp_time)
+        return start * max(0.0, 1.0 - late / self.config.ramp_time)
 
-    def next_command(self, now: float) -> TorqueCommand:
+    def next_command(self, now: float, blind: bool = False) -> TorqueCommand:
         """The command frame for this cycle (and the counter advanced).
 
-        ENABLED: the stored torques times the timeout ramp, all enable flags set.
+        ENABLED: the stored torques times the timeout and soft-start ramps, all enable
+        flags set; zero torque (flags still set) when ``blind``: the feedback is late,
+        so nothing is known of the joints the torque would act on.
         ENABLING: one all-clear frame (zero torque, flags clear), then ENABLED.
         Any other mode: zero torque, all flags clear.
         """
         self._last_tx_time = now
         if self._mode is DriverMode.ENABLED:
-            scale = self._ramp_scale(now)
+            scale = 0.0 if blind else self._ramp_scale(now)
             torques = tuple(quantize_torque(t * scale) for t in self._command)
             enabled = (True, True, True, True)
         else:
@@ -991,7 +1005,8 @@ class ActuatorDriverCore:
             )
         last = self._last_tx_time
         if last is not None and now - last > 1.5 / self.config.cycle_rate:
-            return self.next_command(now)
+            # Feedback is late: keep the bridge hearing from the host, with zero torque.
+            return self.next_command(now, blind=True)
         return None
 
     # ------------------------------------------------------------- reporting

@@ -70,18 +70,26 @@ CAN_ERR_BUSOFF = 0x40
 
 
 HARDWARE_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("can.cycle_rate", "double", None, "[Hz] bridge feedback / command cycle (hardware.yaml)"),
+    ParamSpec("can.cycle_rate", "double", None, "[Hz] bridge feedback / command cycle (hardware.yaml)",
+              read_only=True),
     ParamSpec(
-        "actuators.torque_limit", "double[]", None, "[N*m] per actuator, commands clamped (hardware.yaml)"
+        "actuators.torque_limit", "double[]", None, "[N*m] per actuator, commands clamped (hardware.yaml)",
+        0.0, 2.047, read_only=True,
     ),
     ParamSpec(
-        "pots.offset", "double[]", None, "[counts] pot reading at theta = 0, actuator order (hardware.yaml)"
+        "pots.offset", "double[]", None, "[counts] pot reading at theta = 0, actuator order (hardware.yaml)",
+        read_only=True,
     ),
-    ParamSpec("pots.gain", "double[]", None, "[counts/rad] pot gain, actuator order (hardware.yaml)"),
-    ParamSpec("pots.min_counts", "int[]", None, "[counts] lowest valid pot reading (hardware.yaml)"),
-    ParamSpec("pots.max_counts", "int[]", None, "[counts] highest valid pot reading (hardware.yaml)"),
+    ParamSpec("pots.gain", "double[]", None, "[counts/rad] pot gain, actuator order (hardware.yaml)",
+              read_only=True),
+    ParamSpec("pots.min_counts", "int[]", None, "[counts] lowest valid pot reading (hardware.yaml)",
+              read_only=True),
+    ParamSpec("pots.max_counts", "int[]", None, "[counts] highest valid pot reading (hardware.yaml)",
+              read_only=True),
 )
-"""Shared hardware values (``config/hardware.yaml``, ``/**``)."""
+"""Shared hardware values (``config/hardware.yaml``, ``/**``): read-only, a live change of a
+calibration or a limit while torque is on would move or overdrive the finger; the torque limit
+is capped at the protocol's 2.047 N*m."""
 
 _GEOMETRY_NOTE = "(finger.yaml; closure check only)"
 GEOMETRY_PARAMS: tuple[ParamSpec, ...] = (
@@ -120,7 +128,7 @@ DRIVER_PARAMS: tuple[ParamSpec, ...] = (
         "missed_cycle_limit", "int", 3, "consecutive cycles without feedback that fault an actuator", 1, 100
     ),
     ParamSpec(
-        "feedback_timeout", "double", 0.01, "[s] total feedback silence that faults the actuators", 0.001, 1.0
+        "feedback_timeout", "double", 0.05, "[s] total feedback silence that faults the actuators", 0.001, 1.0
     ),
     ParamSpec(
         "enable_timeout", "double", 0.2, "[s] all drives must show on this soon after enabling", 0.001, 10.0

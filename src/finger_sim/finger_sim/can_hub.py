@@ -34,6 +34,7 @@ are held, then delivered: python-can's client reads that ``< ok >`` with a singl
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import logging
 import queue
 import selectors
@@ -52,6 +53,19 @@ LOG = logging.getLogger(__name__)
 
 _MAX_LINE = 4096
 """[bytes] a client message longer than this without a closing '>' is garbage."""
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class CanHubConfigError(FingerSimError, ValueError):
+    """The hub was asked to bind an address it must not."""
 
 
 class CanHubError(FingerSimError, OSError):
@@ -229,7 +243,9 @@ class CanHub:
                                  host="127.0.0.1", port=hub.port)
 
     Args:
-        host: address to bind; 127.0.0.1 (the only one this project uses).
+        host: address to bind: a loopback address (127.0.0.0/8, ::1 or
+            ``localhost``). The hub carries unauthenticated torque commands, so
+            any other address is refused.
         port: TCP port; 0 lets the OS choose (read :attr:`port` after :meth:`start`).
         max_backlog: [bytes] per-client unsent text beyond which the client is
             disconnected (it stopped reading).
@@ -244,6 +260,11 @@ class CanHub:
         max_backlog: int = 16 * 1024 * 1024,
         rawmode_grace: float = 0.05,
     ) -> None:
+        if not _is_loopback(host):
+            raise CanHubConfigError(
+                f"the CAN hub binds only a loopback address (127.0.0.1), not {host!r}: "
+                "it carries unauthenticated torque commands"
+            )
         self._host = host
         self._requested_port = port
         self._max_backlog = max_backlog

@@ -55,7 +55,8 @@ class ProcessGroup:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = dict(os.environ)
         env.update(self.env)
-        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        if not env.get("ROS_AUTOMATIC_DISCOVERY_RANGE"):
+            env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         with (self.log_dir / f"{spec.name}.log").open("wb") as log:
             proc = subprocess.Popen(
                 list(spec.argv), env=env, stdout=log, stderr=subprocess.STDOUT,

@@ -117,7 +117,7 @@ def run_stack(options: StackOptions) -> int:
     overrides.write_text(yaml.safe_dump(stack_params(options, port), sort_keys=False), encoding="utf-8")
     params = [options.config_dir / name for name in CONFIG_FILES] + [overrides]
     env = {
-        "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "LOCALHOST",
         "ROS_DOMAIN_ID": str(options.domain_id),
         "PYTHONUNBUFFERED": "1",
     }
