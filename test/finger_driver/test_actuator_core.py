@@ -327,6 +327,22 @@ def test_reenabling_forgets_the_old_command_and_ramps_in(bridge: Bridge) -> None
     assert torques[-1] == 0.8
 
 
+def test_late_feedback_resends_then_goes_to_zero_torque(bridge: Bridge) -> None:
+    """With the feedback late the driver keeps commanding from its timer: the stored
+    torque while the feedback is younger than missed_cycle_limit cycles, zero torque
+    (flags still set) beyond, before the feedback fault latches."""
+    enabled_bridge(bridge)
+    bridge.core.set_command([0.4, 0.4, 0.4, 0.4], bridge.now)
+    bridge.cycle()
+    limit = bridge.core.config.missed_cycle_limit
+    bridge.now += 2.0 * DT  # 2 cycles without feedback
+    early = bridge.core.on_tick(bridge.now)
+    assert early is not None and early.torques == (0.4,) * 4 and all(early.enabled)
+    bridge.now += (limit + 1) * DT  # now older than the limit
+    late = bridge.core.on_tick(bridge.now)
+    assert late is not None and late.torques == (0.0,) * 4 and all(late.enabled)
+
+
 def test_safe_command_is_all_clear(bridge: Bridge) -> None:
     command = bridge.core.safe_command()
     assert command.torques == (0.0,) * 4 and command.enabled == (False,) * 4

@@ -28,6 +28,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
@@ -134,6 +135,8 @@ class Rig:
         assert self.transition(Transition.TRANSITION_ACTIVATE)
         assert self.spin_until(lambda: self.mode() is DriverMode.ENABLED)
         assert self.spin_until(lambda: all(self.drives()[1]))
+        # Torque ramps in over ramp_time after enabling: tests check exact efforts after it.
+        assert self.spin_until(lambda: self.snapshot().soft_start_remaining == 0.0)
 
     def command(self, torques: list[float]) -> None:
         # A reliable message published before discovery matched the driver's
@@ -287,7 +290,9 @@ def test_joint_states_match_the_plant(rig: Rig) -> None:
     t1, t2, t3, t4, t5 = msg.position
     assert t2 == pytest.approx(truth.joint_angles[1], abs=0.03)  # eq (7) sums four pots
     assert t2 == pytest.approx(math.remainder(t3 + t4 + t5 - t1, 2 * math.pi), abs=1e-9)
-    assert all(abs(v) < 1.0 for v in msg.velocity)
+    # At rest: pot noise (0.8 counts) through the 50 Hz velocity filter, averaged over 20 samples.
+    recent = np.array([m.velocity for m in rig.joints[-20:]])
+    assert np.all(np.isfinite(recent)) and np.all(np.abs(recent.mean(axis=0)) < 0.3)
     assert list(msg.effort) == [0.0] * 5
     # the four pots agree with the geometry (FiveBar.closure_residual), within pot noise
     assert rig.fresh_diagnostics(lambda: rig.value("driver", "closure_residual_mm") not in (None, "nan"))
@@ -299,17 +304,30 @@ def test_effort_command_applied_clamped_and_rejected(make_rig: Callable[..., Rig
     # limit on joint 5 shows the clamping.
     rig = make_rig(**{"actuators.torque_limit": [1.5, 1.5, 1.0, 0.015]})
     rig.bring_up()
-    rig.command([0.01, -0.012, 0.005, 5.0])
-    assert rig.spin_until(lambda: bool(rig.joints) and rig.joints[-1].effort[4] == 0.015)
+    command = [0.01, -0.012, 0.005, 5.0]
+
+    def streamed(predicate: Callable[[], bool]) -> Callable[[], bool]:
+        # Keep commanding while waiting, as a controller does: one command alone ramps
+        # to zero after command_timeout (50 ms).
+        def check() -> bool:
+            rig.command(command)
+            return predicate()
+
+        return check
+
+    assert rig.spin_until(streamed(lambda: bool(rig.joints) and rig.joints[-1].effort[4] == 0.015))
     assert list(rig.joints[-1].effort) == [0.01, 0.0, -0.012, 0.005, 0.015]
-    assert rig.spin_until(lambda: rig.drives()[0] == (0.01, -0.012, 0.005, 0.015))
+    assert rig.spin_until(streamed(lambda: rig.drives()[0] == (0.01, -0.012, 0.005, 0.015)))
     rig.command([0.1, 0.1, 0.1])
     rig.command([0.1, math.nan, 0.1, 0.1])
     assert rig.spin_until(lambda: sum(rig.snapshot().commands_rejected.values()) == 2)
     assert rig.snapshot().commands_rejected == {"wrong_length": 1, "not_finite": 1}
     assert rig.fresh_diagnostics(lambda: rig.value("command", "rejected") == "2")
-    assert rig.value("command", "clamped") == "1"
-    assert rig.value("joint5", "clamp_count") == "1"
+    # Every streamed command had joint 5 clamped, and only joint 5.
+    clamped = rig.snapshot().commands_clamped
+    assert clamped >= 1
+    assert rig.value("command", "clamped") == rig.value("joint5", "clamp_count") == str(clamped)
+    assert rig.value("joint1", "clamp_count") == "0"
     assert rig.mode() is DriverMode.ENABLED
 
 
@@ -385,8 +403,15 @@ def test_corrupt_feedback_three_in_a_row_faults(rig: Rig) -> None:
     status = rig.status("driver")
     assert status is not None and status.level == DiagnosticStatus.ERROR
     rig.sim.clear_faults()
-    assert rig.spin_until(lambda: rig.call(rig.reset_client, Trigger.Request()).success, 5.0)
-    assert rig.spin_until(lambda: all(rig.drives()[1]))
+
+    # Frames corrupted just before the clear may still be in flight and latch a new fault
+    # right after a reset: reset again then, as an operator would.
+    def reset_and_drives_on() -> bool:
+        if not rig.call(rig.reset_client, Trigger.Request()).success:
+            return False
+        return rig.spin_until(lambda: all(rig.drives()[1]), 1.0)
+
+    assert rig.spin_until(reset_and_drives_on, 8.0), repr(rig.snapshot())[:2000]
 
 
 def test_repeated_counter_three_in_a_row_faults(rig: Rig) -> None:

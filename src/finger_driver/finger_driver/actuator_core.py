@@ -394,6 +394,8 @@ class DriverSnapshot:
         heartbeat_age: [s] since the last heartbeat (inf before the first one).
         cycle_period_mean: [s] mean interval between completed cycles (host receive time).
         cycle_period_max: [s] largest such interval since the previous snapshot.
+        soft_start_remaining: [s] until torque applies in full after enabling (0 when
+            done or not enabled).
     """
 
     mode: DriverMode
@@ -425,6 +427,7 @@ class DriverSnapshot:
     heartbeat_age: float
     cycle_period_mean: float
     cycle_period_max: float
+    soft_start_remaining: float = 0.0
 
 
 def wrap_angle(angle: float) -> float:
@@ -1005,8 +1008,13 @@ class ActuatorDriverCore:
             )
         last = self._last_tx_time
         if last is not None and now - last > 1.5 / self.config.cycle_rate:
-            # Feedback is late: keep the bridge hearing from the host, with zero torque.
-            return self.next_command(now, blind=True)
+            # The feedback-driven command is overdue: keep the bridge hearing from the host.
+            # Once the feedback is older than missed_cycle_limit cycles nothing is known of
+            # the joints any more, so the torque goes to zero (flags stay set).
+            heard = [pair.last_rx for pair in self._pairs if pair.last_rx is not None]
+            age = now - min(heard) if heard else math.inf
+            blind = age > self.config.missed_cycle_limit / self.config.cycle_rate
+            return self.next_command(now, blind=blind)
         return None
 
     # ------------------------------------------------------------- reporting
@@ -1080,6 +1088,13 @@ class ActuatorDriverCore:
             heartbeat_age=math.inf if self._heartbeat_time is None else now - self._heartbeat_time,
             cycle_period_mean=self._period_mean,
             cycle_period_max=self._period_max,
+            soft_start_remaining=self._soft_start_remaining(now),
         )
         self._period_max = 0.0
         return snapshot
+
+    def _soft_start_remaining(self, now: float) -> float:
+        since = self._enabled_since
+        if self._mode is not DriverMode.ENABLED or since is None:
+            return 0.0
+        return max(0.0, since + self.config.ramp_time - now)
