@@ -41,3 +41,15 @@ def test_shutdown_twice_is_quiet() -> None:
     context.shutdown()
     shutdown(context)  # already shut down: no error
     assert not context.ok()
+
+
+def test_run_node_turns_a_listed_error_into_an_exit_status(capsys: pytest.CaptureFixture[str]) -> None:
+    from finger_control.errors import FingerControlError
+    from finger_control.ros_spin import run_node
+
+    def broken() -> Any:
+        raise FingerControlError("stiffness.k_yy must be > 0")
+
+    assert run_node(broken, [], (FingerControlError,), "probe", error_code=3) == 3
+    assert "probe: stiffness.k_yy must be > 0" in capsys.readouterr().err
+    assert not rclpy.ok()  # shut down on the way out

@@ -86,8 +86,21 @@ def test_every_ros_main_keeps_discovery_on_localhost() -> None:
                 for n in ast.walk(mains[0])
                 if isinstance(n, ast.Call)
             ]
+            if "run_node" in calls:  # finger_control.ros_spin.run_node does it (checked below)
+                continue
             assert "ensure_local_ros_env" in calls, f"{target} does not call ensure_local_ros_env()"
             assert calls.index("ensure_local_ros_env") < calls.index("init"), target
+
+
+def test_run_node_keeps_discovery_on_localhost_before_init() -> None:
+    tree = ast.parse((REPO / "src/finger_control/finger_control/ros_spin.py").read_text(encoding="utf-8"))
+    run = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "run_node")
+    calls = [
+        n.func.id if isinstance(n.func, ast.Name) else getattr(n.func, "attr", "")
+        for n in ast.walk(run)
+        if isinstance(n, ast.Call)
+    ]
+    assert calls.index("ensure_local_ros_env") < calls.index("init")
 
 
 def _check_ros_layout(prefix: Path, pkg: str) -> None:

@@ -49,11 +49,9 @@ import time
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -70,8 +68,7 @@ from finger_control.controller_settings import (
 from finger_control.errors import FingerControlError
 from finger_control.kinematics import FiveBarGeometry
 from finger_control.params_file import default_config_dir, load_params
-from finger_control.ros_env import ensure_local_ros_env
-from finger_control.ros_spin import shutdown, spin_until_shutdown
+from finger_control.ros_spin import run_node
 
 NODE_NAME = "compliance_controller"
 #: Joint names of the actuated joints in /joint_states, actuator order.
@@ -532,24 +529,9 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until interrupted. Returns the process exit code."""
-    ensure_local_ros_env()
-    rclpy.init(args=args)
-    node: ComplianceControllerNode | None = None
-    try:
-        node = ComplianceControllerNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spin_until_shutdown(executor, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FingerControlError as err:
-        print(f"compliance_controller: {err}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        shutdown()
-    return 0
+    return run_node(
+        ComplianceControllerNode, args, (FingerControlError,), "compliance_controller", error_code=2
+    )
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 import rclpy
+import rclpy.executors
 from rclpy.executors import ExternalShutdownException
 
 
@@ -51,3 +52,48 @@ def shutdown(context: Any = None) -> None:
     except RuntimeError:
         if context is not None and context.ok():
             raise
+
+
+def run_node(
+    make_node: Callable[[], Any],
+    args: list[str] | None,
+    errors: tuple[type[BaseException], ...],
+    label: str,
+    error_code: int = 1,
+) -> int:
+    """The Jazzy-safe ``main()`` of a node: local discovery, ``rclpy.init(args=args)``,
+    spin until shutdown, then destroy the node and shut down in every case.
+
+    Args:
+        make_node: builds the node (after ``rclpy.init``).
+        args: command-line arguments (``--ros-args ...``), or None for ``sys.argv``.
+        errors: this package's errors that end the process with a message instead of
+            a traceback (bad parameters, a bus that cannot open).
+        label: name for that message.
+        error_code: exit status after one of ``errors``.
+
+    Returns:
+        The process exit status: 0 after SIGINT/SIGTERM, ``error_code`` after ``errors``.
+    """
+    import sys
+
+    from finger_control.ros_env import ensure_local_ros_env
+
+    ensure_local_ros_env()
+    rclpy.init(args=args)
+    node: Any = None
+    try:
+        node = make_node()
+        executor = rclpy.executors.SingleThreadedExecutor()
+        executor.add_node(node)
+        spin_until_shutdown(executor, timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except errors as err:
+        print(f"{label}: {err}", file=sys.stderr)
+        return error_code
+    finally:
+        if node is not None:
+            node.destroy_node()
+        shutdown()
+    return 0

@@ -35,17 +35,14 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from finger_control.ros_env import ensure_local_ros_env
-from finger_control.ros_spin import shutdown, spin_until_shutdown
+from finger_control.ros_spin import run_node
 from finger_driver.actuator_core import (
     JOINT_NAMES,
     ActuatorDriverConfig,
@@ -495,24 +492,7 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ``ros2 run finger_driver actuator_driver [--ros-args ...]``."""
-    ensure_local_ros_env()
-    rclpy.init(args=args)
-    node: ActuatorDriverNode | None = None
-    try:
-        node = ActuatorDriverNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spin_until_shutdown(executor, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FingerDriverError as err:
-        print(f"actuator_driver: {err}")
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        shutdown()
-    return 0
+    return run_node(ActuatorDriverNode, args, (FingerDriverError,), "actuator_driver", error_code=1)
 
 
 if __name__ == "__main__":

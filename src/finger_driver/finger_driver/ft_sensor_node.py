@@ -18,16 +18,13 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
-from finger_control.ros_env import ensure_local_ros_env
-from finger_control.ros_spin import shutdown, spin_until_shutdown
+from finger_control.ros_spin import run_node
 from finger_driver.can_bus import open_bus
 from finger_driver.diagnostics_msg import to_diagnostic_array
 from finger_driver.driver_reports import Report, ft_reports
@@ -234,24 +231,7 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ``ros2 run finger_driver ft_sensor [--ros-args ...]``."""
-    ensure_local_ros_env()
-    rclpy.init(args=args)
-    node: FtSensorNode | None = None
-    try:
-        node = FtSensorNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spin_until_shutdown(executor, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FtConfigError as err:
-        print(f"ft_sensor: {err} (pass config/hardware.yaml as a params file)")
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        shutdown()
-    return 0
+    return run_node(FtSensorNode, args, (FtConfigError,), "ft_sensor", error_code=1)
 
 
 if __name__ == "__main__":

@@ -75,11 +75,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -88,8 +86,7 @@ from std_srvs.srv import Trigger
 
 from finger_control.errors import FingerControlError
 from finger_control.params_file import default_config_dir, load_params
-from finger_control.ros_env import ensure_local_ros_env
-from finger_control.ros_spin import shutdown, spin_until_shutdown
+from finger_control.ros_spin import run_node
 from finger_driver.errors import FingerDriverError
 from finger_sim.errors import FingerSimError
 from finger_sim.faults import Fault, FaultKind, FaultSpecError, parse_faults
@@ -457,27 +454,11 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until interrupted. Returns the process exit code."""
-    ensure_local_ros_env()
     # The simulation thread must get the GIL back within a fraction of its period when
     # it wakes (the default switch interval is 5 ms).
     sys.setswitchinterval(0.0005)
-    rclpy.init(args=args)
-    node: SimNode | None = None
-    try:
-        node = SimNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spin_until_shutdown(executor, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (FingerSimError, FingerDriverError, FingerControlError) as err:
-        print(f"sim: {err}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        shutdown()
-    return 0
+    errors = (FingerSimError, FingerDriverError, FingerControlError)
+    return run_node(SimNode, args, errors, "sim", error_code=2)
 
 
 if __name__ == "__main__":
