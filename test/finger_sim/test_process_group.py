@@ -51,3 +51,18 @@ def test_a_child_that_exits_is_reported(tmp_path: Path) -> None:
 def test_wait_for_times_out_with_what_it_waited_for(tmp_path: Path) -> None:
     with pytest.raises(TimeoutError, match="the moon"):
         wait_for(lambda: False, 0.1, "the moon")
+
+
+def test_children_stop_on_sigint_even_when_it_was_ignored(tmp_path: Path) -> None:
+    """As in a shell's background job: SIGINT ignored in this process must not be
+    inherited by the children (they would not stop on it)."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with ProcessGroup(env={"ROS_DOMAIN_ID": "42"}, log_dir=tmp_path, stop_timeout=5.0) as group:
+            group.start(ProcessSpec("a", (sys.executable, "-c", CHILD)))
+            wait_for(lambda: bool(_log(group, "a").strip()), 10.0, "the child")
+            assert group.stop() == {"a": 3}
+    finally:
+        signal.signal(signal.SIGINT, previous)

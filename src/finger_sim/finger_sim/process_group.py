@@ -1,15 +1,17 @@
 """Start and stop a group of ROS processes the way a launch file would.
 
 The bringup (``finger-stack``) starts every node as its own process. A shell
-leaves SIGINT ignored in background jobs and children inherit that: every
-child is one of this project's executables, whose ``main()`` restores SIGINT
-first (:func:`finger_control.ros_env.ensure_local_ros_env`), so the group can
-stop them with SIGINT. Every child gets the loopback-only discovery setting and
+leaves SIGINT ignored in background jobs and children inherit that: the group
+stops ignoring SIGINT before it starts a child (a Python handler in the parent
+is the default action in the child), and the project's executables restore it
+themselves too (:func:`finger_control.ros_env.ensure_local_ros_env`), so the
+group can stop them with SIGINT. Every child gets the loopback-only discovery setting and
 the group's ROS domain.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -24,6 +26,15 @@ from finger_sim.errors import FingerSimError
 
 class ProcessExitedError(FingerSimError, RuntimeError):
     """A process of the group exited while the group was running."""
+
+
+def _stop_ignoring_sigint() -> None:
+    """A child inherits an ignored SIGINT (a shell's background job) and would not stop
+    on it; a Python handler in this process becomes the default action in the child.
+    Only the main thread may change handlers; elsewhere this does nothing."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        with contextlib.suppress(ValueError):
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @dataclass(frozen=True)
@@ -53,6 +64,7 @@ class ProcessGroup:
     def start(self, spec: ProcessSpec) -> subprocess.Popen[bytes]:
         """Start ``spec`` with the group's environment and signal defaults."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        _stop_ignoring_sigint()
         env = dict(os.environ)
         env.update(self.env)
         if not env.get("ROS_AUTOMATIC_DISCOVERY_RANGE"):

@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from finger_control.params_file import default_config_dir, load_params
+from finger_control.ros_env import ensure_local_ros_env
 from finger_sim.process_group import ProcessGroup, ProcessSpec, wait_for
 
 CONFIG_FILES = ("finger.yaml", "hardware.yaml", "sim.yaml", "driver.yaml", "controller.yaml", "recorder.yaml")
@@ -200,6 +201,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-preload-correction", action="store_true", help="leave out T_phi . H (Fig 6)")
     parser.add_argument("--no-record", action="store_true", help="do not record a bag")
     args = parser.parse_args(argv)
+    ensure_local_ros_env()
     output = args.output or Path("runs") / time.strftime("stack_%Y%m%d_%H%M%S")
     domain = int(os.environ.get("ROS_DOMAIN_ID", "") or random.randint(1, 100))
     options = StackOptions(
