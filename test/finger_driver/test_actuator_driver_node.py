@@ -290,9 +290,11 @@ def test_joint_states_match_the_plant(rig: Rig) -> None:
     t1, t2, t3, t4, t5 = msg.position
     assert t2 == pytest.approx(truth.joint_angles[1], abs=0.03)  # eq (7) sums four pots
     assert t2 == pytest.approx(math.remainder(t3 + t4 + t5 - t1, 2 * math.pi), abs=1e-9)
-    # At rest: pot noise (0.8 counts) through the 50 Hz velocity filter, averaged over 20 samples.
-    recent = np.array([m.velocity for m in rig.joints[-20:]])
-    assert np.all(np.isfinite(recent)) and np.all(np.abs(recent.mean(axis=0)) < 0.3)
+    # At rest: the velocities are pot noise (0.8 counts, ~0.7 rad/s rms through the 50 Hz
+    # filter, correlated over ~3 ms; theta2 sums four pots) and average out to ~0.
+    assert rig.spin_until(lambda: len(rig.joints) > 400)
+    recent = np.array([m.velocity for m in rig.joints[-400:]])
+    assert np.all(np.isfinite(recent)) and np.all(np.abs(recent.mean(axis=0)) < 0.5)
     assert list(msg.effort) == [0.0] * 5
     # the four pots agree with the geometry (FiveBar.closure_residual), within pot noise
     assert rig.fresh_diagnostics(lambda: rig.value("driver", "closure_residual_mm") not in (None, "nan"))
@@ -435,7 +437,9 @@ def test_feedback_silence_times_out(make_rig: Callable[..., Rig]) -> None:
     rig.bring_up()
     rig.sim.stop()
     assert rig.spin_until(lambda: rig.mode() is DriverMode.FAULT)
-    assert all(a.faults & ActuatorFault.NO_FEEDBACK for a in rig.snapshot().actuators)
+    # The two feedback pairs time out a cycle or so apart: wait for both.
+    assert rig.spin_until(lambda: all(a.faults & ActuatorFault.NO_FEEDBACK for a in rig.snapshot().actuators))
+    assert rig.mode() is DriverMode.FAULT
     assert rig.snapshot().applied == (0.0,) * 4
 
 
