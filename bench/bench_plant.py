@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -28,18 +27,7 @@ for pkg in ("finger_control", "finger_sim"):
     sys.path.insert(0, str(REPO / "src" / pkg))
 
 from finger_sim.plant import FingerPlant  # noqa: E402
-
-
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
+from machine import describe_machine  # noqa: E402
 
 
 def _plant() -> FingerPlant:
@@ -75,7 +63,7 @@ def main() -> int:
     args = parser.parse_args()
     plant = _plant()
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
-    print(f"machine: {_machine()}")
+    print("machine: " + describe_machine("numpy " + np.__version__))
     print(f"internal integrator: RK4 at {plant.integrator_rate:.0f} Hz")
     if hasattr(os, "getloadavg"):
         print("load average: " + ", ".join(f"{v:.2f}" for v in os.getloadavg()))

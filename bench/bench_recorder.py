@@ -38,18 +38,7 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 
 from finger_sim.bag_procs import RecorderProcess  # noqa: E402
 from finger_sim.bag_synth import STACK_TOPICS, stack_messages  # noqa: E402
-
-
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
+from machine import describe_machine  # noqa: E402
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -139,7 +128,8 @@ def run(duration: float, rate: float, storage: str, out: Path, sigkill: bool = F
     total_written = sum(c["written"] for t, c in counts.items() if t in sent)
     total_dropped = sum(c["dropped"] for t, c in counts.items() if t in sent)
     size = sum(f.stat().st_size for f in bag.iterdir()) if bag.exists() else 0
-    print(f"machine: {_machine()}; load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")
+    load = os.getloadavg()
+    print(f"machine: {describe_machine(platform.system())}; load average {load[0]:.2f} {load[1]:.2f}")
     print(f"command: {' '.join(sys.argv)}")
     print(
         f"storage {storage}, {len(sent)} topics at {rate:g} Hz for {duration:g} s "
@@ -189,7 +179,8 @@ def _killed(
     total = sum(sent.values())
     kept = sum(n for t, n in report.topics.items() if t in sent)
     per_s = total / t_pub
-    print(f"machine: {_machine()}; load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")
+    load = os.getloadavg()
+    print(f"machine: {describe_machine(platform.system())}; load average {load[0]:.2f} {load[1]:.2f}")
     print(f"command: {' '.join(sys.argv)}")
     print(
         f"storage {storage}, {len(sent)} topics at {rate:g} Hz for {duration:g} s, recorder SIGKILLed "

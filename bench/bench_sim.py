@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -43,6 +42,7 @@ import can  # noqa: E402
 from finger_driver.can_bus import open_bus  # noqa: E402
 from finger_sim.can_hub import CanHub  # noqa: E402
 from finger_sim.sim_runner import SimBridgeRunner  # noqa: E402
+from machine import describe_machine  # noqa: E402
 
 HOST_SCRIPT = """
 import sys, time
@@ -71,16 +71,6 @@ print(received)
 """
 
 
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, python-can {can.__version__}"
 
 
 def bench_realtime(rate: float, seconds: float) -> None:
@@ -179,7 +169,7 @@ def main() -> int:
     parser.add_argument("--pings", type=int, default=2000, help="round trips for the latency figure")
     args = parser.parse_args()
     sys.setswitchinterval(0.0005)  # as finger_sim.sim_node.main does
-    print(f"bench_sim: {_machine()}")
+    print("bench_sim: " + describe_machine("python-can " + can.__version__))
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}; command: {' '.join(sys.argv)}")
     print("real-time sim on the CAN hub with a socketcand host process (drives off):")
     for rate in args.rates:
