@@ -334,8 +334,11 @@ def test_effort_command_applied_clamped_and_rejected(make_rig: Callable[..., Rig
 
 
 def test_stale_command_ramps_to_zero(rig: Rig) -> None:
+    start = len(rig.joints)
     rig.command([0.015, 0.015, 0.015, 0.015])  # inside the motors' dead band
-    assert rig.spin_until(lambda: bool(rig.joints) and rig.joints[-1].effort[0] == 0.015)
+    # The one command lives command_timeout (50 ms): look at every joint state since it,
+    # not only the latest one when the test thread gets to look.
+    assert rig.spin_until(lambda: any(m.effort[0] == 0.015 for m in rig.joints[start:]))
     assert rig.spin_until(lambda: rig.joints[-1].effort[0] == 0.0, 3.0)  # no further command
     snap = rig.snapshot()
     assert snap.command_timeouts == 1 and snap.command_stale and snap.mode is DriverMode.ENABLED
