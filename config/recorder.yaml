@@ -22,7 +22,7 @@ record:
       - /rosout
     all: false                    # record every discovered topic
     exclude: [""]                 # never recorded ("" = none)
-    discovery_period: 1.0         # [s] how often new topics are looked for
+    discovery_period: 0.05        # [s] how often new topics are looked for (a topic is recorded within 50 ms of appearing)
     max_bagfile_size: 0           # [bytes] split the bag into a new file at this size; 0 = never
     max_bagfile_duration: 0.0     # [s] split at this span of receive time; 0 = never
     chunk_size: 262144            # [bytes] pending messages written out (MCAP chunk / sqlite3 commit) at this size

@@ -40,6 +40,7 @@ setup(
         "console_scripts": [
             "finger-actuator-driver = finger_driver.actuator_driver_node:main",
             "finger-ft-sensor = finger_driver.ft_sensor_node:main",
+            "finger-control-stack = finger_driver.control_stack:main",
         ],
     },
 )

@@ -45,10 +45,12 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -162,6 +164,7 @@ NODE_PARAMETERS: tuple[tuple[ParamSpec, Any], ...] = (
     ),
 )
 _NODE_NAMES = frozenset(spec.name for spec, _ in NODE_PARAMETERS)
+_ZERO_STAMP = Time()
 
 
 class _Sample(NamedTuple):
@@ -169,6 +172,36 @@ class _Sample(NamedTuple):
     velocities: tuple[float, float, float, float] | None
     received: float  # time.monotonic() [s]
     stamp: Any  # builtin_interfaces/Time of the message
+    time: float  # [s] the law's time: the stamp (the bridge's sample time), else ``received``
+
+
+class InCycleLaw:
+    """The controller node as a :class:`finger_driver.actuator_core.CycleController`
+    (structurally: finger_control does not import finger_driver).
+
+    Args:
+        node: the controller node.
+        wrench: latest F/T force (fx, fy) [N] or ``None``.
+    """
+
+    def __init__(
+        self, node: ComplianceControllerNode, wrench: Callable[[], tuple[float, float] | None] | None
+    ) -> None:
+        self._node = node
+        self._wrench = wrench
+        self.stamp: Callable[[Any], Any] | None = None
+        """Maps a driver sample to its ROS stamp (the driver's ``sample_stamp``), if set."""
+
+    def on_cycle(self, sample: Any) -> tuple[float, ...] | None:
+        """One control cycle on a driver ``JointSample`` (joint order 1..5)."""
+        p, v = sample.position, sample.velocity
+        stamp = self.stamp(sample) if self.stamp is not None else _ZERO_STAMP
+        s = _Sample((p[0], p[2], p[3], p[4]), (v[0], v[2], v[3], v[4]), sample.stamp, stamp, sample.time)
+        return self._node.step(s, self._wrench() if self._wrench is not None else None)
+
+    def on_drives_off(self, reason: str) -> None:
+        """The drives went off: stop commanding (the law ramps in afresh when they return)."""
+        self._node.stop_commanding(f"drives off: {reason}")
 
 
 def _descriptor(spec: ParamSpec, extra: str = "") -> ParameterDescriptor:
@@ -249,6 +282,9 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         self._decimation = int(p("state_decimation").value)
 
         self._sample: _Sample | None = None
+        self._lock = threading.RLock()  # the law runs in the driver's thread in the one-process stack
+        self._in_cycle = False
+        self._t_last: float | None = None  # [s] the law's time at the last update
         self._used: _Sample | None = None
         self._wrench: tuple[float, float, float] | None = None  # fx, fy, received
         self._driver_faults: dict[str, str] = {}
@@ -269,8 +305,11 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         self._force_pub = self.create_publisher(WrenchStamped, "~/tip_force", qos_profile_sensor_data)
         self._k_pub = self.create_publisher(Float64MultiArray, "~/stiffness", qos_profile_sensor_data)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
-        self.create_subscription(JointState, "/joint_states", self._on_joint_state, qos_profile_sensor_data)
-        self.create_subscription(WrenchStamped, "/ft_sensor/wrench", self._on_wrench, qos_profile_sensor_data)
+        sensor = qos_profile_sensor_data
+        self._topic_inputs = [
+            self.create_subscription(JointState, "/joint_states", self._on_joint_state, sensor),
+            self.create_subscription(WrenchStamped, "/ft_sensor/wrench", self._on_wrench, sensor),
+        ]
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, reliable)
         if self._mode == "timer":
             self.create_timer(1.0 / self._rate, self._control)
@@ -347,8 +386,10 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         """Apply a change the on-set callback accepted."""
         candidate, node = self._candidate(params)
         if candidate != self.controller.settings:
-            self.controller.apply_settings(candidate, time.monotonic())
-        if "joint_state_timeout" in node:
+            with self._lock:
+                t = self._t_last if self._t_last is not None else time.monotonic()
+                self.controller.apply_settings(candidate, t)
+        if "joint_state_timeout" in node and not self._in_cycle:
             self._js_timeout = float(node["joint_state_timeout"])
             self._watchdog.cancel()
             self.destroy_timer(self._watchdog)
@@ -365,6 +406,8 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
 
     # -------------------------------------------------------------- inputs
     def _on_joint_state(self, msg: JointState) -> None:
+        if self._in_cycle:
+            return
         names = tuple(msg.name)
         cache = self._name_index
         if cache is None or cache[0] != names:
@@ -382,9 +425,10 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
             return
         vel = msg.velocity
         velocities = (vel[i[0]], vel[i[1]], vel[i[2]], vel[i[3]]) if len(vel) == len(names) else None
-        self._sample = _Sample(
-            (pos[i[0]], pos[i[1]], pos[i[2]], pos[i[3]]), velocities, time.monotonic(), msg.header.stamp
-        )
+        stamp = msg.header.stamp
+        received = time.monotonic()
+        t = stamp.sec + 1e-9 * stamp.nanosec if (stamp.sec or stamp.nanosec) else received
+        self._sample = _Sample((pos[i[0]], pos[i[1]], pos[i[2]], pos[i[3]]), velocities, received, stamp, t)
         if self._mode == "on_message":
             self._control()
 
@@ -407,7 +451,8 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
     def _stop(self, reason: str) -> None:
         if self._stopped is None:
             self.get_logger().warning(f"stopped commanding: {reason}")
-            self.controller.reset()
+            with self._lock:
+                self.controller.reset()
             if self._published:
                 # One zero command, so the driver does not hold the last torque on a
                 # state nobody trusts until its command_timeout ramps it down.
@@ -415,7 +460,13 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
                 self._cmd_pub.publish(self._cmd_msg)
         self._stopped = reason
 
+    def stop_commanding(self, reason: str) -> None:
+        """Stop commanding (reset the law); it resumes, ramped in, on the next good cycle."""
+        self._stop(reason)
+
     def _check_stale(self) -> None:
+        if self._in_cycle:
+            return  # the driver calls the law on every cycle and says when the drives go off
         sample = self._sample
         if sample is None:
             self._stop("no joint states yet")
@@ -425,6 +476,7 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
             self._stop("driver fault: " + "; ".join(f"{k}: {v}" for k, v in self._driver_faults.items()))
 
     def _control(self) -> None:
+        """One cycle on the last ``/joint_states`` message (the topic path)."""
         sample = self._sample
         now = time.monotonic()
         if sample is None:
@@ -441,8 +493,23 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         self._used = sample
         w = self._wrench
         wrench = (w[0], w[1]) if w is not None and now - w[2] <= self._wrench_timeout else None
+        self.step(sample, wrench)
+
+    def step(self, sample: _Sample, wrench: tuple[float, float] | None) -> tuple[float, ...] | None:
+        """Run the law on one sample, publish the command (and every ``state_decimation``-th
+        cycle the state); return the torques [N*m, actuator order], or ``None`` when the law
+        does not command (no consistent pose). The law's time is the sample's stamp: the
+        bridge's sample time, so ramps, the task and the damping follow the hardware's
+        clock, not the host's scheduling.
+
+        Called from the executor for ``/joint_states`` messages, or from the actuator
+        driver's receive thread in the one-process stack (:meth:`in_cycle_law`).
+        """
+        t = sample.time
         t0 = time.perf_counter()
-        tau = self.controller.update(sample.positions, sample.velocities, wrench, now)
+        with self._lock:
+            tau = self.controller.update(sample.positions, sample.velocities, wrench, t)
+            self._t_last = t
         spent = time.perf_counter() - t0
         self._update_count += 1
         self._update_time_sum += spent
@@ -450,11 +517,12 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         state = self.controller.state
         if state is None or state.status is ControllerStatus.FAULT:
             self._stop(state.message if state is not None else "no state")
-            return
+            return None
         if self._stopped is not None:
             self.get_logger().info(f"commanding again (was: {self._stopped})")
             self._stopped = None
-        self._cmd_msg.data = [float(tau[0]), float(tau[1]), float(tau[2]), float(tau[3])]
+        torques = (float(tau[0]), float(tau[1]), float(tau[2]), float(tau[3]))
+        self._cmd_msg.data = list(torques)
         self._cmd_pub.publish(self._cmd_msg)
         self._published += 1
         self.last_latency = time.monotonic() - sample.received
@@ -462,6 +530,27 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         if self._cycles >= self._decimation:
             self._cycles = 0
             self._publish_state(sample)
+        return torques
+
+    def in_cycle_law(self, wrench: Callable[[], tuple[float, float] | None] | None = None) -> InCycleLaw:
+        """This controller as the actuator driver's in-cycle law (the one-process stack):
+        from then on ``/joint_states`` is not used (the driver calls :meth:`step` on every
+        cycle), nor the stale-state watchdog.
+
+        Args:
+            wrench: returns the latest F/T force (fx, fy) [N] or ``None`` (the F/T reader
+                of the same process); ``None``: no force correction input.
+        """
+        self._in_cycle = True
+        # The samples come from the driver now: no topic input, no stale-state watchdog, so
+        # the executor of the shared process wakes only for parameters, services and
+        # diagnostics (every wake-up holds the interpreter the loop thread needs).
+        for subscription in self._topic_inputs:
+            self.destroy_subscription(subscription)
+        self._topic_inputs = []
+        self._watchdog.cancel()
+        self.destroy_timer(self._watchdog)
+        return InCycleLaw(self, wrench)
 
     def _publish_state(self, sample: _Sample) -> None:
         st = self.controller.state

@@ -43,7 +43,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum, IntFlag
-from typing import Any
+from typing import Any, Protocol
 
 from finger_driver.errors import (
     CalibrationError,
@@ -286,12 +286,16 @@ class JointSample:
         velocity: [rad/s] filtered (see the module docstring); NaN as ``position``.
         effort: [N*m] the torque applied in this cycle (joint 2 is passive: 0).
         stamp: [s] monotonic receive time of the cycle's last frame.
+        time: [s] the bridge's sample time of the cycle: feedback periods counted by the
+            alive counter of ``0x180`` since the driver's first cycle (lost frames
+            included), on the bridge's clock, not the host's.
     """
 
     position: Five
     velocity: Five
     effort: Five
     stamp: float
+    time: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -430,6 +434,21 @@ class DriverSnapshot:
     soft_start_remaining: float = 0.0
 
 
+class CycleController(Protocol):
+    """A control law run inside the driver's cycle (sense, compute, command in one thread).
+
+    :meth:`on_cycle` gets each complete feedback cycle while the drives are on and
+    returns the four torques [N*m] (actuator order) that answer it, or ``None`` to
+    command nothing new (the stored command then ages towards ``command_timeout``).
+    :meth:`on_drives_off` is called once when the drives leave the enabled mode (fault,
+    estop, deactivate), with the reason, so the law resets and ramps in afresh later.
+    """
+
+    def on_cycle(self, sample: JointSample) -> Sequence[float] | None: ...
+
+    def on_drives_off(self, reason: str) -> None: ...
+
+
 def wrap_angle(angle: float) -> float:
     """Wrap an angle [rad] to (-pi, pi]."""
     wrapped = math.remainder(angle, 2.0 * math.pi)
@@ -497,11 +516,25 @@ class ActuatorDriverCore:
         config: the driver configuration.
         residual: optional loop-closure residual ``q (5 joint angles, rad) -> m``
             (``FiveBar.closure_residual``), used by :meth:`closure_residual` only.
+        controller: optional in-cycle control law (:class:`CycleController`): when set,
+            every complete cycle with the drives on asks it for the torques and the
+            command answering that very cycle carries them (no topic, no queue, no
+            cycle of delay in between).
     """
 
-    def __init__(self, config: ActuatorDriverConfig, residual: Callable[[Five], float] | None = None) -> None:
+    def __init__(
+        self,
+        config: ActuatorDriverConfig,
+        residual: Callable[[Five], float] | None = None,
+        controller: CycleController | None = None,
+    ) -> None:
         self.config = config
         self._residual = residual
+        self.controller = controller
+        """The in-cycle control law, or ``None`` (commands come through :meth:`set_command`)."""
+        self._controller_on = False
+        self._sample_time = 0.0
+        self._sample_time_started = False
         self._mode = DriverMode.DISABLED
         self._fault_reason = ""
         self._fault_time: float | None = None
@@ -520,6 +553,7 @@ class ActuatorDriverCore:
         self._boot_count: int | None = None
         self._seen_active_since_enable = False
         self._enabled_since: float | None = None
+        self._enabled_cycles = 0
         self._drive_seen_on = [False] * NUM_ACTUATORS
         self._last_cycle_time: float | None = None
         self._last_tx_time: float | None = None
@@ -689,9 +723,10 @@ class ActuatorDriverCore:
         over ``ramp_time`` after the drives came on (a soft start)."""
         if self._command_time is None:
             return 0.0
-        since = self._enabled_since
-        ramp = self.config.ramp_time
-        start = 1.0 if since is None or ramp <= 0.0 else min(1.0, max(0.0, (now - since) / ramp))
+        # The soft start counts command cycles, not host time: the same torques come out of
+        # the same cycles however the host is scheduled (the lock-step mode relies on it).
+        ramp_cycles = self.config.ramp_time * self.config.cycle_rate
+        start = 1.0 if ramp_cycles <= 1.0 else min(1.0, self._enabled_cycles / ramp_cycles)
         late = now - self._command_time - self.config.command_timeout
         if late <= 0.0:
             return start
@@ -702,18 +737,17 @@ class ActuatorDriverCore:
             return 0.0
         return start * max(0.0, 1.0 - late / self.config.ramp_time)
 
-    def next_command(self, now: float, blind: bool = False) -> TorqueCommand:
+    def next_command(self, now: float) -> TorqueCommand:
         """The command frame for this cycle (and the counter advanced).
 
         ENABLED: the stored torques times the timeout and soft-start ramps, all enable
-        flags set; zero torque (flags still set) when ``blind``: the feedback is late,
-        so nothing is known of the joints the torque would act on.
-        ENABLING: one all-clear frame (zero torque, flags clear), then ENABLED.
+        flags set. ENABLING: one all-clear frame (zero torque, flags clear), then ENABLED.
         Any other mode: zero torque, all flags clear.
         """
         self._last_tx_time = now
         if self._mode is DriverMode.ENABLED:
-            scale = 0.0 if blind else self._ramp_scale(now)
+            self._enabled_cycles += 1
+            scale = self._ramp_scale(now)
             torques = tuple(quantize_torque(t * scale) for t in self._command)
             enabled = (True, True, True, True)
         else:
@@ -722,6 +756,7 @@ class ActuatorDriverCore:
             if self._mode is DriverMode.ENABLING:
                 self._mode = DriverMode.ENABLED
                 self._enabled_since = now
+                self._enabled_cycles = 0
                 self._drive_seen_on = [False] * NUM_ACTUATORS
         self._tx_counter = (self._tx_counter + 1) % COUNTER_MODULI[TORQUE_COMMAND_ID]
         self._applied = torques  # type: ignore[assignment]
@@ -854,6 +889,11 @@ class ActuatorDriverCore:
                 )
         pair.missed_cycles = 0
         dt = step / self.config.cycle_rate
+        if pair_index == 0:
+            # The bridge's sample clock: one feedback period per counter step of 0x180.
+            if self._sample_time_started:
+                self._sample_time += dt
+            self._sample_time_started = True
         for slot, index in enumerate(frame.actuators):
             self._update_actuator(index, frame, slot, dt, now)
         if self._mode is DriverMode.ENABLED:
@@ -882,10 +922,33 @@ class ActuatorDriverCore:
             self._period_mean += 0.01 * (period - self._period_mean) if self._period_mean else period
             self._period_max = max(self._period_max, period)
         self._last_cycle_time = now
-        command = self.next_command(now)
         sample = self._sample(now)
+        self._run_controller(sample)
+        command = self.next_command(now)
+        applied = self._applied
+        sample = JointSample(
+            sample.position,
+            sample.velocity,
+            (applied[0], 0.0, applied[1], applied[2], applied[3]),
+            now,
+            sample.time,
+        )
         self._last_sample = sample
         return CycleOutput(command, sample)
+
+    def _run_controller(self, sample: JointSample) -> None:
+        """Ask the in-cycle law for this cycle's torques (drives on), or tell it they went off."""
+        law = self.controller
+        if law is None:
+            return
+        if self._mode is DriverMode.ENABLED:
+            self._controller_on = True
+            torques = law.on_cycle(sample)
+            if torques is not None:
+                self.set_command(torques, sample.stamp)
+        elif self._controller_on:
+            self._controller_on = False
+            law.on_drives_off(self._fault_reason or f"drives {self._mode.value}")
 
     def _check_drives(self, frame: ActuatorFeedback, now: float) -> None:
         """Once the feedback showed all four drives on, a drive reported off means the
@@ -968,21 +1031,23 @@ class ActuatorDriverCore:
             velocity=(v1, v2, v3, v4, v5),
             effort=(applied[0], 0.0, applied[1], applied[2], applied[3]),
             stamp=now,
+            time=self._sample_time,
         )
 
     # ----------------------------------------------------------------- ticks
-    def on_tick(self, now: float) -> TorqueCommand | None:
-        """Time-based checks, called when no frame arrived for a while.
+    def on_tick(self, now: float) -> None:
+        """Time-based checks, called between frames (when none is waiting).
 
-        A pair silent for longer than ``feedback_timeout`` faults its actuators; a
-        command overdue by more than one cycle (feedback stopped) is sent from here
-        so that the bridge keeps hearing from the host.
+        A pair silent for longer than ``feedback_timeout`` faults its actuators; drives
+        not all reported on ``enable_timeout`` after enabling is a ``DRIVE_OFF`` fault.
+        Nothing is sent from here: every command answers a feedback cycle (or is the
+        all-clear of a fault), so no frame carries a torque computed on stale joints and
+        none races the cycle's own command. While the feedback is late the bridge holds
+        the last command (a zero-order hold, as between two cycles); the command timeout
+        and the feedback faults bound how long.
 
         Args:
             now: [s] monotonic time.
-
-        Returns:
-            A command frame to send, or ``None``.
         """
         for pair_index, pair in enumerate(self._pairs):
             if pair.last_rx is not None and now - pair.last_rx > self.config.feedback_timeout:
@@ -1006,16 +1071,6 @@ class ActuatorDriverCore:
             self._system_fault(
                 now, SystemFault.DRIVE_OFF, f"{off} not on {self.config.enable_timeout} s after enabling"
             )
-        last = self._last_tx_time
-        if last is not None and now - last > 1.5 / self.config.cycle_rate:
-            # The feedback-driven command is overdue: keep the bridge hearing from the host.
-            # Once the feedback is older than missed_cycle_limit cycles nothing is known of
-            # the joints any more, so the torque goes to zero (flags stay set).
-            heard = [pair.last_rx for pair in self._pairs if pair.last_rx is not None]
-            age = now - min(heard) if heard else math.inf
-            blind = age > self.config.missed_cycle_limit / self.config.cycle_rate
-            return self.next_command(now, blind=blind)
-        return None
 
     # ------------------------------------------------------------- reporting
     def check_ready(self, now: float) -> ReadyCheck:
@@ -1094,7 +1149,8 @@ class ActuatorDriverCore:
         return snapshot
 
     def _soft_start_remaining(self, now: float) -> float:
-        since = self._enabled_since
-        if self._mode is not DriverMode.ENABLED or since is None:
+        """[s] left of the soft start (its cycles at the nominal period)."""
+        if self._mode is not DriverMode.ENABLED or self._enabled_since is None:
             return 0.0
-        return max(0.0, since + self.config.ramp_time - now)
+        left = self.config.ramp_time * self.config.cycle_rate - self._enabled_cycles
+        return max(0.0, left / self.config.cycle_rate)

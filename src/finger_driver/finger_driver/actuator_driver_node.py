@@ -32,12 +32,13 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
@@ -47,6 +48,7 @@ from finger_driver.actuator_core import (
     JOINT_NAMES,
     ActuatorDriverConfig,
     ActuatorDriverCore,
+    CycleController,
     CycleOutput,
     DriverConfigError,
     DriverMode,
@@ -61,6 +63,9 @@ from finger_driver.node_params import BUS_PARAMS, ParamSpec, declare, install_ca
 from finger_driver.protocol import TorqueCommand, encode
 
 NODE_NAME = "actuator_driver"
+
+STAMP_MAX_DRIFT_NS = 500_000_000
+"""[ns] drift between the bridge's sample clock and the node's clock that re-anchors the stamps."""
 
 CAN_ERR_BUSOFF = 0x40
 """SocketCAN error class bit of a bus-off error frame (``linux/can/error.h``)."""
@@ -186,6 +191,13 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         self._frame_time_mean = 0.0
         self._frame_time_max = 0.0
         self._last_error_log = 0.0
+        self._cycle_controller: CycleController | None = None
+        self._listeners: list[tuple[Callable[[Any, float], None], Callable[[float], None]]] = []
+        self._stamp_anchor_ns: int | None = None
+        self.stamp_reanchors = 0
+        """Times the sample-time anchor of the ``/joint_states`` stamps was re-taken."""
+        self.topic_commands_ignored = 0
+        """``/finger/effort_command`` messages ignored because an in-cycle law commands."""
         self._joint_pub = self.create_publisher(JointState, "/joint_states", qos_profile_sensor_data)
         self._diag_pub = self.create_publisher(
             DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -204,6 +216,23 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         self._autostart_timer = None
         if self.get_parameter("autostart").value:
             self._autostart_timer = self.create_timer(0.0, self._autostart)
+
+    def add_frame_listener(
+        self, on_message: Callable[[Any, float], None], on_idle: Callable[[float], None]
+    ) -> None:
+        """Hand every received frame (``on_message(message, now)``) and the idle ticks
+        (``on_idle(now)``) on to another node of this process, from the receive thread,
+        after the driver's own handling (the F/T reader of the one-process stack)."""
+        self._listeners.append((on_message, on_idle))
+
+    def attach_cycle_controller(self, controller: CycleController) -> None:
+        """Run ``controller`` inside the feedback cycle (one process, one thread: sense,
+        compute, command). From then on ``/finger/effort_command`` is ignored (counted in
+        :attr:`topic_commands_ignored`). Call before configure, or it applies from the next one."""
+        with self._lock:
+            self._cycle_controller = controller
+            if self._core is not None:
+                self._core.controller = controller
 
     # ------------------------------------------------------------ lifecycle
     def _autostart(self) -> None:
@@ -233,7 +262,9 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         except CanBusError as err:
             self.get_logger().error(f"configure: {err}")
             return TransitionCallbackReturn.FAILURE
-        core = ActuatorDriverCore(config, residual=_residual_function(params))
+        core = ActuatorDriverCore(
+            config, residual=_residual_function(params), controller=self._cycle_controller
+        )
         with self._lock:
             self._bus, self._core, self._bus_name = bus, core, f"{interface}:{channel}"
             self._ready.clear()
@@ -368,6 +399,8 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             self._after(before, now)
         if sample is not None:
             self._publish_joints(sample)
+        for listener, _ in self._listeners:
+            listener(message, now)
         elapsed = time.perf_counter() - start
         self._frame_time_mean += 0.001 * (elapsed - self._frame_time_mean)
         self._frame_time_max = max(self._frame_time_max, elapsed)
@@ -388,10 +421,10 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             if core is None:
                 return
             before = core.mode
-            command = core.on_tick(now)
-            if command is not None:
-                self._send(command, now)
+            core.on_tick(now)
             self._after(before, now)
+        for _, idle in self._listeners:
+            idle(now)
 
     def _on_pump_error(self, exc: BaseException, where: str) -> None:
         now = time.monotonic()
@@ -405,9 +438,22 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             self._last_error_log = now
             self.get_logger().error(f"receive thread: {where} raised {type(exc).__name__}: {exc}")
 
+    def sample_stamp(self, sample: JointSample) -> Time:
+        """The ROS time of a sample: the bridge's sample time on an anchor taken from the
+        node's clock at the first cycle (re-taken, and counted, when the two clocks drift
+        apart by more than ``STAMP_MAX_DRIFT``: a bridge reboot, a simulator that slipped)."""
+        now_ns = self.get_clock().now().nanoseconds
+        sample_ns = round(sample.time * 1e9)
+        anchor = self._stamp_anchor_ns
+        if anchor is None or abs(anchor + sample_ns - now_ns) > STAMP_MAX_DRIFT_NS:
+            if anchor is not None:
+                self.stamp_reanchors += 1
+            anchor = self._stamp_anchor_ns = now_ns - sample_ns
+        return Time(nanoseconds=anchor + sample_ns)
+
     def _publish_joints(self, sample: JointSample) -> None:
         msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = self.sample_stamp(sample).to_msg()
         msg.name = list(JOINT_NAMES)
         msg.position = list(sample.position)
         msg.velocity = list(sample.velocity)
@@ -419,6 +465,10 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         now = time.monotonic()
         with self._lock:
             if self._core is None:
+                return
+            if self._cycle_controller is not None:
+                # The in-cycle law commands; the topic only carries what it applied.
+                self.topic_commands_ignored += 1
                 return
             result = self._core.set_command(list(msg.data), now)
         if not result.verdict.accepted:

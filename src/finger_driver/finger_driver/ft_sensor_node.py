@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
@@ -34,6 +34,18 @@ from finger_driver.ft_core import FtConfig, FtConfigError, FtCore, WrenchSample
 from finger_driver.node_params import BUS_PARAMS, ParamSpec, declare, install_callbacks, values
 
 NODE_NAME = "ft_sensor"
+
+
+class FrameSource(Protocol):
+    """Another node's bus that hands its received frames on (the actuator driver in the
+    one-process stack): ``on_message(message, now)`` for every frame, ``on_idle(now)``
+    between frames, both from its receive thread."""
+
+    def add_frame_listener(
+        self, on_message: Callable[[Any, float], None], on_idle: Callable[[float], None]
+    ) -> None: ...
+
+    def get_name(self) -> str: ...
 
 HARDWARE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("can.ft_rate", "double", None, "[Hz] F/T sample rate of the bridge (hardware.yaml)"),
@@ -99,8 +111,11 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
         FtConfigError: the calibration parameters are missing or invalid.
     """
 
-    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+    def __init__(
+        self, node_name: str = NODE_NAME, frame_source: FrameSource | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(node_name, **kwargs)
+        self._source = frame_source
         declare(self, ALL_PARAMS)
         params = values(self, ALL_PARAMS)
         self._core = FtCore(FtConfig.from_params(params))
@@ -111,6 +126,7 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
         self._pump: FramePump | None = None
         self._bus_name = f"{params['interface']}:{params['channel']}"
         self._last_error = ""
+        self._latest: WrenchSample | None = None
         self._pub = self.create_publisher(WrenchStamped, "/ft_sensor/wrench", qos_profile_sensor_data)
         self._diag_pub = self.create_publisher(
             DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -125,6 +141,15 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
     def _connect(self) -> None:
         if self._bus is not None:
             self._reconnect_timer.cancel()
+            return
+        if self._source is not None:
+            # One process, one bus: the frames come from the actuator driver's receive
+            # thread, in the order they were on the wire.
+            self._source.add_frame_listener(self._on_message, self._on_idle)
+            self._bus = self._source
+            self._bus_name = f"shared with {self._source.get_name()}"
+            self._reconnect_timer.cancel()
+            self.get_logger().info(f"reading F/T frames on the bus {self._bus_name}")
             return
         params = values(self, ALL_PARAMS)
         try:
@@ -157,7 +182,7 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
         if pump is not None:
             pump.shutdown()
         bus, self._bus = self._bus, None
-        if bus is not None:
+        if bus is not None and bus is not self._source:
             bus.shutdown()
 
     def destroy_node(self) -> None:
@@ -192,7 +217,13 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
             f"receive thread: {where} raised {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
         )
 
+    @property
+    def latest(self) -> WrenchSample | None:
+        """The last published sample (``None`` before the first or while stale)."""
+        return self._latest
+
     def _publish(self, sample: WrenchSample, frame_id: str) -> None:
+        self._latest = sample
         msg = WrenchStamped()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = frame_id

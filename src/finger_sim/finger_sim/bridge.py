@@ -519,6 +519,18 @@ class Bridge:
 
     # ------------------------------------------------------------------ tick
 
+    @property
+    def accepted_commands(self) -> int:
+        """Valid torque commands heard since power-up (as :attr:`BridgeStats.commands_accepted`)."""
+        return self._accepted
+
+    def restart_schedule(self, now: float, seed: int) -> None:
+        """Start the cyclic frames afresh at ``now`` [s] (feedback, F/T and heartbeat due at
+        once, then at their rates) and reseed the fault randomness with ``seed``: the
+        lock-step mode's start, so that every run from there is the same, frame for frame."""
+        self._next_feedback = self._next_ft = self._next_heartbeat = now
+        self._rng = np.random.default_rng(seed)
+
     def tick(self, now: float) -> list[WireFrame]:
         """Run the bridge at time ``now`` [s] (call it once per cycle, after the plant
         stepped) and return the frames it puts on the wire, in order.

@@ -81,17 +81,20 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from finger_control.errors import FingerControlError
 from finger_control.params_file import default_config_dir, load_params
+from finger_control.realtime import raise_priority
 from finger_control.ros_spin import run_node
 from finger_driver.errors import FingerDriverError
 from finger_sim.errors import FingerSimError
 from finger_sim.faults import Fault, FaultKind, FaultSpecError, parse_faults
 from finger_sim.sim_report import diagnostic_reports
-from finger_sim.sim_runner import CONFIG_FILES, SimBridgeRunner, open_transport
+from finger_sim.sim_runner import CONFIG_FILES, Lockstep, SimBridgeRunner, open_transport
 
 NODE_NAME = "sim"
 JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5")
@@ -187,6 +190,48 @@ NODE_PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
         "ft_sensor",
         _descriptor("ft_frame", Parameter.Type.STRING, "frame_id of /sim/contact_wrench"),
     ),
+    "lockstep.enabled": (
+        False,
+        _descriptor(
+            "lockstep.enabled",
+            Parameter.Type.BOOL,
+            "lock-step mode: one bridge cycle per answered feedback (deterministic), /clock published",
+            read_only=True,
+        ),
+    ),
+    "lockstep.timeout": (
+        0.1,
+        _descriptor(
+            "lockstep.timeout",
+            Parameter.Type.DOUBLE,
+            "[s] wall time a cycle waits for the host's command before running on (counted)",
+            low=0.001,
+            high=10.0,
+            read_only=True,
+        ),
+    ),
+    "lockstep.max_rtf": (
+        1.0,
+        _descriptor(
+            "lockstep.max_rtf",
+            Parameter.Type.DOUBLE,
+            "highest real-time factor in lock step (0 = as fast as the host answers)",
+            low=0.0,
+            high=1000.0,
+            read_only=True,
+        ),
+    ),
+    "realtime_priority": (
+        0,
+        _descriptor(
+            "realtime_priority",
+            Parameter.Type.INTEGER,
+            "SCHED_FIFO priority of the simulation threads (0 = normal scheduling)",
+            low=0,
+            high=99,
+            read_only=True,
+        ),
+    ),
     "faults": (
         Parameter.Type.STRING_ARRAY,
         _descriptor(
@@ -217,6 +262,14 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
             self.declare_parameter(name, default, descriptor)
         params = self._declare_plant_parameters()
         self._faults = self._parse_fault_param(self.get_parameter_or("faults").value)
+        # Before the hub's and the simulation's threads start, so that they inherit it.
+        priority = raise_priority(int(self.get_parameter("realtime_priority").value))
+        lockstep = None
+        if self.get_parameter("lockstep.enabled").value:
+            lockstep = Lockstep(
+                float(self.get_parameter("lockstep.timeout").value),
+                float(self.get_parameter("lockstep.max_rtf").value),
+            )
         self._transport = open_transport(
             str(self.get_parameter("transport").value),
             str(self.get_parameter("channel").value),
@@ -226,7 +279,9 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
         )
         try:
             seed = int(params.get("seed", 0))
-            self.runner = SimBridgeRunner.from_params(params, self._transport.bus, seed=seed)
+            self.runner = SimBridgeRunner.from_params(
+                params, self._transport.bus, seed=seed, lockstep=lockstep
+            )
         except BaseException:
             self._transport.shutdown()
             raise
@@ -237,19 +292,29 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
         self._base_frame = str(self.get_parameter("base_frame").value)
         self._ft_frame = str(self.get_parameter("ft_frame").value)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self._joint_pub = self.create_publisher(JointState, "/sim/joint_states", qos_profile_sensor_data)
-        self._tip_pub = self.create_publisher(PointStamped, "/sim/tip", qos_profile_sensor_data)
-        self._wrench_pub = self.create_publisher(
-            WrenchStamped, "/sim/contact_wrench", qos_profile_sensor_data
+        # Lock step is for results: the ground truth then goes out reliably (every sample
+        # recorded); in real time it is sensor data like any other state.
+        truth_qos = (
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+            if lockstep is not None
+            else qos_profile_sensor_data
         )
+        self._joint_pub = self.create_publisher(JointState, "/sim/joint_states", truth_qos)
+        self._tip_pub = self.create_publisher(PointStamped, "/sim/tip", truth_qos)
+        self._wrench_pub = self.create_publisher(WrenchStamped, "/sim/contact_wrench", truth_qos)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
         self.create_subscription(WrenchStamped, "/sim/external_wrench", self._on_external_wrench, reliable)
         self.create_service(Trigger, "~/clear_faults", self._on_clear_faults)
         self.create_service(Trigger, "~/reboot_bridge", self._on_reboot)
         self.create_service(Trigger, "~/reset_plant", self._on_reset_plant)
-        self._publish_timer = self.create_timer(
-            1.0 / float(self.get_parameter("publish_rate").value), self._publish_truth
+        self._clock_pub = (
+            self.create_publisher(Clock, "/clock", reliable)
+            if lockstep is not None
+            else None
         )
+        self._truth_every = self._decimation(float(self.get_parameter("publish_rate").value))
+        self._truth_countdown = 1
+        self.runner.add_cycle_hook(self._on_cycle)
         self._diag_timer = self.create_timer(
             1.0 / float(self.get_parameter("diagnostics_rate").value), self._publish_diagnostics
         )
@@ -263,6 +328,12 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
         self.get_logger().info(
             f"simulated finger on {self._transport.description}, bridge at "
             f"{self.runner.bridge.config.cycle_rate:g} Hz"
+            + (
+                f", lock step (timeout {lockstep.timeout:g} s, max RTF {lockstep.max_rtf:g})"
+                if lockstep is not None
+                else ""
+            )
+            + f", {priority.message}"
         )
 
     # ------------------------------------------------------------------ parameters
@@ -316,9 +387,7 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
             if parameter.name == "faults":
                 self._apply_faults(parse_faults(list(parameter.value or ())))
             elif parameter.name == "publish_rate":
-                self._publish_timer.cancel()
-                self.destroy_timer(self._publish_timer)
-                self._publish_timer = self.create_timer(1.0 / parameter.value, self._publish_truth)
+                self._truth_every = self._decimation(float(parameter.value))
             elif parameter.name == "diagnostics_rate":
                 self._diag_timer.cancel()
                 self.destroy_timer(self._diag_timer)
@@ -379,9 +448,31 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
         self.runner.set_external_force(fx, fy)
         self.external_force = (fx, fy)
 
-    def _publish_truth(self) -> None:
+    def _decimation(self, rate: float) -> int:
+        """Bridge cycles between two ground-truth publications at ``rate`` [Hz]."""
+        return max(1, round(self.runner.bridge.config.cycle_rate / rate))
+
+    def _on_cycle(self, runner: SimBridgeRunner) -> None:
+        """After every bridge cycle, in the simulation thread: the ground truth every
+        ``publish_rate`` (whole cycles, so the same samples in every lock-step run) and,
+        in lock step, ``/clock``."""
+        self._truth_countdown -= 1
+        if self._truth_countdown > 0:
+            return
+        self._truth_countdown = self._truth_every
+        sim_stamp = None
+        if self._clock_pub is not None:
+            sim_stamp = Time(nanoseconds=round(runner.plant.time * 1e9)).to_msg()
+            clock = Clock()
+            clock.clock = sim_stamp
+            self._clock_pub.publish(clock)
+            if runner.frozen:
+                return  # nothing moves before the lock step starts
+        self._publish_truth(sim_stamp)
+
+    def _publish_truth(self, sim_stamp: Any = None) -> None:
         truth = self.runner.ground_truth()
-        stamp = self.get_clock().now().to_msg()
+        stamp = sim_stamp if sim_stamp is not None else self.get_clock().now().to_msg()
         joints = self._joint_msg
         joints.header.stamp = stamp
         joints.position = list(truth.joint_angles)

@@ -16,12 +16,30 @@ exchanged between cycles).
 The real-time loop steps one bridge cycle (``1 / can.cycle_rate``) per tick on a
 monotonic schedule and waits for the next deadline *in* ``bus.recv``, so a
 command is applied when it arrives. A tick that starts more than one period late
-is an overrun; when it falls ``max_lag`` behind the loop drops the backlog (the
-simulated time then lags the wall clock, which the real-time factor shows).
+is an overrun; once it falls ``max_lag`` (default: one period) behind, the loop
+drops the backlog instead of catching up: after a stall of the host the plant
+goes on at its physical pace (the simulated time then lags the wall clock, which
+the real-time factor shows), never in a burst of cycles that would deliver
+feedback faster than a real finger moves and leave the commands behind.
+
+Lock-step mode (:class:`Lockstep`, for results that must not depend on the host):
+the bridge advances one cycle only after a valid command has arrived since it
+sent the previous feedback (the host's answer to it), or after ``timeout`` [s] of
+wall time (it then runs on, as real hardware would, and counts it), and never
+faster than ``max_rtf`` times real time. Before the host enables the drives the
+simulated finger waits, frozen: the plant does not move and every feedback sample
+reads the same (the sensor noise restarts from the seed at each one), so the host
+configures at its own pace; the first command with a drive enabled *arms* the
+lock step: the plant, the sensor noise and the bridge's schedule start from there,
+the same in every run. Two runs of the same command then give the same physics,
+sample for sample, however the host is loaded (the host must answer each cycle
+exactly once and compute its commands from the feedback alone, as the
+one-process stack does).
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import threading
@@ -39,7 +57,7 @@ from finger_control.params_file import load_params
 from finger_driver.can_bus import open_bus
 from finger_sim.bridge import Bridge, BridgeConfig, BridgeStats, WireFrame
 from finger_sim.can_hub import CanHub, HubBus
-from finger_sim.errors import FingerSimError, PlantSingularityError
+from finger_sim.errors import FingerSimError, PlantSingularityError, SimConfigError
 from finger_sim.faults import Fault, FaultKind
 
 if TYPE_CHECKING:
@@ -55,6 +73,26 @@ FloatArray = NDArray[np.float64]
 
 class SimRunnerError(FingerSimError, RuntimeError):
     """The simulation loop stopped on an error (kept in :attr:`SimBridgeRunner.error`)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Lockstep:
+    """The lock-step mode (see the module docstring).
+
+    Attributes:
+        timeout: [s] wall time a cycle waits for the host's answer before running on.
+        max_rtf: highest real-time factor (1.0: never faster than real time; 0: as
+            fast as the host answers).
+    """
+
+    timeout: float = 0.1
+    max_rtf: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.timeout) and self.timeout > 0.0):
+            raise SimConfigError(f"lockstep timeout must be positive [s], got {self.timeout!r}")
+        if not (math.isfinite(self.max_rtf) and self.max_rtf >= 0.0):
+            raise SimConfigError(f"lockstep max_rtf must be >= 0 (0 = unpaced), got {self.max_rtf!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,6 +135,10 @@ class RunnerStats:
         rx_frames: frames read from the bus.
         tx_frames: frames written to the bus.
         send_errors: ``bus.send`` failures (frames lost on our side).
+        lockstep: whether the lock-step mode is on.
+        lockstep_armed: whether it started (the host enabled the drives).
+        lockstep_timeouts: cycles that ran on without the host's answer.
+        lockstep_start: [s] simulated time at which the lock step started (NaN before).
     """
 
     cycles: int
@@ -111,6 +153,10 @@ class RunnerStats:
     rx_frames: int
     tx_frames: int
     send_errors: int
+    lockstep: bool = False
+    lockstep_armed: bool = False
+    lockstep_timeouts: int = 0
+    lockstep_start: float = math.nan
 
 
 def _to_message(frame: WireFrame) -> can.Message:
@@ -131,8 +177,10 @@ class SimBridgeRunner:
         config: the bridge's timing and limits.
         seed: seed of the bridge's fault randomness.
         own_bus: shut the bus down in :meth:`shutdown`.
-        max_lag: [s] backlog beyond which the real-time loop stops catching up.
+        max_lag: [s] backlog beyond which the real-time loop drops it instead of catching
+            up; ``None``: one period (no burst of cycles at all).
         stats_window: [s] window of :attr:`RunnerStats.window_rtf`.
+        lockstep: the lock-step mode, or ``None`` (real time).
     """
 
     def __init__(
@@ -143,17 +191,27 @@ class SimBridgeRunner:
         *,
         seed: int = 0,
         own_bus: bool = False,
-        max_lag: float = 0.05,
+        max_lag: float | None = None,
         stats_window: float = 1.0,
+        lockstep: Lockstep | None = None,
     ) -> None:
         self.plant = plant
         self.bus = bus
         self.bridge = Bridge(plant, config, seed=seed)
+        self._seed = seed
+        self._lockstep = lockstep
+        self._armed = False
+        self._answered = False
+        self._lockstep_timeouts = 0
+        self._lockstep_start = math.nan
+        self._accepted_at_feedback = 0
+        # The sensor noise's generator as it starts, to restart it in lock step.
+        self._rng_start = copy.deepcopy(plant.rng.bit_generator.state)
         self.lock = threading.RLock()
         """Held while the loop steps; hold it to read or change the plant from another thread."""
         self._own_bus = own_bus
         self._period = 1.0 / config.cycle_rate
-        self._max_lag = max_lag
+        self._max_lag = self._period if max_lag is None else max_lag
         self._window = stats_window
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -184,7 +242,12 @@ class SimBridgeRunner:
 
     @classmethod
     def from_params(
-        cls, params: Mapping[str, Any], bus: can.BusABC, seed: int = 0, own_bus: bool = False
+        cls,
+        params: Mapping[str, Any],
+        bus: can.BusABC,
+        seed: int = 0,
+        own_bus: bool = False,
+        lockstep: Lockstep | None = None,
     ) -> SimBridgeRunner:
         """Build plant and bridge from flat parameters (``geometry.*``, ``can.*``,
         ``actuators.*``, ``pots.*``, ``ft.*`` and the ``sim`` node's).
@@ -194,7 +257,14 @@ class SimBridgeRunner:
         """
         from finger_sim.plant import FingerPlant
 
-        return cls(FingerPlant(params), bus, BridgeConfig.from_params(params), seed=seed, own_bus=own_bus)
+        return cls(
+            FingerPlant(params),
+            bus,
+            BridgeConfig.from_params(params),
+            seed=seed,
+            own_bus=own_bus,
+            lockstep=lockstep,
+        )
 
     @classmethod
     def from_config_dir(
@@ -230,13 +300,31 @@ class SimBridgeRunner:
 
     def _handle(self, message: can.Message, now: float) -> None:
         self._rx += 1
-        self.bridge.receive(
+        bridge = self.bridge
+        bridge.receive(
             message.arbitration_id,
             bytes(message.data),
             now,
             is_error=bool(message.is_error_frame),
             is_extended=bool(message.is_extended_id or message.is_remote_frame),
         )
+        if self._lockstep is not None and bridge.accepted_commands != self._accepted_at_feedback:
+            self._answered = True
+            if not self._armed and any(bridge.drives[1]):
+                self._arm()
+
+    def _arm(self) -> None:
+        """Start the lock step: the first command with a drive enabled arrived."""
+        self._armed = True
+        self._lockstep_start = self.plant.time
+        self.plant.rng.bit_generator.state = copy.deepcopy(self._rng_start)
+        self.bridge.restart_schedule(self._time, self._seed)
+        LOG.info("lock step armed at simulated time %.4f s", self.plant.time)
+
+    @property
+    def frozen(self) -> bool:
+        """Lock step before the host enabled the drives: the plant waits, unmoved."""
+        return self._lockstep is not None and not self._armed
 
     def _drain(self) -> None:
         while True:
@@ -284,7 +372,11 @@ class SimBridgeRunner:
         start = time.thread_time()
         with self.lock:
             self._drain()
-            if self.plant_error is None:
+            frozen = self.frozen
+            if frozen:
+                # Every waiting sample reads the same: the noise restarts from the seed.
+                self.plant.rng.bit_generator.state = copy.deepcopy(self._rng_start)
+            elif self.plant_error is None:
                 try:
                     self.plant.step(self._period)
                 except PlantSingularityError as err:
@@ -293,6 +385,8 @@ class SimBridgeRunner:
                     self.bridge.inject(Fault(FaultKind.BRIDGE_FAULT), self._time)
             self._time += self._period
             self._send(self.bridge.tick(self._time))
+            self._accepted_at_feedback = self.bridge.accepted_commands
+            self._answered = False
             self._cycles += 1
             for hook in self._hooks:
                 hook(self)
@@ -357,6 +451,7 @@ class SimBridgeRunner:
         self._sim_start = self._time
         self._samples = [(self._wall_start, self._time)]
         deadline = self._wall_start
+        lockstep = self._lockstep
         try:
             while not self._stop.is_set():
                 now = clock()
@@ -369,18 +464,50 @@ class SimBridgeRunner:
                     deadline = now
                 self.step_cycle()
                 self._sample(clock())
-                deadline += period
-                while True:
-                    remaining = deadline - clock()
-                    if remaining <= 0.0 or self._stop.is_set():
-                        break
-                    message = self.bus.recv(timeout=remaining)
-                    if message is not None:
-                        with self.lock:
-                            self._handle(message, self._time)
+                if lockstep is not None and self._armed:
+                    self._await_answer(lockstep.timeout)
+                    if lockstep.max_rtf <= 0.0:
+                        deadline = clock()
+                        continue
+                    deadline += period / lockstep.max_rtf
+                else:
+                    deadline += period
+                self._receive_until(deadline)
         except Exception as err:  # the loop must not die silently
             self.error = err
             LOG.exception("simulation loop stopped")
+
+    def _receive_until(self, deadline: float, until_answered: bool = False) -> bool:
+        """Take frames until ``deadline`` (monotonic [s]), or until the host answered.
+
+        Returns:
+            Whether the host answered the last feedback (lock step).
+        """
+        clock = time.monotonic
+        while not self._stop.is_set():
+            if until_answered and self._answered:
+                return True
+            remaining = deadline - clock()
+            if remaining <= 0.0:
+                break
+            message = self.bus.recv(timeout=remaining)
+            if message is not None:
+                with self.lock:
+                    self._handle(message, self._time)
+        return self._answered
+
+    def _await_answer(self, timeout: float) -> None:
+        """Lock step: wait until a valid command arrived since the last feedback, or
+        ``timeout`` [s] (counted; the bridge then runs on)."""
+        answered = self._receive_until(time.monotonic() + timeout, until_answered=True)
+        if not answered and not self._stop.is_set():
+            self._lockstep_timeouts += 1
+            if self._lockstep_timeouts in (1, 10, 100) or self._lockstep_timeouts % 1000 == 0:
+                LOG.warning(
+                    "lock step: no answer to a feedback cycle within %.3f s (%d so far): running on",
+                    timeout,
+                    self._lockstep_timeouts,
+                )
 
     def _sample(self, wall: float) -> None:
         samples = self._samples
@@ -437,6 +564,10 @@ class SimBridgeRunner:
             rx_frames=self._rx,
             tx_frames=self._tx,
             send_errors=self._send_errors,
+            lockstep=self._lockstep is not None,
+            lockstep_armed=self._armed,
+            lockstep_timeouts=self._lockstep_timeouts,
+            lockstep_start=self._lockstep_start,
         )
 
     def bridge_stats(self) -> BridgeStats:

@@ -1,16 +1,27 @@
-"""``finger-stack``: the whole stack on the simulator, as separate processes.
+"""``finger-stack``: the whole stack on the simulator, the main job.
 
-Starts the simulator (its CAN hub on 127.0.0.1), the actuator driver and the
-F/T reader (python-can ``socketcand`` clients of that hub), the compliance
-controller and the recorder; runs the paper's hybrid wall experiment (seed 000
-section 5: position along x, 3 N along y from K_yy = 500 N/m) for
-``--duration`` seconds; stops everything with SIGINT; then reads the bag back
-and prints the contact-force tracking and writes the figures.
+Starts the recorder, the simulator (its CAN hub on 127.0.0.1) and the inner loop:
+by default the actuator driver, the F/T reader and the compliance controller in ONE
+process (``finger-control-stack``: sense, compute and command in one thread, see
+:mod:`finger_driver.control_stack`); with ``--separate-processes`` as three
+processes talking over topics. Runs the paper's hybrid wall experiment (seed 000
+section 5: position along x, 3 N along y from K_yy = 500 N/m) for ``--duration``
+seconds, printing progress (phase, time, force); stops everything with SIGINT; then
+judges the run from its bag (:mod:`finger_sim.run_check`: the finger pressed, the
+ground-truth force stayed in the band of ``config/stack.yaml``, no driver fault, no
+dropped torque) and writes the figures.
 
-Every child runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the
-stack's own ``ROS_DOMAIN_ID``. The run folder (``--output``, default
-``runs/stack_<time>``) keeps the generated params file, each process's log,
-the bag (``bag/``) and the PNG figures (``figures/``).
+Exit status: 0 when the run passed, 1 when it ran but failed its check (or a process
+failed), 2 for bad options or configuration (refused before anything starts).
+
+``--lockstep``: the simulator advances one cycle per answered feedback and publishes
+``/clock``; every node runs on simulated time: the same command gives the same
+recorded physics whatever else the machine does (the mode for results tables).
+
+Every child runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the stack's own
+``ROS_DOMAIN_ID``. The run folder (``--output``, default ``runs/stack_<time>``) keeps
+the generated params file, each process's log, the bag (``bag/``), the figures
+(``figures/``) and the verdict (``verdict.txt``).
 """
 
 from __future__ import annotations
@@ -18,21 +29,30 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import shlex
 import socket
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-import numpy as np
 import yaml
 
+from finger_control.errors import FingerControlError
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.ros_env import ensure_local_ros_env
-from finger_sim.process_group import ProcessGroup, ProcessSpec, wait_for
+from finger_sim.process_group import ProcessExitedError, ProcessGroup, ProcessSpec, wait_for
+from finger_sim.run_check import RunCheckConfig, RunVerdict, check_run
 
 CONFIG_FILES = ("finger.yaml", "hardware.yaml", "sim.yaml", "driver.yaml", "controller.yaml", "recorder.yaml")
+STACK_FILE = "stack.yaml"
+LAYOUTS = ("one_process", "separate")
+
+
+class StackConfigError(FingerControlError, ValueError):
+    """The stack's options or config files are unusable (exit status 2)."""
 
 
 @dataclass(frozen=True)
@@ -42,22 +62,60 @@ class StackOptions:
     Attributes:
         duration: [s] how long the experiment runs once every node is up.
         output: run folder (created).
-        config_dir: folder holding the params files of ``CONFIG_FILES``.
+        config_dir: folder holding the params files of ``CONFIG_FILES`` and ``stack.yaml``.
         cycle_rate: [Hz] bridge feedback / command cycle (``can.cycle_rate``).
+        ft_rate: [Hz] the F/T sample rate (``can.ft_rate``, at most ``cycle_rate``).
         scheme: controller scheme (``joint_based`` or ``operational``).
         preload_correction: include the T_phi . H term of eq 34.
         record: run the recorder.
         domain_id: ROS domain of every child.
+        layout: ``one_process`` or ``separate``.
+        lockstep: deterministic lock-step mode (one-process layout only).
+        lockstep_timeout: [s] the bridge's wait for each answer in lock step.
+        hub_port: TCP port of the CAN hub on 127.0.0.1 (0: a free one).
+        realtime_priority: SCHED_FIFO priority of the inner loop and the simulator (0: off).
+        progress_period: [s] between progress lines (0: none).
+        check: the bounds of a good run.
     """
 
     duration: float
     output: Path
     config_dir: Path
     cycle_rate: float
+    ft_rate: float
     scheme: str
     preload_correction: bool
     record: bool
     domain_id: int
+    layout: str = "one_process"
+    lockstep: bool = False
+    lockstep_timeout: float = 0.1
+    hub_port: int = 0
+    realtime_priority: int = 50
+    progress_period: float = 1.0
+    check: RunCheckConfig = field(default_factory=RunCheckConfig)
+
+    def __post_init__(self) -> None:
+        if not (self.duration > 0.0):
+            raise StackConfigError(f"--duration must be positive [s], got {self.duration!r}")
+        if self.layout not in LAYOUTS:
+            raise StackConfigError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
+        if self.lockstep and self.layout != "one_process":
+            raise StackConfigError(
+                "--lockstep needs the one-process inner loop (with separate processes the answer "
+                "to a cycle depends on topic delivery times): drop --separate-processes"
+            )
+        if not (self.cycle_rate > 0.0) or self.ft_rate > self.cycle_rate:
+            raise StackConfigError(
+                f"--cycle-rate {self.cycle_rate:g} Hz must be positive and at least can.ft_rate "
+                f"({self.ft_rate:g} Hz, hardware.yaml)"
+            )
+        if not 0 <= self.hub_port <= 65535:
+            raise StackConfigError(f"--hub-port must be in 0..65535 (0 = a free one), got {self.hub_port}")
+        if not 0 <= self.realtime_priority <= 99:
+            raise StackConfigError(
+                f"realtime priority must be in 0..99 (0 = off), got {self.realtime_priority}"
+            )
 
 
 def free_port() -> int:
@@ -77,138 +135,301 @@ def _accepts(port: int) -> bool:
 
 
 def stack_params(options: StackOptions, port: int) -> dict[str, object]:
-    """The params file the stack adds after ``config/``: transport, autostart,
-    the run's rates and the relaxed watchdogs a loaded 2-core machine needs
-    (a Python simulator may stall tens of ms under load)."""
+    """The params file the stack adds after ``config/``: the transport (hub port),
+    autostart, the run's rate and scheme, the recorder's output and, in lock step,
+    simulated time for every node."""
     bus_kwargs = f'{{"host": "127.0.0.1", "port": {port}}}'
-    can = {"cycle_rate": options.cycle_rate, "watchdog_timeout": 0.1}
-    return {
-        "sim": {
-            "ros__parameters": {"transport": "hub", "hub": {"host": "127.0.0.1", "port": port}, "can": can}
-        },
+    sim: dict[str, Any] = {
+        "transport": "hub",
+        "hub": {"host": "127.0.0.1", "port": port},
+        "can": {"cycle_rate": options.cycle_rate},
+        "realtime_priority": options.realtime_priority,
+    }
+    if options.lockstep:
+        sim["lockstep"] = {"enabled": True, "timeout": options.lockstep_timeout}
+    params: dict[str, object] = {
+        "sim": {"ros__parameters": sim},
         "actuator_driver": {
             "ros__parameters": {
-                "bus_kwargs": bus_kwargs, "autostart": True, "feedback_timeout": 0.2,
-                "configure_timeout": 5.0, "can": {"cycle_rate": options.cycle_rate},
+                "bus_kwargs": bus_kwargs, "autostart": True, "configure_timeout": 10.0,
+                "can": {"cycle_rate": options.cycle_rate},
             }
         },
-        "ft_sensor": {"ros__parameters": {"bus_kwargs": bus_kwargs, "stale_timeout": 0.2}},
+        "ft_sensor": {"ros__parameters": {"bus_kwargs": bus_kwargs}},
         "compliance_controller": {
             "ros__parameters": {
                 "scheme": options.scheme, "preload_correction": options.preload_correction,
-                "control_rate": options.cycle_rate, "joint_state_timeout": 0.1,
+                "control_rate": options.cycle_rate,
             }
         },
         "record": {"ros__parameters": {"output": str(options.output / "bag")}},
     }
+    if options.lockstep:
+        params["/**"] = {"ros__parameters": {"use_sim_time": True}}
+    return params
 
 
-def _node(module: str, params: Sequence[Path]) -> tuple[str, ...]:
-    argv = [sys.executable, "-m", module, "--ros-args"]
+def _argv(executable: str, params: Sequence[Path], before: Sequence[str] = ()) -> tuple[str, ...]:
+    argv = [sys.executable, "-m", executable, *before, "--ros-args"]
     for path in params:
         argv += ["--params-file", str(path)]
     return tuple(argv)
 
 
-def run_stack(options: StackOptions) -> int:
-    """Run the stack once; return 0 when every node ran and stopped cleanly."""
-    options.output.mkdir(parents=True, exist_ok=False)
-    port = free_port()
-    overrides = options.output / "stack.yaml"
-    overrides.write_text(yaml.safe_dump(stack_params(options, port), sort_keys=False), encoding="utf-8")
-    params = [options.config_dir / name for name in CONFIG_FILES] + [overrides]
-    env = {
+def process_specs(options: StackOptions, params: Sequence[Path]) -> list[ProcessSpec]:
+    """The processes of the run, in start order."""
+    specs = []
+    if options.record:
+        specs.append(ProcessSpec("record", _argv("finger_sim.recorder_node", params)))
+    specs.append(ProcessSpec("sim", _argv("finger_sim.sim_node", params)))
+    if options.layout == "one_process":
+        priority = ("--realtime-priority", str(options.realtime_priority))
+        specs.append(ProcessSpec("control_stack", _argv("finger_driver.control_stack", params, priority)))
+    else:
+        specs += [
+            ProcessSpec("actuator_driver", _argv("finger_driver.actuator_driver_node", params)),
+            ProcessSpec("ft_sensor", _argv("finger_driver.ft_sensor_node", params)),
+            ProcessSpec("compliance_controller", _argv("finger_control.compliance_controller_node", params)),
+        ]
+    return specs
+
+
+def _environment(options: StackOptions) -> dict[str, str]:
+    return {
         "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "LOCALHOST",
         "ROS_DOMAIN_ID": str(options.domain_id),
         "PYTHONUNBUFFERED": "1",
     }
+
+
+def print_commands(options: StackOptions) -> None:
+    """Print the commands that start the same graph by hand (``--print-commands``)."""
+    port = options.hub_port or 29536
+    overrides = options.output / "stack.yaml"
+    params = [options.config_dir / name for name in CONFIG_FILES] + [overrides]
+    env = _environment(options)
+    print("# the stack's params file (write it first):")
+    print(f"mkdir -p {shlex.quote(str(options.output))} && cat > {shlex.quote(str(overrides))} <<'EOF'")
+    print(yaml.safe_dump(stack_params(options, port), sort_keys=False).rstrip())
+    print("EOF")
+    print("# one terminal each, in this order:")
+    prefix = " ".join(f"{key}={value}" for key, value in env.items() if key != "PYTHONUNBUFFERED")
+    for spec in process_specs(options, params):
+        print(f"{prefix} {' '.join(shlex.quote(a) for a in spec.argv)}")
+
+
+def run_stack(options: StackOptions) -> int:
+    """Run the stack once; return the exit status (0: the run passed its check)."""
+    options.output.mkdir(parents=True, exist_ok=False)
+    port = options.hub_port or free_port()
+    overrides = options.output / "stack.yaml"
+    overrides.write_text(yaml.safe_dump(stack_params(options, port), sort_keys=False), encoding="utf-8")
+    params = [options.config_dir / name for name in CONFIG_FILES] + [overrides]
+    env = _environment(options)
+    mode = "lock step" if options.lockstep else "real time"
     print(f"finger-stack: run folder {options.output}, ROS_DOMAIN_ID={options.domain_id}, "
-          f"CAN hub 127.0.0.1:{port}, cycle {options.cycle_rate:.0f} Hz")
-    specs = [
-        ProcessSpec("sim", _node("finger_sim.sim_node", params)),
-        ProcessSpec("actuator_driver", _node("finger_driver.actuator_driver_node", params)),
-        ProcessSpec("ft_sensor", _node("finger_driver.ft_sensor_node", params)),
-        ProcessSpec("compliance_controller", _node("finger_control.compliance_controller_node", params)),
-    ]
-    if options.record:
-        specs.insert(0, ProcessSpec("record", _node("finger_sim.recorder_node", params)))
-    with ProcessGroup(env=env, log_dir=options.output / "logs", stop_timeout=10.0) as group:
-        for spec in specs:
-            group.start(spec)
-            if spec.name == "sim":
-                wait_for(lambda: _accepts(port), 30.0, "the simulator's CAN hub", group)
-        print(f"finger-stack: {len(specs)} processes up; running the wall experiment "
-              f"for {options.duration:.1f} s")
-        deadline = time.monotonic() + options.duration
-        while time.monotonic() < deadline:
-            group.check_alive()
-            time.sleep(0.1)
-        codes = group.stop([s.name for s in specs if s.name != "record"])
-        codes.update(group.stop(["record"]))
-    failed = {name: code for name, code in codes.items() if code != 0}
+          f"CAN hub 127.0.0.1:{port}, cycle {options.cycle_rate:.0f} Hz, {options.layout}, {mode}")
+    specs = process_specs(options, params)
+    os.environ.update({k: v for k, v in env.items() if k.startswith("ROS_")})
+    monitor = _start_monitor()
+    problems: list[str] = []
+    codes: dict[str, int] = {}
+    try:
+        with ProcessGroup(env=env, log_dir=options.output / "logs", stop_timeout=10.0) as group:
+            for spec in specs:
+                group.start(spec)
+                if spec.name == "sim":
+                    wait_for(lambda: _accepts(port), 30.0, "the simulator's CAN hub", group)
+            print(f"finger-stack: {len(specs)} processes up; running the wall experiment "
+                  f"for {options.duration:.1f} s")
+            problems += _watch(group, monitor, options)
+            names = [s.name for s in specs if s.name != "record"]
+            codes = group.stop(names)
+            codes.update(group.stop(["record"]))
+    finally:
+        _stop_monitor(monitor)
     for name, code in codes.items():
         print(f"finger-stack: {name} exited with {code}")
-    if options.record:
-        report(options)
-    return 1 if failed else 0
+        if code != 0:
+            problems.append(f"{name} exited with {code}")
+    verdict = report(options) if options.record else None
+    if verdict is not None and not verdict.ok:
+        problems += list(verdict.reasons)
+    status = 1 if problems else 0
+    text = "ok" if not problems else "FAILED: " + "; ".join(dict.fromkeys(problems))
+    (options.output / "verdict.txt").write_text(text + "\n", encoding="utf-8")
+    print(f"finger-stack: {text}")
+    return status
 
 
-def report(options: StackOptions) -> None:
-    """Print the contact-force tracking of the run and write its figures."""
+def _start_monitor() -> Any:
+    """The progress monitor node and its executor (in this process)."""
+    import rclpy
+    import rclpy.executors
+
+    from finger_sim.stack_monitor import StackMonitor
+
+    rclpy.init(args=[])
+    node = StackMonitor()
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    return node, executor
+
+
+def _stop_monitor(monitor: Any) -> None:
+    from finger_control.ros_spin import shutdown
+
+    node, _ = monitor
+    node.destroy_node()
+    shutdown()
+
+
+def _watch(group: ProcessGroup, monitor: Any, options: StackOptions) -> list[str]:
+    """Run for ``duration`` printing progress; stop early when a process dies or the
+    driver reports a fault. Returns what went wrong."""
+    node, executor = monitor
+    deadline = time.monotonic() + options.duration
+    next_line = time.monotonic() + options.progress_period
+    while time.monotonic() < deadline:
+        try:
+            group.check_alive()
+        except ProcessExitedError as err:
+            return [str(err).splitlines()[0]]
+        executor.spin_once(timeout_sec=0.05)
+        if node.faults:
+            print(f"finger-stack: driver fault: {node.faults[0]}; stopping")
+            return []  # the verdict from the bag names it
+        if options.progress_period > 0.0 and time.monotonic() >= next_line:
+            next_line += options.progress_period
+            print(f"finger-stack: {node.line()}", flush=True)
+    return []
+
+
+def judge_bag(bag: Path, check: RunCheckConfig) -> RunVerdict:
+    """The run's verdict from its bag (ground-truth force, joint efforts, driver faults)."""
+    from finger_sim.bag_series import iter_decoded
+
+    force: list[tuple[float, float]] = []
+    efforts: list[tuple[float, tuple[float, ...]]] = []
+    faults: list[tuple[float, str]] = []
+    t0: int | None = None
+    for item in iter_decoded(bag, ["/sim/contact_wrench", "/joint_states", "/diagnostics"]):
+        t0 = item.t_ns if t0 is None else t0
+        t = (item.t_ns - t0) * 1e-9
+        if item.topic == "/sim/contact_wrench":
+            force.append((t, float(item.msg.wrench.force.y)))
+        elif item.topic == "/joint_states":
+            efforts.append((t, tuple(float(e) for e in item.msg.effort)))
+        else:
+            for status in item.msg.status:
+                level = status.level
+                lvl = level[0] if isinstance(level, (bytes, bytearray)) else int(level)
+                if str(status.name).startswith("actuator_driver") and lvl >= 2:
+                    faults.append((t, f"{status.name}: {status.message}"))
+    return check_run(force, efforts, faults, check)
+
+
+def report(options: StackOptions) -> RunVerdict | None:
+    """Print the run's verdict and force figures from its bag; write the figures."""
     from finger_sim.bag_plot import plot_bag
-    from finger_sim.bag_series import read_series
 
     bag = options.output / "bag"
-    experiment = load_params(options.config_dir / "finger.yaml")
-    target = float(experiment["experiment.force"])
-    series = read_series(bag)
-    # The pressing phase: from the first sample at 90 % of the target to the last command
-    # (after it the drives are off and the finger only rests where it stopped).
-    end = float(series.torques.t[-1]) if not series.torques.empty else float("inf")
-    for name, s in (("F/T sensor", series.force), ("simulator", series.sim_force)):
-        if s.empty:
-            print(f"finger-stack: no {name} force recorded")
-            continue
-        fy = s.v[:, 1]
-        reached = np.flatnonzero(fy >= 0.9 * target)
-        if reached.size == 0:
-            print(f"finger-stack: {name}: the finger never pressed the wall (max Fy {fy.max():.2f} N)")
-            continue
-        window = (s.t >= s.t[reached[0]]) & (s.t <= end)
-        err = fy[window] - target
-        span = float(s.t[window][-1] - s.t[window][0])
-        print(f"finger-stack: {name} Fy while pressing ({span:.1f} s): mean {fy[window].mean():.3f} N, "
-              f"RMS error {np.sqrt(np.mean(err**2)):.3f} N, max |error| {np.abs(err).max():.3f} N "
-              f"against {target:.2f} N")
-    if not series.sim_tip.empty:
-        x = series.sim_tip.v[:, 0]
-        print(f"finger-stack: fingertip x from {1e3 * x.min():.1f} to {1e3 * x.max():.1f} mm")
-    result = plot_bag(bag, options.output / "figures", target_force=target)
+    try:
+        verdict = judge_bag(bag, options.check)
+    except Exception as err:  # a bag that cannot be read is a failed run, said plainly
+        print(f"finger-stack: cannot read the bag {bag}: {err}")
+        return RunVerdict(False, (f"no readable bag: {err}",), False, 0.0, None, 0.0, 0.0, 0.0, 0, ())
+    print(f"finger-stack: check (ground truth /sim/contact_wrench, target {options.check.target:g} N, "
+          f"band +-{options.check.force_band:g} N): {verdict.summary()}")
+    try:
+        result = plot_bag(bag, options.output / "figures", target_force=options.check.target)
+    except Exception as err:  # figures are a by-product: say why, keep the verdict
+        print(f"finger-stack: figures skipped: {err}")
+        return verdict
     for path in result.written:
         print(f"finger-stack: figure {path}")
     for name, reason in result.skipped.items():
         print(f"finger-stack: figure {name} skipped: {reason}")
+    return verdict
+
+
+def _stack_config(config_dir: Path) -> dict[str, Any]:
+    path = config_dir / STACK_FILE
+    return load_params(path, node_name="finger_stack") if path.is_file() else {}
+
+
+def build_options(args: argparse.Namespace) -> StackOptions:
+    """The run's options from the command line over ``config/stack.yaml`` and the params files.
+
+    Raises:
+        StackConfigError: an option or a config value is unusable.
+    """
+    config_dir = args.config_dir or default_config_dir()
+    try:
+        stack = _stack_config(config_dir)
+        shared = load_params([config_dir / "finger.yaml", config_dir / "hardware.yaml"])
+    except FingerControlError as err:
+        raise StackConfigError(f"config: {err}") from err
+    try:
+        check = RunCheckConfig(
+            target=float(shared["experiment.force"]),
+            **{k.split(".", 1)[1]: float(v) for k, v in stack.items() if k.startswith("check.")},
+        )
+        cycle_rate = float(args.cycle_rate if args.cycle_rate is not None else shared["can.cycle_rate"])
+        ft_rate = float(shared["can.ft_rate"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise StackConfigError(f"config: {err}") from err
+    output = args.output or Path("runs") / time.strftime("stack_%Y%m%d_%H%M%S")
+    domain = int(os.environ.get("ROS_DOMAIN_ID", "") or random.randint(1, 100))
+    options = StackOptions(
+        duration=float(args.duration if args.duration is not None else stack.get("duration", 14.0)),
+        output=output, config_dir=config_dir, cycle_rate=cycle_rate, ft_rate=ft_rate,
+        scheme=args.scheme, preload_correction=not args.no_preload_correction,
+        record=not args.no_record, domain_id=domain,
+        layout="separate" if args.separate_processes else str(stack.get("layout", "one_process")),
+        lockstep=args.lockstep, lockstep_timeout=float(stack.get("lockstep_timeout", 0.1)),
+        hub_port=args.hub_port,
+        realtime_priority=int(
+            args.realtime_priority if args.realtime_priority is not None else stack.get("realtime_priority", 50)
+        ),
+        progress_period=float(stack.get("progress_period", 1.0)),
+        check=check,
+    )
+    return options
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``finger-stack``."""
     parser = argparse.ArgumentParser(prog="finger-stack", description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=14.0, help="[s] experiment time (default 14)")
+    parser.add_argument("--duration", type=float, default=None, help="[s] experiment time (stack.yaml: 14)")
     parser.add_argument("--output", type=Path, default=None, help="run folder (default runs/stack_<time>)")
     parser.add_argument("--config-dir", type=Path, default=None, help="params files (default: config/)")
-    parser.add_argument("--cycle-rate", type=float, default=500.0, help="[Hz] CAN cycle (default 500)")
+    parser.add_argument("--cycle-rate", type=float, default=None,
+                        help="[Hz] CAN cycle (hardware.yaml: 1000)")
     parser.add_argument("--scheme", choices=("joint_based", "operational"), default="joint_based")
     parser.add_argument("--no-preload-correction", action="store_true", help="leave out T_phi . H (Fig 6)")
-    parser.add_argument("--no-record", action="store_true", help="do not record a bag")
+    parser.add_argument("--no-record", action="store_true", help="do not record a bag (no verdict)")
+    parser.add_argument("--separate-processes", action="store_true",
+                        help="driver, F/T reader and controller as three processes (topics in the loop)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="deterministic: the simulator waits for each cycle's answer; sim time")
+    parser.add_argument("--hub-port", type=int, default=0,
+                        help="TCP port of the CAN hub (default: a free one)")
+    parser.add_argument("--realtime-priority", type=int, default=None,
+                        help="SCHED_FIFO priority of the inner loop and the simulator, 0 = off "
+                        "(stack.yaml: 50)")
+    parser.add_argument("--print-commands", action="store_true",
+                        help="print the commands that start the same graph by hand, and exit")
     args = parser.parse_args(argv)
     ensure_local_ros_env()
-    output = args.output or Path("runs") / time.strftime("stack_%Y%m%d_%H%M%S")
-    domain = int(os.environ.get("ROS_DOMAIN_ID", "") or random.randint(1, 100))
-    options = StackOptions(
-        duration=args.duration, output=output, config_dir=args.config_dir or default_config_dir(),
-        cycle_rate=args.cycle_rate, scheme=args.scheme, preload_correction=not args.no_preload_correction,
-        record=not args.no_record, domain_id=domain,
-    )
+    try:
+        options = build_options(args)
+    except StackConfigError as err:
+        print(f"finger-stack: {err}", file=sys.stderr)
+        return 2
+    if args.print_commands:
+        print_commands(options)
+        return 0
     try:
         return run_stack(options)
     except (TimeoutError, RuntimeError, OSError) as err:

@@ -1,0 +1,16 @@
+# finger-stack: the main job (the whole stack on the simulator). Not a node's params file
+# of its own: finger-stack reads it (section finger_stack) and passes the values on.
+finger_stack:
+  ros__parameters:
+    duration: 14.0               # [s] experiment time once every node is up
+    layout: one_process          # one_process (driver + F/T reader + controller in one process) | separate
+    realtime_priority: 50        # SCHED_FIFO priority of the inner loop and the simulator (0 = off);
+                                 # refused without privileges, then logged and run at normal priority
+    lockstep_timeout: 0.1        # [s] --lockstep: wall time the bridge waits for the answer to a cycle
+    progress_period: 1.0         # [s] progress line (phase, time, force) while it runs
+    check:                       # the run passes when (judged from its bag, simulator ground truth):
+      force_band: 1.5            # [N] |Fy - experiment.force| stays within this while pressing
+      press_threshold: 2.5       # [N] Fy that counts as pressing (the finger must reach it)
+      release_threshold: 1.0     # [N] Fy below which the contact counts as released
+      settle_time: 0.5           # [s] the window starts this long after the first press, ends as long before the release
+      min_window: 1.0            # [s] shortest pressing window that counts

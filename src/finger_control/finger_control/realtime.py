@@ -1,0 +1,78 @@
+"""Scheduling priority of the processes that carry the inner loop.
+
+The inner loop (driver + controller in one process, and the simulator that stands
+where the hardware is) must not wait behind whatever else runs on the host. As
+ros2_control's controller manager does, :func:`raise_priority` asks for the
+``SCHED_FIFO`` real-time policy and, when that is refused (no ``CAP_SYS_NICE``,
+no ``rtprio`` limit), falls back to a lower nice value, then to nothing; it never
+fails, it says what it got.
+
+Call it from the main thread *before* starting threads (rclpy's and Fast DDS's
+included): Linux threads inherit the policy of the thread that creates them, so
+the whole process then runs at that priority. A whole process, not one thread:
+with one GIL, a real-time thread that waits for the GIL held by an ordinary
+thread, which another program has pre-empted, would wait as long as that thread
+(priority inversion).
+
+The kernel's real-time throttling (``/proc/sys/kernel/sched_rt_runtime_us``,
+95 % by default) keeps a runaway real-time process from locking the machine.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+DEFAULT_FIFO_PRIORITY = 50
+"""SCHED_FIFO priority of the inner loop (ros2_control's default is 50)."""
+FALLBACK_NICE = -10
+"""Nice value tried when SCHED_FIFO is refused."""
+
+
+@dataclass(frozen=True)
+class PriorityResult:
+    """What :func:`raise_priority` obtained.
+
+    Attributes:
+        policy: ``"fifo"``, ``"nice"`` or ``"normal"``.
+        value: the FIFO priority, the nice value, or 0.
+        message: one line for the log.
+    """
+
+    policy: str
+    value: int
+    message: str
+
+
+def raise_priority(
+    priority: int = DEFAULT_FIFO_PRIORITY, fallback_nice: int = FALLBACK_NICE
+) -> PriorityResult:
+    """Give the calling process (its threads created from now on) real-time priority.
+
+    Args:
+        priority: SCHED_FIFO priority, 1..99; 0 asks for nothing (normal scheduling).
+        fallback_nice: nice value to try when SCHED_FIFO is refused (0: none).
+
+    Returns:
+        What was obtained; never raises for a refusal.
+
+    Raises:
+        ValueError: ``priority`` outside 0..99.
+    """
+    if not 0 <= priority <= 99:
+        raise ValueError(f"real-time priority must be in 0..99 (0 = off), got {priority}")
+    if priority == 0:
+        return PriorityResult("normal", 0, "normal scheduling (real-time priority off)")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return PriorityResult("fifo", priority, f"SCHED_FIFO priority {priority}")
+    except (OSError, AttributeError) as err:
+        refused = f"SCHED_FIFO {priority} refused ({err})"
+    if fallback_nice < 0:
+        try:
+            current = os.nice(0)
+            os.nice(fallback_nice - current)
+            return PriorityResult("nice", fallback_nice, f"{refused}; nice {fallback_nice} instead")
+        except OSError as err:
+            refused += f"; nice {fallback_nice} refused ({err})"
+    return PriorityResult("normal", 0, f"{refused}: normal scheduling")

@@ -1,0 +1,125 @@
+"""``ros2 run finger_driver control_stack`` (``finger-control-stack``): the inner loop in one process.
+
+The actuator driver, the F/T reader and the compliance controller, the same three
+rclpy nodes (names, topics, parameters and services unchanged) that also run alone,
+here in one process on one executor, as ros2_control runs the hardware interfaces and
+the controllers:
+
+* **one thread does sense, compute and command**: the driver's receive thread closes a
+  feedback cycle, calls the controller's law on that very sample
+  (:meth:`ActuatorDriverNode.attach_cycle_controller`) and sends the command frame
+  answering it at once, before the next feedback cycle; ``/joint_states`` and
+  ``/finger/effort_command`` still carry the samples and the commands, for the
+  recorder and anyone else, but not the loop (the driver ignores
+  ``/finger/effort_command`` then);
+* **one bus connection**: the F/T reader takes its frames from the driver's receive
+  thread (:meth:`ActuatorDriverNode.add_frame_listener`), in wire order, so the wrench
+  the law sees in a cycle is a function of the bus traffic alone;
+* **one executor** (single-threaded) for parameters, services, diagnostics and the
+  autostart of the driver;
+* **real-time priority** (``--realtime-priority``, default 50; 0 = off), asked for
+  before any thread starts so that every thread of the process inherits it (see
+  :mod:`finger_control.realtime`); refused without privileges, then logged.
+
+The parameters come from the same params files as the separate nodes (each node reads
+its own section and ``/**``)::
+
+    ros2 run finger_driver control_stack --ros-args --params-file config/finger.yaml \\
+        --params-file config/hardware.yaml --params-file config/driver.yaml \\
+        --params-file config/controller.yaml
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+import rclpy.executors
+from rclpy.executors import ExternalShutdownException
+
+from finger_control.compliance_controller_node import ComplianceControllerNode
+from finger_control.errors import FingerControlError
+from finger_control.realtime import DEFAULT_FIFO_PRIORITY, raise_priority
+from finger_control.ros_env import ensure_local_ros_env
+from finger_control.ros_spin import shutdown, spin_until_shutdown
+from finger_driver.actuator_driver_node import ActuatorDriverNode
+from finger_driver.errors import FingerDriverError
+from finger_driver.ft_sensor_node import FtSensorNode
+
+SWITCH_INTERVAL = 0.0002
+"""[s] Python's GIL switch interval in this process: a thread that wakes for the cycle gets
+the interpreter within a fraction of a 1 ms period (the default, 5 ms, is five periods)."""
+
+
+def build_nodes(**node_kwargs: Any) -> tuple[ActuatorDriverNode, FtSensorNode, ComplianceControllerNode]:
+    """The three nodes, wired as one inner loop (driver -> law -> driver, F/T on the
+    driver's bus). ``node_kwargs`` go to every node (``context``, ``parameter_overrides``)."""
+    driver = ActuatorDriverNode(**node_kwargs)
+    ft = FtSensorNode(frame_source=driver, **node_kwargs)
+    controller = ComplianceControllerNode(**node_kwargs)
+
+    def wrench() -> tuple[float, float] | None:
+        sample = ft.latest
+        return None if sample is None else (sample.wrench[0], sample.wrench[1])
+
+    law = controller.in_cycle_law(wrench)
+    law.stamp = lambda sample: driver.sample_stamp(sample).to_msg()
+    driver.attach_cycle_controller(law)
+    return driver, ft, controller
+
+
+def _split_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
+    """Our own options before ``--ros-args``; the rest goes to rclpy."""
+    argv = list(argv)
+    cut = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    parser = argparse.ArgumentParser(
+        prog="control_stack",
+        description="actuator driver, F/T reader and compliance controller in one process",
+    )
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=DEFAULT_FIFO_PRIORITY,
+        help=f"SCHED_FIFO priority of the process, 0 = off (default {DEFAULT_FIFO_PRIORITY})",
+    )
+    options = parser.parse_args(argv[1:cut])
+    return options, [argv[0], *argv[cut:]]
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point (Jazzy-safe: init, spin, destroy the nodes and shut down in every case)."""
+    options, ros_args = _split_args(sys.argv if args is None else args)
+    ensure_local_ros_env()
+    try:
+        priority = raise_priority(options.realtime_priority)
+    except ValueError as err:
+        print(f"control_stack: {err}", file=sys.stderr)
+        return 2
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    rclpy.init(args=ros_args)
+    nodes: list[Any] = []
+    try:
+        driver, ft, controller = build_nodes()
+        nodes = [driver, ft, controller]
+        driver.get_logger().info(f"one-process inner loop: {priority.message}")
+        executor = rclpy.executors.SingleThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        spin_until_shutdown(executor, timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (FingerDriverError, FingerControlError) as err:
+        print(f"control_stack: {err}", file=sys.stderr)
+        return 2
+    finally:
+        for node in reversed(nodes):
+            node.destroy_node()
+        shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
