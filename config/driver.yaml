@@ -11,7 +11,9 @@ actuator_driver:
     interface: socketcand        # python-can interface (socketcand, virtual, socketcan, ...)
     channel: can0                # python-can channel
     bitrate: 0                   # [bit/s] passed to the interface; 0 = leave its own (socketcan: set by `ip link`)
-    bus_kwargs: '{"host": "127.0.0.1", "port": 29536}'   # extra python-can args: JSON or key=value,...
+    # extra python-can args: JSON or key=value,...; tcp_tune: TCP_NODELAY + TCP_QUICKACK on the
+    # socketcand connection (without it Nagle and delayed ACKs hold a command back up to 40 ms)
+    bus_kwargs: '{"host": "127.0.0.1", "port": 29536, "tcp_tune": true}'
     autostart: false             # configure + activate at start-up (the demo sets true)
     configure_timeout: 1.0       # [s] wait for the heartbeat and all four actuators on configure
     command_timeout: 0.05        # [s] a command older than this ramps the torque to zero
@@ -35,7 +37,7 @@ ft_sensor:
     interface: socketcand
     channel: can0
     bitrate: 0
-    bus_kwargs: '{"host": "127.0.0.1", "port": 29536}'
+    bus_kwargs: '{"host": "127.0.0.1", "port": 29536, "tcp_tune": true}'
     frame_id: ft_sensor          # frame of /ft_sensor/wrench (axes parallel to the base frame)
     cutoff: 0.0                  # [Hz] first-order low-pass cutoff (0 = none; < ft_rate / 2)
     stale_timeout: 0.05          # [s] no sample for this long: stop publishing, report ERROR

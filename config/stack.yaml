@@ -6,7 +6,11 @@ finger_stack:
     layout: one_process          # one_process (driver + F/T reader + controller in one process) | separate
     realtime_priority: 50        # SCHED_FIFO priority of the inner loop and the simulator (0 = off);
                                  # refused without privileges, then logged and run at normal priority
-    lockstep_timeout: 0.1        # [s] --lockstep: wall time the bridge waits for the answer to a cycle
+    lockstep_timeout: 0.5        # [s] --lockstep: wall time the bridge waits for the answer to a cycle
+    lockstep_host_timeout: 1.0   # [s] --lockstep: the driver's feedback_timeout and the F/T reader's
+                                 # stale_timeout. In lock step the simulator is the clock: it pauses for
+                                 # every late answer, so a host-time silence shorter than its own wait would
+                                 # fault the host on the simulator's pauses. Keep it above lockstep_timeout.
     progress_period: 1.0         # [s] progress line (phase, time, force) while it runs
     check:                       # the run passes when (judged from its bag, simulator ground truth):
       force_band: 1.5            # [N] |Fy - experiment.force| stays within this while pressing

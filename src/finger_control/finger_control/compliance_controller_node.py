@@ -182,25 +182,40 @@ class InCycleLaw:
     Args:
         node: the controller node.
         wrench: latest F/T force (fx, fy) [N] or ``None``.
+        period: [s] the bridge's feedback period (``1 / can.cycle_rate``).
     """
 
     def __init__(
-        self, node: ComplianceControllerNode, wrench: Callable[[], tuple[float, float] | None] | None
+        self,
+        node: ComplianceControllerNode,
+        wrench: Callable[[], tuple[float, float] | None] | None,
+        period: float,
     ) -> None:
         self._node = node
+        self.period = period
+        """[s] the bridge's cycle period."""
         self._wrench = wrench
         self.stamp: Callable[[Any], Any] | None = None
         """Maps a driver sample to its ROS stamp (the driver's ``sample_stamp``), if set."""
+        self._origin: int | None = None
 
     def on_cycle(self, sample: Any) -> tuple[float, ...] | None:
-        """One control cycle on a driver ``JointSample`` (joint order 1..5)."""
+        """One control cycle on a driver ``JointSample`` (joint order 1..5).
+
+        The law's time is the bridge's cycle count since the drives came on times the
+        period: exact, so that the same cycles give the same torques bit for bit (the
+        lock-step mode's determinism rests on it)."""
+        if self._origin is None:
+            self._origin = sample.cycle
+        t = (sample.cycle - self._origin) * self.period
         p, v = sample.position, sample.velocity
         stamp = self.stamp(sample) if self.stamp is not None else _ZERO_STAMP
-        s = _Sample((p[0], p[2], p[3], p[4]), (v[0], v[2], v[3], v[4]), sample.stamp, stamp, sample.time)
+        s = _Sample((p[0], p[2], p[3], p[4]), (v[0], v[2], v[3], v[4]), sample.stamp, stamp, t)
         return self._node.step(s, self._wrench() if self._wrench is not None else None)
 
     def on_drives_off(self, reason: str) -> None:
         """The drives went off: stop commanding (the law ramps in afresh when they return)."""
+        self._origin = None
         self._node.stop_commanding(f"drives off: {reason}")
 
 
@@ -532,12 +547,15 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
             self._publish_state(sample)
         return torques
 
-    def in_cycle_law(self, wrench: Callable[[], tuple[float, float] | None] | None = None) -> InCycleLaw:
+    def in_cycle_law(
+        self, period: float, wrench: Callable[[], tuple[float, float] | None] | None = None
+    ) -> InCycleLaw:
         """This controller as the actuator driver's in-cycle law (the one-process stack):
         from then on ``/joint_states`` is not used (the driver calls :meth:`step` on every
         cycle), nor the stale-state watchdog.
 
         Args:
+            period: [s] the bridge's feedback period (``1 / can.cycle_rate``).
             wrench: returns the latest F/T force (fx, fy) [N] or ``None`` (the F/T reader
                 of the same process); ``None``: no force correction input.
         """
@@ -550,7 +568,7 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         self._topic_inputs = []
         self._watchdog.cancel()
         self.destroy_timer(self._watchdog)
-        return InCycleLaw(self, wrench)
+        return InCycleLaw(self, wrench, period)
 
     def _publish_state(self, sample: _Sample) -> None:
         st = self.controller.state

@@ -76,3 +76,28 @@ def raise_priority(
         except OSError as err:
             refused += f"; nice {fallback_nice} refused ({err})"
     return PriorityResult("normal", 0, f"{refused}: normal scheduling")
+
+
+LOOP_THREAD_BOOST = 10
+"""How much higher than the rest of its process a loop thread runs (receive, simulation)."""
+
+
+def boost_current_thread(offset: int = LOOP_THREAD_BOOST) -> bool:
+    """Raise the calling thread ``offset`` FIFO levels above its process, if it runs SCHED_FIFO.
+
+    The thread that carries the loop (the driver's receive thread, the simulation thread)
+    then pre-empts the executor and middleware threads of its own process, which run at
+    the same FIFO level as each other and would not yield to it (FIFO threads of equal
+    priority are not time-sliced).
+
+    Returns:
+        Whether the priority was raised (False under normal scheduling or when refused).
+    """
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_FIFO:
+            return False
+        current = os.sched_getparam(0).sched_priority
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(99, current + offset)))
+    except (OSError, AttributeError):
+        return False
+    return True

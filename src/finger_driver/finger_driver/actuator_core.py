@@ -286,9 +286,11 @@ class JointSample:
         velocity: [rad/s] filtered (see the module docstring); NaN as ``position``.
         effort: [N*m] the torque applied in this cycle (joint 2 is passive: 0).
         stamp: [s] monotonic receive time of the cycle's last frame.
-        time: [s] the bridge's sample time of the cycle: feedback periods counted by the
-            alive counter of ``0x180`` since the driver's first cycle (lost frames
-            included), on the bridge's clock, not the host's.
+        time: [s] the bridge's sample time of the cycle, ``cycle / cycle_rate``: on the
+            bridge's clock, not the host's.
+        cycle: the bridge's feedback periods since the driver's first cycle, counted by
+            the alive counter of ``0x180`` (lost frames included): an exact, integer clock
+            (differences of it are the same in every run, bit for bit).
     """
 
     position: Five
@@ -296,6 +298,7 @@ class JointSample:
     effort: Five
     stamp: float
     time: float = 0.0
+    cycle: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -533,7 +536,9 @@ class ActuatorDriverCore:
         self.controller = controller
         """The in-cycle control law, or ``None`` (commands come through :meth:`set_command`)."""
         self._controller_on = False
-        self._sample_time = 0.0
+        self._unanswered = False
+        self._pending: JointSample | None = None
+        self._sample_cycle = 0
         self._sample_time_started = False
         self._mode = DriverMode.DISABLED
         self._fault_reason = ""
@@ -798,7 +803,9 @@ class ActuatorDriverCore:
         self._counters.unknown_ids += 1
 
     # ---------------------------------------------------------------- frames
-    def on_frame(self, can_id: int, data: bytes | bytearray | memoryview, now: float) -> CycleOutput | None:
+    def on_frame(
+        self, can_id: int, data: bytes | bytearray | memoryview, now: float, defer: bool = False
+    ) -> CycleOutput | None:
         """Process one received frame.
 
         Unknown identifiers are ignored and counted; host and F/T identifiers are
@@ -810,6 +817,11 @@ class ActuatorDriverCore:
             can_id: the 11-bit identifier.
             data: the payload, CRC included.
             now: [s] monotonic receive time.
+            defer: do not answer a closed cycle here: the caller reads every frame that
+                is waiting first and then asks :meth:`answer` for the one command that
+                answers the newest cycle (a host that fell behind answers only the newest
+                feedback, not each stale one in turn). The sample is returned at once, its
+                effort the torque applied while it was taken.
 
         Returns:
             A :class:`CycleOutput` when a feedback cycle closed, else ``None``.
@@ -835,7 +847,7 @@ class ActuatorDriverCore:
             self._on_heartbeat(frame, now)
             return None
         if isinstance(frame, ActuatorFeedback):
-            return self._on_feedback(frame, now)
+            return self._on_feedback(frame, now, defer)
         return None
 
     def _bad_feedback(self, now: float, pair_index: int, detail: str) -> None:
@@ -868,7 +880,7 @@ class ActuatorDriverCore:
             elif frame.state is BridgeState.WATCHDOG and self._seen_active_since_enable:
                 self._system_fault(now, SystemFault.BRIDGE_WATCHDOG, "bridge watchdog tripped while enabled")
 
-    def _on_feedback(self, frame: ActuatorFeedback, now: float) -> CycleOutput | None:
+    def _on_feedback(self, frame: ActuatorFeedback, now: float, defer: bool) -> CycleOutput | None:
         pair_index = frame.pair
         pair = self._pairs[pair_index]
         can_id = FEEDBACK_IDS[pair_index]
@@ -892,7 +904,7 @@ class ActuatorDriverCore:
         if pair_index == 0:
             # The bridge's sample clock: one feedback period per counter step of 0x180.
             if self._sample_time_started:
-                self._sample_time += dt
+                self._sample_cycle += step
             self._sample_time_started = True
         for slot, index in enumerate(frame.actuators):
             self._update_actuator(index, frame, slot, dt, now)
@@ -911,6 +923,9 @@ class ActuatorDriverCore:
                         ActuatorFault.NO_FEEDBACK,
                         f"{other.missed_cycles} cycles without feedback",
                     )
+            if defer:
+                self._unanswered = True
+                return None
             return CycleOutput(self.next_command(now), None)
         pair.fresh = True
         if not other.fresh:
@@ -923,6 +938,11 @@ class ActuatorDriverCore:
             self._period_max = max(self._period_max, period)
         self._last_cycle_time = now
         sample = self._sample(now)
+        if defer:
+            self._unanswered = True
+            self._pending = sample
+            self._last_sample = sample
+            return CycleOutput(None, sample)
         self._run_controller(sample)
         command = self.next_command(now)
         applied = self._applied
@@ -932,9 +952,25 @@ class ActuatorDriverCore:
             (applied[0], 0.0, applied[1], applied[2], applied[3]),
             now,
             sample.time,
+            sample.cycle,
         )
         self._last_sample = sample
         return CycleOutput(command, sample)
+
+    def answer(self, now: float) -> TorqueCommand | None:
+        """The command that answers the newest cycle closed with ``defer`` since the last
+        answer (the in-cycle law run on its sample), or ``None`` when there is none.
+
+        Args:
+            now: [s] monotonic time.
+        """
+        if not self._unanswered:
+            return None
+        self._unanswered = False
+        sample, self._pending = self._pending, None
+        if sample is not None:
+            self._run_controller(sample)
+        return self.next_command(now)
 
     def _run_controller(self, sample: JointSample) -> None:
         """Ask the in-cycle law for this cycle's torques (drives on), or tell it they went off."""
@@ -1031,7 +1067,8 @@ class ActuatorDriverCore:
             velocity=(v1, v2, v3, v4, v5),
             effort=(applied[0], 0.0, applied[1], applied[2], applied[3]),
             stamp=now,
-            time=self._sample_time,
+            time=self._sample_cycle / self.config.cycle_rate,
+            cycle=self._sample_cycle,
         )
 
     # ----------------------------------------------------------------- ticks

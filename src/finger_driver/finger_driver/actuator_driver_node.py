@@ -273,8 +273,10 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             on_message=self._on_message,
             on_idle=self._on_idle,
             on_error=self._on_pump_error,
+            on_batch_end=self._on_batch_end,
             idle_period=float(params["idle_period"]),
             name="actuator-driver-rx",
+            boost=True,
         ).start()
         timeout = float(params["configure_timeout"])
         if not self._ready.wait(timeout):
@@ -389,7 +391,9 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             elif message.is_extended_id or message.is_remote_frame:
                 core.on_foreign_frame()
             else:
-                out: CycleOutput | None = core.on_frame(message.arbitration_id, message.data, now)
+                out: CycleOutput | None = core.on_frame(
+                    message.arbitration_id, message.data, now, defer=True
+                )
                 if out is not None:
                     if out.command is not None:
                         self._send(out.command, now)
@@ -404,6 +408,19 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         elapsed = time.perf_counter() - start
         self._frame_time_mean += 0.001 * (elapsed - self._frame_time_mean)
         self._frame_time_max = max(self._frame_time_max, elapsed)
+
+    def _on_batch_end(self, now: float) -> None:
+        """Every waiting frame is read: answer the newest closed cycle (sense, compute,
+        command), once."""
+        with self._lock:
+            core = self._core
+            if core is None:
+                return
+            before = core.mode
+            command = core.answer(now)
+            if command is not None:
+                self._send(command, now)
+            self._after(before, now)
 
     def _check_ready(self, core: ActuatorDriverCore, now: float) -> None:
         """While configuring: set the ready event once the bridge and all four

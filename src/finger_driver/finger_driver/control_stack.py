@@ -65,7 +65,8 @@ def build_nodes(**node_kwargs: Any) -> tuple[ActuatorDriverNode, FtSensorNode, C
         sample = ft.latest
         return None if sample is None else (sample.wrench[0], sample.wrench[1])
 
-    law = controller.in_cycle_law(wrench)
+    period = 1.0 / float(driver.get_parameter("can.cycle_rate").value)
+    law = controller.in_cycle_law(period, wrench)
     law.stamp = lambda sample: driver.sample_stamp(sample).to_msg()
     driver.attach_cycle_controller(law)
     return driver, ft, controller

@@ -19,6 +19,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from finger_control.realtime import boost_current_thread
+
 LOG = logging.getLogger(__name__)
 
 
@@ -30,12 +32,18 @@ class FramePump:
         on_message: called as ``on_message(message, now)`` for every received message;
             ``now`` is ``time.monotonic()`` [s] right after ``recv`` returned.
         on_idle: called as ``on_idle(now)`` at least every ``idle_period`` [s].
+        on_batch_end: called as ``on_batch_end(now)`` once no further message is waiting
+            after one or more were handled (every frame that had arrived is read before
+            the host answers: it answers the newest state, not each stale one).
         on_error: called as ``on_error(exc, where)`` when a handler (``where`` =
             ``"handler"``) or ``recv`` (``where`` = ``"recv"``) raised; its own
             exceptions are logged and swallowed.
         idle_period: [s] period of ``on_idle``, also the ``recv`` timeout.
         error_backoff: [s] pause after ``recv`` raised.
         name: the thread's name.
+        boost: run the thread above the rest of its process when the process runs
+            real-time (:func:`finger_control.realtime.boost_current_thread`): the thread
+            that carries the control loop.
     """
 
     def __init__(
@@ -45,14 +53,18 @@ class FramePump:
         on_message: Callable[[Any, float], None],
         on_idle: Callable[[float], None],
         on_error: Callable[[BaseException, str], None],
+        on_batch_end: Callable[[float], None] | None = None,
         idle_period: float = 0.001,
         error_backoff: float = 0.05,
         name: str = "frame-pump",
+        boost: bool = False,
     ) -> None:
+        self._boost = boost
         self._bus = bus
         self._on_message = on_message
         self._on_idle = on_idle
         self._on_error = on_error
+        self._on_batch_end = on_batch_end
         self._idle_period = idle_period
         self._error_backoff = error_backoff
         self._stop = threading.Event()
@@ -92,7 +104,18 @@ class FramePump:
         except Exception:  # the error reporter must not kill the loop either
             LOG.exception("frame pump: error handler raised")
 
+    def _next_waiting(self) -> Any:
+        """The next message if one is already waiting, else ``None`` (never blocks)."""
+        try:
+            return self._bus.recv(0.0)
+        except Exception as exc:
+            self.recv_errors += 1
+            self._report(exc, "recv")
+            return None
+
     def _run(self) -> None:
+        if self._boost:
+            boost_current_thread()
         next_idle = time.monotonic() + self._idle_period
         while not self._stop.is_set():
             try:
@@ -104,12 +127,21 @@ class FramePump:
                 message = None
             now = time.monotonic()
             if message is not None:
-                self.messages += 1
-                try:
-                    self._on_message(message, now)
-                except Exception as exc:
-                    self.handler_errors += 1
-                    self._report(exc, "handler")
+                while message is not None:
+                    self.messages += 1
+                    try:
+                        self._on_message(message, now)
+                    except Exception as exc:
+                        self.handler_errors += 1
+                        self._report(exc, "handler")
+                    message = self._next_waiting()
+                    now = time.monotonic()
+                if self._on_batch_end is not None:
+                    try:
+                        self._on_batch_end(now)
+                    except Exception as exc:
+                        self.handler_errors += 1
+                        self._report(exc, "handler")
             if now >= next_idle:
                 next_idle = now + self._idle_period
                 try:

@@ -313,7 +313,7 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
             else None
         )
         self._truth_every = self._decimation(float(self.get_parameter("publish_rate").value))
-        self._truth_countdown = 1
+        self._last_truth_cycle = -1
         self.runner.add_cycle_hook(self._on_cycle)
         self._diag_timer = self.create_timer(
             1.0 / float(self.get_parameter("diagnostics_rate").value), self._publish_diagnostics
@@ -456,10 +456,12 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
         """After every bridge cycle, in the simulation thread: the ground truth every
         ``publish_rate`` (whole cycles, so the same samples in every lock-step run) and,
         in lock step, ``/clock``."""
-        self._truth_countdown -= 1
-        if self._truth_countdown > 0:
+        # Whole cycles of the plant's own clock pick the samples: the same ones in every
+        # lock-step run (its clock starts when the lock step does).
+        cycle = round(runner.plant.time * runner.bridge.config.cycle_rate)
+        if cycle == self._last_truth_cycle or cycle % self._truth_every:
             return
-        self._truth_countdown = self._truth_every
+        self._last_truth_cycle = cycle
         sim_stamp = None
         if self._clock_pub is not None:
             sim_stamp = Time(nanoseconds=round(runner.plant.time * 1e9)).to_msg()

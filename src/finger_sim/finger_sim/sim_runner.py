@@ -23,10 +23,13 @@ the real-time factor shows), never in a burst of cycles that would deliver
 feedback faster than a real finger moves and leave the commands behind.
 
 Lock-step mode (:class:`Lockstep`, for results that must not depend on the host):
-the bridge advances one cycle only after a valid command has arrived since it
-sent the previous feedback (the host's answer to it), or after ``timeout`` [s] of
-wall time (it then runs on, as real hardware would, and counts it), and never
-faster than ``max_rtf`` times real time. Before the host enables the drives the
+from the host's first command on, the bridge advances one cycle only after a valid
+command has arrived since it sent the previous feedback (the host's answer to it),
+or after ``timeout`` [s] of wall time (it then runs on, as real hardware would, and
+counts it), and never faster than ``max_rtf`` times real time (before that first
+command it runs in real time, so that a host can connect and configure; a host that
+answers only the newest of the feedback frames waiting for it, as the driver does,
+then catches up to one frame in flight). Before the host enables the drives the
 simulated finger waits, frozen: the plant does not move and every feedback sample
 reads the same (the sensor noise restarts from the seed at each one), so the host
 configures at its own pace; the first command with a drive enabled *arms* the
@@ -54,6 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from finger_control.params_file import load_params
+from finger_control.realtime import boost_current_thread
 from finger_driver.can_bus import open_bus
 from finger_sim.bridge import Bridge, BridgeConfig, BridgeStats, WireFrame
 from finger_sim.can_hub import CanHub, HubBus
@@ -201,6 +205,7 @@ class SimBridgeRunner:
         self._seed = seed
         self._lockstep = lockstep
         self._armed = False
+        self._gating = False  # lock step: from the host's first command on, every cycle waits for it
         self._answered = False
         self._lockstep_timeouts = 0
         self._lockstep_start = math.nan
@@ -310,6 +315,7 @@ class SimBridgeRunner:
         )
         if self._lockstep is not None and bridge.accepted_commands != self._accepted_at_feedback:
             self._answered = True
+            self._gating = True
             if not self._armed and any(bridge.drives[1]):
                 self._arm()
 
@@ -445,6 +451,7 @@ class SimBridgeRunner:
         return self._thread is not None and self._thread.is_alive()
 
     def _loop(self) -> None:
+        boost_current_thread()  # above the node's executor when the process runs real-time
         period = self._period
         clock = time.monotonic
         self._wall_start = clock()
@@ -464,7 +471,7 @@ class SimBridgeRunner:
                     deadline = now
                 self.step_cycle()
                 self._sample(clock())
-                if lockstep is not None and self._armed:
+                if lockstep is not None and self._gating:
                     self._await_answer(lockstep.timeout)
                     if lockstep.max_rtf <= 0.0:
                         deadline = clock()
@@ -504,9 +511,10 @@ class SimBridgeRunner:
             self._lockstep_timeouts += 1
             if self._lockstep_timeouts in (1, 10, 100) or self._lockstep_timeouts % 1000 == 0:
                 LOG.warning(
-                    "lock step: no answer to a feedback cycle within %.3f s (%d so far): running on",
+                    "lock step: no answer to a feedback cycle within %.3f s (%d so far): running on (%s)",
                     timeout,
                     self._lockstep_timeouts,
+                    self.bridge.stats(),
                 )
 
     def _sample(self, wall: float) -> None:

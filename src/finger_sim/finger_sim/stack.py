@@ -72,6 +72,8 @@ class StackOptions:
         layout: ``one_process`` or ``separate``.
         lockstep: deterministic lock-step mode (one-process layout only).
         lockstep_timeout: [s] the bridge's wait for each answer in lock step.
+        lockstep_host_timeout: [s] the driver's feedback and the F/T reader's stale timeouts
+            in lock step (above ``lockstep_timeout``: the simulator's pauses are no fault).
         hub_port: TCP port of the CAN hub on 127.0.0.1 (0: a free one).
         realtime_priority: SCHED_FIFO priority of the inner loop and the simulator (0: off).
         progress_period: [s] between progress lines (0: none).
@@ -89,7 +91,8 @@ class StackOptions:
     domain_id: int
     layout: str = "one_process"
     lockstep: bool = False
-    lockstep_timeout: float = 0.1
+    lockstep_timeout: float = 0.5
+    lockstep_host_timeout: float = 1.0
     hub_port: int = 0
     realtime_priority: int = 50
     progress_period: float = 1.0
@@ -109,6 +112,11 @@ class StackOptions:
             raise StackConfigError(
                 f"--cycle-rate {self.cycle_rate:g} Hz must be positive and at least can.ft_rate "
                 f"({self.ft_rate:g} Hz, hardware.yaml)"
+            )
+        if self.lockstep and not self.lockstep_host_timeout > self.lockstep_timeout:
+            raise StackConfigError(
+                f"lockstep_host_timeout ({self.lockstep_host_timeout:g} s) must exceed lockstep_timeout "
+                f"({self.lockstep_timeout:g} s): the host would fault on the simulator's own pauses"
             )
         if not 0 <= self.hub_port <= 65535:
             raise StackConfigError(f"--hub-port must be in 0..65535 (0 = a free one), got {self.hub_port}")
@@ -138,7 +146,8 @@ def stack_params(options: StackOptions, port: int) -> dict[str, object]:
     """The params file the stack adds after ``config/``: the transport (hub port),
     autostart, the run's rate and scheme, the recorder's output and, in lock step,
     simulated time for every node."""
-    bus_kwargs = f'{{"host": "127.0.0.1", "port": {port}}}'
+    # tcp_tune: TCP_NODELAY and QUICKACK; without it Nagle and delayed ACKs hold a command up to 40 ms.
+    bus_kwargs = f'{{"host": "127.0.0.1", "port": {port}, "tcp_tune": true}}'
     sim: dict[str, Any] = {
         "transport": "hub",
         "hub": {"host": "127.0.0.1", "port": port},
@@ -166,6 +175,10 @@ def stack_params(options: StackOptions, port: int) -> dict[str, object]:
     }
     if options.lockstep:
         params["/**"] = {"ros__parameters": {"use_sim_time": True}}
+        # The simulator pauses for late answers: the host's silence timeouts must outlast that.
+        driver = params["actuator_driver"]["ros__parameters"]  # type: ignore[index]
+        driver["feedback_timeout"] = options.lockstep_host_timeout
+        params["ft_sensor"]["ros__parameters"]["stale_timeout"] = options.lockstep_host_timeout  # type: ignore[index]
     return params
 
 
@@ -298,7 +311,7 @@ def _watch(group: ProcessGroup, monitor: Any, options: StackOptions) -> list[str
         executor.spin_once(timeout_sec=0.05)
         if node.faults:
             print(f"finger-stack: driver fault: {node.faults[0]}; stopping")
-            return []  # the verdict from the bag names it
+            return [f"driver fault: {node.faults[0]}"]
         if options.progress_period > 0.0 and time.monotonic() >= next_line:
             next_line += options.progress_period
             print(f"finger-stack: {node.line()}", flush=True)
@@ -387,10 +400,11 @@ def build_options(args: argparse.Namespace) -> StackOptions:
         scheme=args.scheme, preload_correction=not args.no_preload_correction,
         record=not args.no_record, domain_id=domain,
         layout="separate" if args.separate_processes else str(stack.get("layout", "one_process")),
-        lockstep=args.lockstep, lockstep_timeout=float(stack.get("lockstep_timeout", 0.1)),
+        lockstep=args.lockstep, lockstep_timeout=float(stack.get("lockstep_timeout", 0.5)),
+        lockstep_host_timeout=float(stack.get("lockstep_host_timeout", 1.0)),
         hub_port=args.hub_port,
         realtime_priority=int(
-            args.realtime_priority if args.realtime_priority is not None else stack.get("realtime_priority", 50)
+            stack.get("realtime_priority", 50) if args.realtime_priority is None else args.realtime_priority
         ),
         progress_period=float(stack.get("progress_period", 1.0)),
         check=check,
