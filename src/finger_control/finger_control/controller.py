@@ -52,6 +52,44 @@ spring torques actually commanded (physics always has the ``T_phi . H``
 term, whatever the scheme leaves out). ``tip_force``: the force the spring
 torques make the fingertip apply, ``G^T tau`` (eq 28) [N].
 
+How the cycle is made fast (tens of microseconds in CPython, measured by
+``bench/bench_controller_cycle.py``):
+
+* *Floats and tuples only.* The per-cycle path never builds a numpy array
+  (except the returned torques, kept an array for the callers), a list, a
+  dict or a string: every 2x2 / 3x3 / 4x2 product is written out. Plain
+  tuples or lists of floats go straight in; other array-likes take one
+  ``np.asarray`` first.
+* *Closed-form kinematics* (:mod:`finger_control.fivebar_scalar`): inverse
+  and forward kinematics, ``G`` (eq 30) and ``H`` (eq 35) on floats, each
+  forward solution with the closure rates at it, and no repeated condition
+  check (a pose that came out of ``forward`` / ``inverse`` passed it there).
+* *Estimation* warm-starts from the previous estimate whose forward solution
+  and closure Jacobian are kept, so a cycle costs one forward kinematics
+  and two 2x2 solves; its closure rates also give the joint rates. The
+  leave-one-out isolation runs only when the residual exceeds its threshold.
+* *Only what the law needs*: ``G`` at the measured pose only for the
+  prestress (or the ``measured`` schedule), ``H`` only where eq 34 is
+  solved (not for the operational scheme); the planned pose's inverse, ``G``
+  and ``H`` are kept while the planned point and joint targets stay the same
+  (hold, dwell), and the desired tip's inverse is reused when the planned
+  point is the desired one (hold mode, the approach in front of the wall).
+* *Stiffness synthesis* by :func:`finger_control.joint_synthesis.synthesize_flat`
+  (eq 40 with the bounds, written out, ``k40`` returned at once when inside
+  them); the *prestress* by its last active set, tested for optimality, with
+  the ten-candidate enumeration only when the active set changes
+  (:class:`finger_control.prestress.PrestressTracker`).
+* *Reporting is lazy*: :attr:`ComplianceController.state` is built the first
+  time it is read after an update, from values the cycle kept (the realised
+  K of eq 34 and the tip force need ``G`` and ``H`` at the measured pose,
+  computed then); :attr:`ComplianceController.status` and ``message`` are
+  free to read every cycle.
+
+Slower cycles, all bounded and rare: the first cycle after a (re)start (the
+task starts, the prestress sign pattern is chosen by enumeration), a blend
+of two laws (both are computed while it lasts), a pot that does not fit
+(leave-one-out), an infeasible stiffness (the numpy reference decides).
+
 Units: rad, rad/s, m, N, N*m, s; actuator order joints 1, 3, 4, 5.
 """
 
@@ -67,11 +105,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from finger_control.controller_settings import ControllerSettings, Scheme, StiffnessCheck
 from finger_control.errors import FingerKinematicsError, StiffnessInfeasibleError
-from finger_control.estimation import EstimationError, JointEstimate, JointStateEstimator
+from finger_control.estimation import EstimationError, FusedPose, JointEstimate, JointStateEstimator
+from finger_control.fivebar_scalar import G8, H12, Q5, ScalarFiveBar, hessian_planes, jacobian_rows
 from finger_control.hybrid_task import HybridTask, TaskPhase, TaskPoint
-from finger_control.joint_synthesis import fast_synthesize
-from finger_control.kinematics import ACTUATED_JOINTS, FiveBar, FiveBarGeometry
-from finger_control.prestress import Signs, choose_signs, prestress
+from finger_control.joint_synthesis import synthesize_flat
+from finger_control.kinematics import FiveBar, FiveBarGeometry
+from finger_control.prestress import PrestressTracker, choose_signs
 from finger_control.stiffness import synthesize_joint_stiffness
 from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
 
@@ -79,10 +118,12 @@ FloatArray = NDArray[np.float64]
 Quad = tuple[float, float, float, float]
 _ZERO4: Quad = (0.0, 0.0, 0.0, 0.0)
 _TWO_PI = 2.0 * math.pi
+_rem = math.remainder
 #: Largest time step the force integrator accepts between two updates [s].
 MAX_DT = 0.05
 #: Linear zone of the dead-zone pre-compensation, as a fraction of the dead zone (see _compensate).
 DEADBAND_LINEAR_FRACTION = 0.05
+_MSG_INFEASIBLE = "desired stiffness not realisable at this pose: keeping the previous joint stiffness"
 
 
 class ControllerStatus(StrEnum):
@@ -172,33 +213,81 @@ class LawConfig:
         )
 
 
-class _Context(NamedTuple):
-    q: FloatArray
-    rates: Quad  # actuated joint rates [rad/s]
-    err: Quad  # phi_d - phi, actuated [rad]
-    G: list[list[float]]  # (4, 2) [rad/m], at the measured pose
-    H: list[list[list[float]]]  # (4, 2, 2) [rad/m^2], at the measured pose
-    K: Stiffness2
-    Gp: list[list[float]]  # G at the pose the stiffness is scheduled on
-    Hp: list[list[list[float]]]  # H there
-    errp: Quad  # phi_d - phi there [rad]
+class _Cycle:
+    """What the laws read in one cycle (one instance per controller, overwritten every cycle).
+
+    Attributes:
+        err: ``phi_d - phi`` of the actuated joints at the measured pose [rad].
+        rates: actuated joint rates [rad/s].
+        K: the desired tip stiffness [N/m].
+        gp: ``G8`` at the pose the stiffness is scheduled on [rad/m].
+        hp: ``H12`` there [rad/m^2], or None when no active law needs it.
+        errp: ``phi_d - phi`` there [rad].
+        g: ``G8`` at the measured pose, or None when no active law needs it.
+    """
+
+    __slots__ = ("K", "err", "errp", "g", "gp", "hp", "rates")
+
+    def __init__(self) -> None:
+        self.err: Quad = _ZERO4
+        self.rates: Quad = _ZERO4
+        self.K = Stiffness2(1.0, 0.0, 1.0)
+        self.gp: G8 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.hp: H12 | None = None
+        self.errp: Quad = _ZERO4
+        self.g: G8 | None = None
+
+
+class _Plan:
+    """``G``, ``H`` and the joint errors at the planned pose, kept while its key stays the same."""
+
+    __slots__ = ("errp", "g", "h", "phi_d", "q", "uc")
+
+    def __init__(  # noqa: PLR0917 (a private record)
+        self, uc: tuple[float, float], phi_d: Quad, q: Q5, g: G8, h: H12 | None, errp: Quad
+    ) -> None:
+        self.uc = uc
+        self.phi_d = phi_d
+        self.q = q
+        self.g = g
+        self.h = h
+        self.errp = errp
 
 
 class LawOutput(NamedTuple):
-    """One law's result for one cycle (see :class:`ControllerState`)."""
+    """One law's result for one cycle (see :class:`ControllerState`).
+
+    The realised stiffness is reported lazily (it needs ``H`` at the measured
+    pose): eq 34 is ``sum_i k_springs_i g_i g_i^T + k_direct K - sum_i
+    tau_spring_i H_i``, linear in the three, so a blend of two laws blends them.
+
+    Attributes:
+        tau: torques [N*m].
+        tau_spring: their stiffness part [N*m].
+        k: joint stiffnesses as reported [N*m/rad].
+        k_springs: the joint stiffnesses whose ``G^T diag(k) G`` the tip sees
+            [N*m/rad] (joint-based: ``k``; operational: 0).
+        k_direct: the weight of the desired K in the tip stiffness
+            (operational: 1, it maps K itself; joint-based: 0).
+        infeasible: eq 34 had no admissible solution (the previous k is kept).
+    """
 
     tau: Quad
     tau_spring: Quad
     k: Quad
-    realised: tuple[float, float, float]  # xx, xy, yy [N/m]
-    tip_force: tuple[float, float]
+    k_springs: Quad
+    k_direct: float
     infeasible: bool
 
 
 class _Law(Protocol):
     config: LawConfig
+    #: the law solves eq 34 (needs H at the scheduling pose).
+    needs_hessian: bool
+    #: the law needs G at the measured pose (the prestress).
+    needs_measured_jacobian: bool
 
-    def compute(self, ctx: _Context) -> LawOutput: ...
+    def compute(self, ctx: _Cycle) -> LawOutput: ...
 
     def done(self, t: float) -> bool: ...
 
@@ -209,30 +298,6 @@ def _clip(v: float, lim: float) -> float:
     return lim if v > lim else (-lim if v < -lim else v)
 
 
-def _realised(
-    G: list[list[float]], H: list[list[list[float]]], k: Quad, tau: Quad
-) -> tuple[float, float, float]:
-    """Eq 34 in scalar form: G^T diag(k) G - tau . H -> (xx, xy, yy) [N/m]."""
-    kxx = kxy = kyy = 0.0
-    for i in range(4):
-        a, b = G[i]
-        h = H[i]
-        ki, ti = k[i], tau[i]
-        kxx += ki * a * a - ti * h[0][0]
-        kxy += ki * a * b - ti * 0.5 * (h[0][1] + h[1][0])
-        kyy += ki * b * b - ti * h[1][1]
-    return kxx, kxy, kyy
-
-
-def _tip_force(G: list[list[float]], tau: Quad) -> tuple[float, float]:
-    """``G^T tau`` (eq 28): force the tip applies [N]."""
-    fx = fy = 0.0
-    for i in range(4):
-        fx += G[i][0] * tau[i]
-        fy += G[i][1] * tau[i]
-    return fx, fy
-
-
 class JointBasedLaw:
     """Four independent joint spring-dampers with stiffnesses from eq 34/40.
 
@@ -241,77 +306,88 @@ class JointBasedLaw:
         settings: the controller settings (for the synthesis helper).
     """
 
+    needs_hessian = True
+
     def __init__(self, config: LawConfig, settings: ControllerSettings) -> None:
         self.config = config
         self._settings = settings
         self._k: Quad | None = None
-        self._signs: Signs | None = None
+        self._prestress: PrestressTracker | None = None
+        self.needs_measured_jacobian = config.prestress > 0.0
 
-    def compute(self, ctx: _Context) -> LawOutput:
+    def compute(self, ctx: _Cycle) -> LawOutput:
         """Torques of the four springs at this cycle."""
         cfg = self.config
-        lim = cfg.torque_limit
-        e = ctx.err
-        ep = ctx.errp
+        l0, l1, l2, l3 = cfg.torque_limit
+        e0, e1, e2, e3 = ctx.err
         kp = self._k
         if cfg.preload_correction and kp is not None:
             # The torques the springs apply at the scheduling pose (eq 34's T_phi), as commanded
             # (a fixed point over the cycles).
+            p0, p1, p2, p3 = ctx.errp
+            v0, v1, v2, v3 = kp[0] * p0, kp[1] * p1, kp[2] * p2, kp[3] * p3
             tau_h: Quad = (
-                _clip(kp[0] * ep[0], lim[0]),
-                _clip(kp[1] * ep[1], lim[1]),
-                _clip(kp[2] * ep[2], lim[2]),
-                _clip(kp[3] * ep[3], lim[3]),
+                l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
+                l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
+                l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
+                l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
             )
         else:
             tau_h = _ZERO4
         infeasible = False
-        Kt = (ctx.K.xx, ctx.K.xy, ctx.K.yy)
+        hp = ctx.hp
+        assert hp is not None  # needs_hessian
         try:
-            kq = fast_synthesize(
-                ctx.Gp, ctx.Hp, Kt, tau_h, weights=cfg.weights, k_min=cfg.k_min, k_max=cfg.k_max
-            )
+            kq = synthesize_flat(ctx.gp, hp, ctx.K, tau_h, cfg.weights, cfg.k_min, cfg.k_max)
         except StiffnessInfeasibleError:
             infeasible = True
-            kq = self._fallback(ctx, Kt)
+            kq = self._fallback(ctx.gp, hp, ctx.K)
         self._k = kq
-        rates, d = ctx.rates, cfg.damping
-        spring = (
-            _clip(kq[0] * e[0], lim[0]),
-            _clip(kq[1] * e[1], lim[1]),
-            _clip(kq[2] * e[2], lim[2]),
-            _clip(kq[3] * e[3], lim[3]),
-        )
-        pre = _ZERO4
-        if cfg.prestress > 0.0:
-            if self._signs is None:
-                self._signs = choose_signs(ctx.G, cfg.prestress)
-            if self._signs is not None:
-                pre = prestress(ctx.G, self._signs, cfg.prestress) or _ZERO4
+        k0, k1, k2, k3 = kq
+        v0, v1, v2, v3 = k0 * e0, k1 * e1, k2 * e2, k3 * e3
+        s0 = l0 if v0 > l0 else (-l0 if v0 < -l0 else v0)
+        s1 = l1 if v1 > l1 else (-l1 if v1 < -l1 else v1)
+        s2 = l2 if v2 > l2 else (-l2 if v2 < -l2 else v2)
+        s3 = l3 if v3 > l3 else (-l3 if v3 < -l3 else v3)
+        q0 = q1 = q2 = q3 = 0.0
+        if self.needs_measured_jacobian:
+            g = ctx.g
+            assert g is not None
+            tracker = self._prestress
+            if tracker is None:
+                signs = choose_signs(jacobian_rows(g), cfg.prestress)
+                if signs is not None:
+                    tracker = self._prestress = PrestressTracker(signs, cfg.prestress)
+            if tracker is not None:
+                pre = tracker.solve(g)
+                if pre is not None:
+                    q0, q1, q2, q3 = pre
+        d0, d1, d2, d3 = cfg.damping
+        r0, r1, r2, r3 = ctx.rates
+        v0 = s0 + q0 - d0 * r0
+        v1 = s1 + q1 - d1 * r1
+        v2 = s2 + q2 - d2 * r2
+        v3 = s3 + q3 - d3 * r3
         tau = (
-            _clip(spring[0] + pre[0] - d[0] * rates[0], lim[0]),
-            _clip(spring[1] + pre[1] - d[1] * rates[1], lim[1]),
-            _clip(spring[2] + pre[2] - d[2] * rates[2], lim[2]),
-            _clip(spring[3] + pre[3] - d[3] * rates[3], lim[3]),
+            l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
+            l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
+            l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
+            l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
         )
-        return LawOutput(
-            tau, spring, kq, _realised(ctx.G, ctx.H, kq, spring), _tip_force(ctx.G, spring), infeasible
-        )
+        return LawOutput(tau, (s0, s1, s2, s3), kq, kq, 0.0, infeasible)
 
-    def _fallback(self, ctx: _Context, Kt: tuple[float, float, float]) -> Quad:
+    def _fallback(self, gp: G8, hp: H12, K: Stiffness2) -> Quad:
         """Joint stiffness when eq 34 has no admissible solution: the previous one, else the unloaded one,
         else the unbounded eq 40 solution clipped to the bounds."""
         cfg = self.config
         if self._k is not None:
             return self._k
         try:
-            return fast_synthesize(
-                ctx.Gp, ctx.Hp, Kt, _ZERO4, weights=cfg.weights, k_min=cfg.k_min, k_max=cfg.k_max
-            )
+            return synthesize_flat(gp, hp, K, _ZERO4, cfg.weights, cfg.k_min, cfg.k_max)
         except StiffnessInfeasibleError:
-            kmat = np.array([[Kt[0], Kt[1]], [Kt[1], Kt[2]]])
+            kmat = np.array([[K.xx, K.xy], [K.xy, K.yy]])
             k40 = synthesize_joint_stiffness(
-                np.array(ctx.Gp), np.array(ctx.Hp), kmat, np.zeros(4), cfg.weights
+                np.array(jacobian_rows(gp)), np.array(hessian_planes(hp)), kmat, np.zeros(4), cfg.weights
             )
             kc = np.clip(k40, cfg.k_min, cfg.k_max)
             return float(kc[0]), float(kc[1]), float(kc[2]), float(kc[3])
@@ -332,16 +408,20 @@ class OperationalLaw:
         config: the law settings.
     """
 
+    needs_hessian = False
+    needs_measured_jacobian = False
+
     def __init__(self, config: LawConfig) -> None:
         self.config = config
 
-    def compute(self, ctx: _Context) -> LawOutput:
+    def compute(self, ctx: _Cycle) -> LawOutput:
         """Torques of the two base joints; joints 4 and 5 idle."""
         cfg = self.config
         lim = cfg.torque_limit
-        G, K = ctx.G, ctx.K
+        K = ctx.K
         # J = d(x, y)/d(theta1, theta3) = inverse of the rows of joints 1, 3 of G (at the scheduling pose).
-        (a0, b0), (a1, b1) = ctx.Gp[0], ctx.Gp[1]
+        gp = ctx.gp
+        a0, b0, a1, b1 = gp[0], gp[1], gp[2], gp[3]
         det = a0 * b1 - b0 * a1
         j00, j01, j10, j11 = b1 / det, -b0 / det, -a1 / det, a0 / det
         # K_phiphi = J^T K J (eq 1).
@@ -355,18 +435,10 @@ class OperationalLaw:
         e0, e1 = ctx.err[0], ctx.err[1]
         s0 = _clip(p00 * e0 + p01 * e1, lim[0])
         s1 = _clip(p01 * e0 + p11 * e1, lim[1])
-        spring = (s0, s1, 0.0, 0.0)
         d, r = cfg.damping, ctx.rates
         tau = (_clip(s0 - d[0] * r[0], lim[0]), _clip(s1 - d[1] * r[1], lim[1]), 0.0, 0.0)
-        H = ctx.H
-        # Realised: G_a^T K_phiphi G_a - tau_a . H_a = K - tau_a . H_a.
-        h0, h1 = H[0], H[1]
-        realised = (
-            K.xx - s0 * h0[0][0] - s1 * h1[0][0],
-            K.xy - s0 * 0.5 * (h0[0][1] + h0[1][0]) - s1 * 0.5 * (h1[0][1] + h1[1][0]),
-            K.yy - s0 * h0[1][1] - s1 * h1[1][1],
-        )
-        return LawOutput(tau, spring, (p00, p11, 0.0, 0.0), realised, _tip_force(G, spring), False)
+        # Realised (reported): G_a^T K_phiphi G_a - tau_a . H_a = K - tau_a . H_a.
+        return LawOutput(tau, (s0, s1, 0.0, 0.0), (p00, p11, 0.0, 0.0), _ZERO4, 1.0, False)
 
     def done(self, t: float) -> bool:
         """A plain law has nothing to blend."""
@@ -375,6 +447,15 @@ class OperationalLaw:
     def settled(self) -> _Law:
         """Itself."""
         return self
+
+
+def _mix4(x: Quad, y: Quad, s: float) -> Quad:
+    return (
+        x[0] + s * (y[0] - x[0]),
+        x[1] + s * (y[1] - x[1]),
+        x[2] + s * (y[2] - x[2]),
+        x[3] + s * (y[3] - x[3]),
+    )
 
 
 class BlendedLaw:
@@ -391,6 +472,8 @@ class BlendedLaw:
         self.old = old
         self.new = new
         self.config = new.config
+        self.needs_hessian = old.needs_hessian or new.needs_hessian
+        self.needs_measured_jacobian = old.needs_measured_jacobian or new.needs_measured_jacobian
         self._ramp = ScalarRamp(0.0, duration)
         self._ramp.retarget(1.0, t0)
         self._s = 0.0
@@ -402,23 +485,17 @@ class BlendedLaw:
             self.old.at(t)
         return self
 
-    def compute(self, ctx: _Context) -> LawOutput:
+    def compute(self, ctx: _Cycle) -> LawOutput:
         """``(1 - s) old + s new`` of every output."""
         a = self.old.compute(ctx)
         b = self.new.compute(ctx)
         s = self._s
-
-        def mix(x: tuple[float, ...], y: tuple[float, ...]) -> tuple[float, ...]:
-            return tuple(xi + s * (yi - xi) for xi, yi in zip(x, y, strict=True))
-
-        tau, spring, k = mix(a.tau, b.tau), mix(a.tau_spring, b.tau_spring), mix(a.k, b.k)
-        rea, force = mix(a.realised, b.realised), mix(a.tip_force, b.tip_force)
         return LawOutput(
-            (tau[0], tau[1], tau[2], tau[3]),
-            (spring[0], spring[1], spring[2], spring[3]),
-            (k[0], k[1], k[2], k[3]),
-            (rea[0], rea[1], rea[2]),
-            (force[0], force[1]),
+            _mix4(a.tau, b.tau, s),
+            _mix4(a.tau_spring, b.tau_spring, s),
+            _mix4(a.k, b.k, s),
+            _mix4(a.k_springs, b.k_springs, s),
+            a.k_direct + s * (b.k_direct - a.k_direct),
             a.infeasible or b.infeasible,
         )
 
@@ -429,6 +506,25 @@ class BlendedLaw:
     def settled(self) -> _Law:
         """The new law once done, else itself."""
         return self.new.settled()
+
+
+def _quad_of(value: object, name: str, unit: str) -> Quad:
+    """Four floats from a tuple/list (fast path) or any array-like of shape (4,)."""
+    if isinstance(value, (tuple, list)) and len(value) == 4:
+        v0, v1, v2, v3 = value
+        return float(v0), float(v1), float(v2), float(v3)
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (4,):
+        raise ValueError(f"{name} must hold joints 1, 3, 4, 5 [{unit}], got shape {arr.shape}")
+    a0, a1, a2, a3 = arr.tolist()
+    return a0, a1, a2, a3
+
+
+def _finite4(v: Quad) -> bool:
+    s = v[0] + v[1] + v[2] + v[3]
+    if s - s == 0.0:
+        return True
+    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2]) and math.isfinite(v[3])
 
 
 class ComplianceController:
@@ -447,6 +543,7 @@ class ComplianceController:
 
     def __init__(self, geometry: FiveBarGeometry, settings: ControllerSettings) -> None:
         self.finger = FiveBar(geometry)
+        self._kin = ScalarFiveBar(geometry)
         self._settings = settings
         self._estimator = JointStateEstimator(self.finger, settings.estimation)
         self._law: _Law = self._make_law(settings)
@@ -461,14 +558,33 @@ class ComplianceController:
         self._phi_d: Quad | None = None
         self._desired: tuple[float, float] | None = None
         self._state: ControllerState | None = None
+        #: the last cycle's values the lazy state is built from (None: the state is already built).
+        self._last: (
+            tuple[
+                float,
+                ControllerStatus,
+                str,
+                FusedPose,
+                TaskPoint,
+                Stiffness2,
+                LawOutput,
+                LawConfig,
+                bool,
+                Quad,
+                float,
+                float,
+                float,
+                G8 | None,
+            ]
+            | None
+        ) = None
         self._pending_task = False
         #: width of the linear zone of the dead-zone compensation, as a fraction of the dead zone.
         self._db_eps = DEADBAND_LINEAR_FRACTION
         self._qa_rate: tuple[float, float] = (0.0, 0.0)
-        self._plan_cache: (
-            tuple[tuple[float, float], Quad, list[list[float]], list[list[list[float]]], Quad] | None
-        ) = None
         self._qa_rate_prev: tuple[float, float, float] | None = None
+        self._plan: _Plan | None = None
+        self._ctx = _Cycle()
 
     # ---------------------------------------------------------- properties
     @property
@@ -478,8 +594,28 @@ class ComplianceController:
 
     @property
     def state(self) -> ControllerState | None:
-        """The state after the last update (None before the first)."""
-        return self._state
+        """The state after the last update (None before the first); built when first read."""
+        st = self._state
+        if st is None and self._last is not None:
+            st = self._state = self._build_state()
+            self._last = None
+        return st
+
+    @property
+    def status(self) -> ControllerStatus:
+        """``state.status`` without building the state (IDLE before the first update)."""
+        last = self._last
+        if last is not None:
+            return last[1]
+        return self._state.status if self._state is not None else ControllerStatus.IDLE
+
+    @property
+    def message(self) -> str:
+        """``state.message`` without building the state."""
+        last = self._last
+        if last is not None:
+            return last[2]
+        return self._state.message if self._state is not None else ""
 
     def _make_law(self, settings: ControllerSettings) -> _Law:
         cfg = LawConfig.from_settings(settings)
@@ -494,7 +630,7 @@ class ComplianceController:
         Checks at the last estimated pose with the torques the springs apply
         there, and at the task's poses.
         """
-        st = self._state
+        st = self.state
         q = None
         tau = None
         if st is not None and st.status is not ControllerStatus.FAULT and len(st.q) == 5:
@@ -528,6 +664,7 @@ class ComplianceController:
                 self._task = HybridTask(settings.task, self._desired, t)
             else:
                 self._pending_task = True
+        self._plan = None
 
     def reset(self) -> None:
         """Start afresh at the next update: task from the measured tip, torques ramped in from 0."""
@@ -545,7 +682,8 @@ class ComplianceController:
         """One control cycle.
 
         Args:
-            joint_positions: pot angles of joints 1, 3, 4, 5 [rad].
+            joint_positions: pot angles of joints 1, 3, 4, 5 [rad] (a tuple
+                or list of four floats is the fast path).
             joint_velocities: their rates [rad/s]; ``None`` means zero.
             wrench: measured force the tip applies to the wall (fx, fy[, ...])
                 [N], base-frame axes (the F/T convention: pressing is fy > 0);
@@ -558,58 +696,50 @@ class ComplianceController:
         Raises:
             ValueError: an input has the wrong shape.
         """
-        pos = np.asarray(joint_positions, dtype=float)
-        if pos.shape != (4,):
-            raise ValueError(f"joint_positions must hold joints 1, 3, 4, 5 [rad], got shape {pos.shape}")
-        if joint_velocities is None:
-            vel = np.zeros(4)
-        else:
-            vel = np.asarray(joint_velocities, dtype=float)
-            if vel.shape != (4,):
-                raise ValueError(
-                    f"joint_velocities must hold joints 1, 3, 4, 5 [rad/s], got shape {vel.shape}"
-                )
+        mm = _quad_of(joint_positions, "joint_positions", "rad")
+        vel = _ZERO4 if joint_velocities is None else _quad_of(joint_velocities, "joint_velocities", "rad/s")
         fy_meas: float | None = None
         if wrench is not None:
-            w = np.asarray(wrench, dtype=float).ravel()
-            if w.shape[0] < 2:
-                raise ValueError(f"wrench must start with (fx, fy) [N], got {w.tolist()}")
-            fy_meas = float(w[1]) if math.isfinite(float(w[1])) else None
-        dt = 0.0 if self._t_prev is None else min(max(t - self._t_prev, 0.0), MAX_DT)
+            if isinstance(wrench, (tuple, list)) and len(wrench) >= 2:
+                fy = float(wrench[1])
+            else:
+                w = np.asarray(wrench, dtype=float).ravel()
+                if w.shape[0] < 2:
+                    raise ValueError(f"wrench must start with (fx, fy) [N], got {w.tolist()}")
+                fy = float(w[1])
+            fy_meas = fy if fy - fy == 0.0 else None
+        t_prev = self._t_prev
+        dt = 0.0 if t_prev is None else min(max(t - t_prev, 0.0), MAX_DT)
         self._t_prev = t
         settings = self._settings
+        kin = self._kin
 
         # 1. estimation
-        try:
-            if not np.all(np.isfinite(vel)):
-                raise EstimationError(f"joint velocities not finite: {vel.tolist()}")
-            est = self._estimator.estimate(pos, self._qa_prev)
-        except EstimationError as err:
-            return self._fault(t, f"no pose from the pots: {err}", None)
-        if not est.consistent:
+        if not _finite4(vel):
+            return self._fault(t, f"no pose from the pots: joint velocities not finite: {list(vel)}", None)
+        if not _finite4(mm):
             return self._fault(
                 t,
-                f"pots inconsistent with the closure (residual {[round(r, 4) for r in est.residual]} rad)",
-                est,
+                f"no pose from the pots: measured must be four finite pot angles [rad], got {list(mm)}",
+                None,
             )
-        q = est.q
         try:
-            if settings.velocity_cutoff > 0.0:
-                qdot = self._differentiate(q, t)
-            else:
-                qdot = self._estimator.velocities(q, vel, est.suspect)
-            G = self.finger.actuated_jacobian(q)
-            H = self.finger.actuated_hessian(q)
-        except FingerKinematicsError as err:
-            return self._fault(t, f"pose is singular: {err}", est)
-        self._qa_prev = (float(q[0]), float(q[2]))
-        tip = self.finger.tip(q)
-        tipt = (float(tip[0]), float(tip[1]))
+            fused = self._estimator.fuse(mm, self._qa_prev)
+        except EstimationError as err:
+            return self._fault(t, f"no pose from the pots: {err}", None)
+        if not fused.consistent:
+            return self._fault(
+                t,
+                f"pots inconsistent with the closure (residual {[round(r, 4) for r in fused.residual]} rad)",
+                fused.to_estimate(),
+            )
+        q = fused.q
+        self._qa_prev = (q[0], q[2])
 
         # 2. (re)start
         if not self._running or self._task is None:
             self._running = True
-            self._task = HybridTask(settings.task, tipt, t)
+            self._task = HybridTask(settings.task, kin.tip(q[0], q[1]), t)
             self._pending_task = False
             self._scale = ScalarRamp(0.0, settings.ramp_time)
             self._scale.retarget(1.0, t)
@@ -617,130 +747,156 @@ class ComplianceController:
             self._phi_d = None
             self._qa_rate = (0.0, 0.0)
             self._qa_rate_prev = None
-            if settings.velocity_cutoff > 0.0:
-                qdot = self._differentiate(q, t)
             self._law = self._make_law(settings)
         elif self._pending_task:
-            self._task = HybridTask(settings.task, self._desired or tipt, t)
+            self._task = HybridTask(settings.task, self._desired or kin.tip(q[0], q[1]), t)
             self._pending_task = False
+        if settings.velocity_cutoff > 0.0:
+            rates = self._differentiate(q[0], q[2], fused.rates, t)
+        else:
+            rates = self._estimator.actuated_rates(fused.rates, vel, fused.suspect)
 
         # 3. task
         K = self._kramp.value(t)
         f_target = self._force.value(t)
         penetration = f_target / K.yy + self._corr
         point = self._task.point(t, penetration)
-        self._update_correction(point, f_target, fy_meas, dt)  # acts from the next cycle on
-        self._desired = (point.x, point.y)
+        self._update_correction(point, f_target, fy_meas, dt)
+        px, py = point.x, point.y
+        self._desired = (px, py)
         message = ""
+        qd: Q5 | None
         try:
-            qd = self.finger.inverse((point.x, point.y))
-            self._phi_d = (float(qd[0]), float(qd[2]), float(qd[3]), float(qd[4]))
+            qd = kin.inverse(px, py)
+            phi_d: Quad = (qd[0], qd[2], qd[3], qd[4])
+            self._phi_d = phi_d
         except FingerKinematicsError as err:
+            qd = None
             message = f"desired tip unreachable, holding the last joint targets: {err}"
-            if self._phi_d is None:
-                self._phi_d = (float(q[0]), float(q[2]), float(q[3]), float(q[4]))
-        phi_d = self._phi_d
-        err_q = tuple(math.remainder(phi_d[i] - float(q[j]), _TWO_PI) for i, j in enumerate(ACTUATED_JOINTS))
-        rates = tuple(float(qdot[j]) for j in ACTUATED_JOINTS)
-        err4: Quad = (err_q[0], err_q[1], err_q[2], err_q[3])
-        Gl, Hl = G.tolist(), H.tolist()
-        Gp, Hp, errp = self._schedule_pose(point, phi_d, Gl, Hl, err4)
-        ctx = _Context(q, (rates[0], rates[1], rates[2], rates[3]), err4, Gl, Hl, K, Gp, Hp, errp)
+            phi_d = self._phi_d if self._phi_d is not None else (q[0], q[2], q[3], q[4])
+            self._phi_d = phi_d
+        err4: Quad = (
+            _rem(phi_d[0] - q[0], _TWO_PI),
+            _rem(phi_d[1] - q[2], _TWO_PI),
+            _rem(phi_d[2] - q[3], _TWO_PI),
+            _rem(phi_d[3] - q[4], _TWO_PI),
+        )
 
-        # 4. torques
+        # 4. the pose the stiffness is scheduled on
         law = self._law
+        need_h = law.needs_hessian
+        ctx = self._ctx
+        ctx.err, ctx.rates, ctx.K = err4, rates, K
+        g_meas: G8 | None = None
+        plan = self._plan if settings.stiffness_pose != "measured" else None
+        if plan is None and settings.stiffness_pose != "measured":
+            plan = self._make_plan(px, py, qd, phi_d, need_h)
+        elif plan is not None:
+            task = settings.task
+            uc = (px, min(py, task.wall_y)) if task.presses() else (px, py)
+            if plan.uc != uc or plan.phi_d != phi_d:
+                plan = self._make_plan(px, py, qd, phi_d, need_h)
+            elif need_h and plan.h is None:
+                plan.g, plan.h = kin.derivatives(plan.q)
+        if plan is not None:
+            ctx.gp, ctx.hp, ctx.errp = plan.g, plan.h, plan.errp
+            if law.needs_measured_jacobian:
+                g_meas = kin.jacobian(q)
+        else:  # measured (or the plan is unreachable)
+            if need_h:
+                g_meas, ctx.hp = kin.derivatives(q)
+            else:
+                g_meas = kin.jacobian(q)
+                ctx.hp = None
+            ctx.gp, ctx.errp = g_meas, err4
+        ctx.g = g_meas
+
+        # 5. torques
         if isinstance(law, BlendedLaw):
             law.at(t)
-        out = law.compute(ctx)
-        blending = isinstance(law, BlendedLaw)
-        if blending and law.done(t):
-            self._law = law.settled()
-        scale = self._scale.value(t)
-        tau = self._compensate(out.tau, scale)
-        if out.infeasible:
-            message = (
-                message
-                or "desired stiffness not realisable at this pose: keeping the previous joint stiffness"
-            )
-        status = (
-            ControllerStatus.DEGRADED
-            if (est.suspect is not None or out.infeasible or message)
-            else ControllerStatus.RUNNING
-        )
-        if est.suspect is not None and not message:
-            message = f"pot of joint {(1, 3, 4, 5)[est.suspect]} does not fit the closure: left out"
-        rea = out.realised
-        self._state = ControllerState(
-            t=t,
-            status=status,
-            message=message,
-            q=tuple(float(v) for v in q),
-            tip=tipt,
-            tip_desired=(point.x, point.y),
-            phase=point.phase,
-            stiffness_desired=K,
-            stiffness_realised=((rea[0], rea[1]), (rea[1], rea[2])),
-            joint_stiffness=out.k,
-            scheme=self._law.config.scheme,
-            preload_correction=self._law.config.preload_correction,
-            blending=blending,
-            tau=tau,
-            tau_spring=out.tau_spring,
-            tip_force=out.tip_force,
-            penetration=penetration,
-            force_correction=self._corr,
-            force_target=f_target,
-            estimate=est,
+            out = law.compute(ctx)
+            blending = True
+            if law.done(t):
+                self._law = law.settled()
+        else:
+            out = law.compute(ctx)
+            blending = False
+        tau = self._compensate(out.tau, self._scale.value(t))
+        suspect = fused.suspect
+        if out.infeasible and not message:
+            message = _MSG_INFEASIBLE
+        if suspect is not None or message:
+            status = ControllerStatus.DEGRADED
+            if suspect is not None and not message:
+                message = f"pot of joint {(1, 3, 4, 5)[suspect]} does not fit the closure: left out"
+        else:
+            status = ControllerStatus.RUNNING
+        self._state = None
+        self._last = (
+            t,
+            status,
+            message,
+            fused,
+            point,
+            K,
+            out,
+            self._law.config,
+            blending,
+            tau,
+            penetration,
+            self._corr,
+            f_target,
+            g_meas,
         )
         return np.array(tau)
 
-    def _schedule_pose(
-        self, point: TaskPoint, phi_d: Quad, G: list[list[float]], H: list[list[list[float]]], err: Quad
-    ) -> tuple[list[list[float]], list[list[list[float]]], Quad]:
-        """G, H and joint errors at the pose the joint stiffness is synthesised for.
+    def _make_plan(self, px: float, py: float, qd: Q5 | None, phi_d: Quad, need_h: bool) -> _Plan | None:
+        """G, H and joint errors at the equilibrium the task plans; None when it is unreachable.
 
-        ``measured``: the estimated pose. ``planned``: the equilibrium the task
-        plans, the desired tip with y limited to the wall surface while
+        ``planned``: the desired tip with y limited to the wall surface while
         pressing (``wall_slide``), else the desired tip itself. Scheduling on
         the plan keeps k independent of the measured pose, so the stiffness
         the springs show under a perturbation is exactly eq 34 (scheduling on
-        the measured pose adds ``G^T diag(e) dk/du`` under load).
+        the measured pose adds ``G^T diag(e) dk/du`` under load). When it is
+        unreachable the cycle schedules on the measured pose.
         """
-        s = self._settings
-        if s.stiffness_pose == "measured":
-            return G, H, err
-        task = s.task
-        uc = (point.x, min(point.y, task.wall_y)) if task.presses() else (point.x, point.y)
-        cached = self._plan_cache
-        if cached is not None and cached[0] == uc and cached[1] == phi_d:
-            return cached[2], cached[3], cached[4]
+        kin = self._kin
+        task = self._settings.task
+        uc = (px, min(py, task.wall_y)) if task.presses() else (px, py)
         try:
-            qc = self.finger.inverse(uc)
-            Gp = self.finger.actuated_jacobian(qc).tolist()
-            Hp = self.finger.actuated_hessian(qc).tolist()
+            qc = qd if (qd is not None and uc[1] == py) else kin.inverse(uc[0], uc[1])
         except FingerKinematicsError:
-            return G, H, err
-        ep = tuple(math.remainder(phi_d[i] - float(qc[j]), _TWO_PI) for i, j in enumerate(ACTUATED_JOINTS))
-        errp: Quad = (ep[0], ep[1], ep[2], ep[3])
-        self._plan_cache = (uc, phi_d, Gp, Hp, errp)
-        return Gp, Hp, errp
+            self._plan = None
+            return None
+        if need_h:
+            g, h = kin.derivatives(qc)
+        else:
+            g, h = kin.jacobian(qc), None
+        errp: Quad = (
+            _rem(phi_d[0] - qc[0], _TWO_PI),
+            _rem(phi_d[1] - qc[2], _TWO_PI),
+            _rem(phi_d[2] - qc[3], _TWO_PI),
+            _rem(phi_d[3] - qc[4], _TWO_PI),
+        )
+        plan = self._plan = _Plan(uc, phi_d, qc, g, h, errp)
+        return plan
 
-    def _differentiate(self, q: FloatArray, t: float) -> FloatArray:
-        """Joint rates from successive fused poses, low-passed at ``velocity_cutoff`` [rad/s]."""
+    def _differentiate(
+        self, qa0: float, qa1: float, closure: tuple[float, float, float, float], t: float
+    ) -> Quad:
+        """Actuated joint rates from successive fused poses, low-passed at ``velocity_cutoff`` [rad/s]."""
         prev = self._qa_rate_prev
-        qa = (float(q[0]), float(q[2]))
-        w = self._qa_rate
+        w0, w1 = self._qa_rate
         if prev is not None and t > prev[0]:
             dt = t - prev[0]
             alpha = 1.0 - math.exp(-2.0 * math.pi * self._settings.velocity_cutoff * dt)
-            w = (
-                w[0] + alpha * (math.remainder(qa[0] - prev[1], _TWO_PI) / dt - w[0]),
-                w[1] + alpha * (math.remainder(qa[1] - prev[2], _TWO_PI) / dt - w[1]),
-            )
-        self._qa_rate = w
-        self._qa_rate_prev = (t, qa[0], qa[1])
-        jc = self.finger.closure_jacobian(q)
-        return np.asarray(jc @ np.array(w), dtype=float)
+            w0 = w0 + alpha * (_rem(qa0 - prev[1], _TWO_PI) / dt - w0)
+            w1 = w1 + alpha * (_rem(qa1 - prev[2], _TWO_PI) / dt - w1)
+            self._qa_rate = (w0, w1)
+        self._qa_rate_prev = (t, qa0, qa1)
+        dphi1, dphi3, dpsi1, dpsi3 = closure
+        # Actuated rows of the closure Jacobian (eqs 18, 21) times (theta1', theta3').
+        return w0, w1, dpsi1 * w0 + (dpsi3 - 1.0) * w1, (dphi1 - dpsi1) * w0 + (dphi3 - dpsi3) * w1
 
     def _compensate(self, tau: Quad, scale: float) -> Quad:
         """Scale (soft start), then pre-compensate the drives' dead zone, then clip to the limits.
@@ -750,15 +906,33 @@ class ComplianceController:
         through zero below, so there is no switching at zero torque.
         """
         s = self._settings
-        out = []
-        for i in range(4):
-            c = tau[i] * scale
-            db = s.deadband_compensation[i]
-            if db > 0.0:
-                r = c / (self._db_eps * db)
-                c += db * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
-            out.append(_clip(c, s.torque_limit[i]))
-        return out[0], out[1], out[2], out[3]
+        dbs = s.deadband_compensation
+        lims = s.torque_limit
+        eps = self._db_eps
+        c0, c1, c2, c3 = tau[0] * scale, tau[1] * scale, tau[2] * scale, tau[3] * scale
+        db = dbs[0]
+        if db > 0.0:
+            r = c0 / (eps * db)
+            c0 += db * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
+        db = dbs[1]
+        if db > 0.0:
+            r = c1 / (eps * db)
+            c1 += db * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
+        db = dbs[2]
+        if db > 0.0:
+            r = c2 / (eps * db)
+            c2 += db * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
+        db = dbs[3]
+        if db > 0.0:
+            r = c3 / (eps * db)
+            c3 += db * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
+        l0, l1, l2, l3 = lims
+        return (
+            l0 if c0 > l0 else (-l0 if c0 < -l0 else c0),
+            l1 if c1 > l1 else (-l1 if c1 < -l1 else c1),
+            l2 if c2 > l2 else (-l2 if c2 < -l2 else c2),
+            l3 if c3 > l3 else (-l3 if c3 < -l3 else c3),
+        )
 
     def _update_correction(self, point: TaskPoint, f_target: float, fy: float | None, dt: float) -> None:
         fs = self._settings.force
@@ -771,10 +945,57 @@ class ComplianceController:
         lim = fs.correction_limit
         self._corr = lim if self._corr > lim else (-lim if self._corr < -lim else self._corr)
 
+    def _build_state(self) -> ControllerState:
+        """The :class:`ControllerState` of the last update, from the values it kept."""
+        last = self._last
+        assert last is not None
+        t, status, message, fused, point, K, out, cfg, blending, tau, penetration, corr, f_target, _ = last
+        q = fused.q
+        g, h = self._kin.derivatives(q)
+        sp, ks = out.tau_spring, out.k_springs
+        kxx = kxy = kyy = 0.0
+        fx = fy = 0.0
+        for i in range(4):
+            a, b = g[2 * i], g[2 * i + 1]
+            ki, ti = ks[i], sp[i]
+            kxx += ki * a * a - ti * h[3 * i]
+            kxy += ki * a * b - ti * h[3 * i + 1]
+            kyy += ki * b * b - ti * h[3 * i + 2]
+            fx += a * ti
+            fy += b * ti
+        kd = out.k_direct
+        if kd != 0.0:
+            kxx += kd * K.xx
+            kxy += kd * K.xy
+            kyy += kd * K.yy
+        return ControllerState(
+            t,
+            status,
+            message,
+            q,
+            self._kin.tip(q[0], q[1]),
+            (point.x, point.y),
+            point.phase,
+            K,
+            ((kxx, kxy), (kxy, kyy)),
+            out.k,
+            cfg.scheme,
+            cfg.preload_correction,
+            blending,
+            tau,
+            sp,
+            (fx, fy),
+            penetration,
+            corr,
+            f_target,
+            fused.to_estimate(),
+        )
+
     def _fault(self, t: float, message: str, est: JointEstimate | None) -> FloatArray:
+        prev = self.state
         self._running = False
         self._task = None
-        prev = self._state
+        self._last = None
         K = self._kramp.value(t)
         zero2 = (0.0, 0.0)
         self._state = ControllerState(

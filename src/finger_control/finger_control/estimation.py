@@ -22,6 +22,17 @@ trusted*: the estimate comes from the other three. If no single exclusion
 explains the residual the estimate is marked inconsistent and the controller
 stops commanding.
 
+Per cycle (:meth:`JointStateEstimator.fuse`, the controller's path): floats
+in, a :class:`FusedPose` of tuples out, the kinematics of
+:class:`~finger_control.fivebar_scalar.ScalarFiveBar` (each forward solution
+comes with the closure rates at it, so a Gauss-Newton iteration costs one
+forward kinematics and one 2x2 solve). Warm-started from the previous
+estimate, whose forward solution and closure Jacobian are kept, a cycle
+takes one accepted step and one step that is below the tolerance; the
+leave-one-out isolation runs only when the residual exceeds its threshold.
+:meth:`JointStateEstimator.estimate` is the same computation with array-like
+input and a :class:`JointEstimate` result.
+
 Angles in rad, rates in rad/s, actuator order joints 1, 3, 4, 5.
 """
 
@@ -35,7 +46,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from finger_control.errors import FingerControlError, FingerKinematicsError
-from finger_control.kinematics import ACTUATED_JOINTS, FiveBar, wrap_angle
+from finger_control.fivebar_scalar import Q5, Rates4, ScalarFiveBar
+from finger_control.kinematics import ACTUATED_JOINTS, FiveBar
 
 FloatArray = NDArray[np.float64]
 
@@ -103,7 +115,53 @@ class JointEstimate(NamedTuple):
     iterations: int
 
 
-_ALL = (1.0, 1.0, 1.0, 1.0)
+Quad = tuple[float, float, float, float]
+_ALL: Quad = (1.0, 1.0, 1.0, 1.0)
+_MASKS: tuple[Quad, Quad, Quad, Quad] = (
+    (0.0, 1.0, 1.0, 1.0),
+    (1.0, 0.0, 1.0, 1.0),
+    (1.0, 1.0, 0.0, 1.0),
+    (1.0, 1.0, 1.0, 0.0),
+)
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_rem = math.remainder
+_hypot = math.hypot
+
+
+class FusedPose(NamedTuple):
+    """The per-cycle estimate (what :class:`JointEstimate` holds, as tuples).
+
+    Attributes:
+        q: theta1 .. theta5 [rad], closed loop.
+        residual: measured minus fitted angle per pot, actuator order [rad].
+        suspect: actuator index of the pot left out, or ``None``.
+        consistent: every trusted pot within the threshold.
+        iterations: Gauss-Newton iterations of the fit used.
+        rates: closure rates at ``q`` (``ScalarFiveBar.forward``) [rad/rad].
+    """
+
+    q: Q5
+    residual: Quad
+    suspect: int | None
+    consistent: bool
+    iterations: int
+    rates: Rates4
+
+    def to_estimate(self) -> JointEstimate:
+        """As a :class:`JointEstimate` (``q`` as an array, ``rms`` of the trusted pots)."""
+        mask = _ALL if self.suspect is None else _MASKS[self.suspect]
+        return JointEstimate(
+            np.array(self.q),
+            self.residual,
+            _rms(self.residual, mask),
+            self.suspect,
+            self.consistent,
+            self.iterations,
+        )
+
+
+_Fit = tuple[Q5, Quad, int, Rates4]
 
 
 class JointStateEstimator:
@@ -117,7 +175,9 @@ class JointStateEstimator:
     def __init__(self, finger: FiveBar, settings: EstimationSettings | None = None) -> None:
         self.finger = finger
         self.settings = settings or EstimationSettings()
-        self._cache: tuple[tuple[float, float], FloatArray] | None = None
+        self._kin = ScalarFiveBar(finger.geometry)
+        #: the last fit's (theta1, theta3) and its forward solution with the closure rates there.
+        self._cache: tuple[float, float, Q5, Rates4] | None = None
 
     # ------------------------------------------------------------ public API
     def estimate(self, measured: ArrayLike, initial: ArrayLike | None = None) -> JointEstimate:
@@ -138,51 +198,64 @@ class JointStateEstimator:
         m = np.asarray(measured, dtype=float)
         if m.shape != (4,) or not np.all(np.isfinite(m)):
             raise EstimationError(f"measured must be four finite pot angles [rad], got {m.tolist()}")
-        mm = (float(m[0]), float(m[1]), float(m[2]), float(m[3]))
-        starts: list[tuple[float, float]] = []
+        start: tuple[float, float] | None = None
         if initial is not None:
             ini = np.asarray(initial, dtype=float)
             if ini.shape != (2,) or not np.all(np.isfinite(ini)):
                 raise EstimationError(f"initial must be (theta1, theta3) [rad], got {ini.tolist()}")
-            starts.append((float(ini[0]), float(ini[1])))
-        starts.append((mm[0], mm[1]))
+            start = (float(ini[0]), float(ini[1]))
+        return self.fuse((float(m[0]), float(m[1]), float(m[2]), float(m[3])), start).to_estimate()
+
+    def fuse(self, mm: Quad, initial: tuple[float, float] | None = None) -> FusedPose:
+        """:meth:`estimate` for four finite float pot angles [rad] and a float start (the cycle's path).
+
+        Raises:
+            EstimationError: no fit reaches a closable pose.
+        """
         thr = self.settings.residual_threshold
-
         full = None
-        for start in starts:
-            full = self._fit(mm, _ALL, start)
-            if full is not None:
-                break
+        if initial is not None:
+            full = self._fit(mm, _ALL, initial[0], initial[1])
+        if full is None:
+            full = self._fit(mm, _ALL, mm[0], mm[1])
         if full is not None:
-            q, res, iters = full
-            if max(abs(r) for r in res) <= thr:
-                return JointEstimate(q, res, _rms(res, _ALL), None, True, iters)
+            q, res, iters, rates = full
+            if abs(res[0]) <= thr and abs(res[1]) <= thr and abs(res[2]) <= thr and abs(res[3]) <= thr:
+                return FusedPose(q, res, None, True, iters, rates)
+        return self._isolate(mm, initial, full)
 
-        # Leave one out: which pot, if any, explains the residual?
-        best: tuple[float, int, FloatArray, tuple[float, float, float, float], int] | None = None
+    def _isolate(self, mm: Quad, initial: tuple[float, float] | None, full: _Fit | None) -> FusedPose:
+        """Leave one out: which pot, if any, explains the residual? (the rare path)"""
+        thr = self.settings.residual_threshold
+        starts: list[tuple[float, float]] = []
+        if full is not None:
+            starts.append((full[0][0], full[0][2]))
+        if initial is not None:
+            starts.append(initial)
+        starts.append((mm[0], mm[1]))
+        best: tuple[float, int, _Fit] | None = None
         for j in range(4):
-            mask = tuple(0.0 if i == j else 1.0 for i in range(4))
+            mask = _MASKS[j]
             fit = None
-            for start in self._loo_starts(mm, j, starts, full):
-                fit = self._fit(mm, mask, start)
+            for start in starts:
+                fit = self._fit(mm, mask, start[0], start[1])
                 if fit is not None:
                     break
             if fit is None:
                 continue
-            qj, resj, itj = fit
+            resj = fit[1]
             used = max(abs(resj[i]) for i in range(4) if i != j)
             if used <= thr < abs(resj[j]) and (best is None or used < best[0]):
-                best = (used, j, qj, resj, itj)
+                best = (used, j, fit)
         if best is not None:
-            _, j, qj, resj, itj = best
-            mask = tuple(0.0 if i == j else 1.0 for i in range(4))
-            return JointEstimate(qj, resj, _rms(resj, mask), j, True, itj)
+            _, j, (qj, resj, itj, ratesj) = best
+            return FusedPose(qj, resj, j, True, itj, ratesj)
         if full is None:
             raise EstimationError(
                 f"pots {[round(v, 6) for v in mm]} rad fit no closable pose of the working mode"
             )
-        q, res, iters = full
-        return JointEstimate(q, res, _rms(res, _ALL), None, False, iters)
+        q, res, iters, rates = full
+        return FusedPose(q, res, None, False, iters, rates)
 
     def velocities(self, q: ArrayLike, measured_rates: ArrayLike, suspect: int | None = None) -> FloatArray:
         """All five joint rates from the four pot rates, least squares on the closure.
@@ -219,93 +292,108 @@ class JointStateEstimator:
         w3 = (s00 * b1 - s01 * b0) / det
         return np.asarray(jc @ np.array([w1, w3]), dtype=float)
 
-    # --------------------------------------------------------------- helpers
     @staticmethod
-    def _loo_starts(
-        mm: tuple[float, float, float, float],
-        j: int,
-        starts: list[tuple[float, float]],
-        full: tuple[FloatArray, tuple[float, float, float, float], int] | None,
-    ) -> list[tuple[float, float]]:
-        out: list[tuple[float, float]] = []
-        if full is not None:
-            out.append((float(full[0][0]), float(full[0][2])))
-        out.extend(starts)
-        return out
+    def actuated_rates(rates: Rates4, v: Quad, suspect: int | None = None) -> Quad:
+        """:meth:`velocities` of the actuated joints on floats (the cycle's path).
 
-    def _fit(
-        self,
-        mm: tuple[float, float, float, float],
-        mask: tuple[float, ...],
-        start: tuple[float, float],
-    ) -> tuple[FloatArray, tuple[float, float, float, float], int] | None:
-        """Weighted Gauss-Newton from ``start``; None when no closable pose is reached."""
-        finger = self.finger
+        Args:
+            rates: closure rates at the pose (``FusedPose.rates``) [rad/rad].
+            v: pot rates of joints 1, 3, 4, 5 [rad/s], finite.
+            suspect: a pot to leave out.
+
+        Returns:
+            Rates of joints 1, 3, 4, 5 [rad/s] consistent with the closure.
+        """
+        dphi1, dphi3, dpsi1, dpsi3 = rates
+        # Actuated rows of the closure Jacobian:
+        # (1, 0), (0, 1), (dpsi1, dpsi3 - 1), (dphi1 - dpsi1, dphi3 - dpsi3).
+        r4a, r4b = dpsi1, dpsi3 - 1.0
+        r5a, r5b = dphi1 - dpsi1, dphi3 - dpsi3
+        w = (0.0 if suspect == 0 else 1.0, 0.0 if suspect == 1 else 1.0, 0.0 if suspect == 2 else 1.0)
+        w5 = 0.0 if suspect == 3 else 1.0
+        s00 = w[0] + w[2] * r4a * r4a + w5 * r5a * r5a
+        s01 = w[2] * r4a * r4b + w5 * r5a * r5b
+        s11 = w[1] + w[2] * r4b * r4b + w5 * r5b * r5b
+        b0 = w[0] * v[0] + w[2] * r4a * v[2] + w5 * r5a * v[3]
+        b1 = w[1] * v[1] + w[2] * r4b * v[2] + w5 * r5b * v[3]
+        det = s00 * s11 - s01 * s01
+        w1 = (s11 * b0 - s01 * b1) / det
+        w3 = (s00 * b1 - s01 * b0) / det
+        return w1, w3, r4a * w1 + r4b * w3, r5a * w1 + r5b * w3
+
+    # --------------------------------------------------------------- helpers
+    def _fit(self, mm: Quad, mask: Quad, p1: float, p3: float) -> _Fit | None:
+        """Weighted Gauss-Newton from (p1, p3); None when no closable pose is reached."""
+        kin = self._kin
         cfg = self.settings
-        p1, p3 = start
+        tol = cfg.tolerance
         cached = self._cache
-        if cached is not None and cached[0] == (p1, p3):
-            q = cached[1]
+        if cached is not None and cached[0] == p1 and cached[1] == p3:
+            q, rates = cached[2], cached[3]
         else:
             try:
-                q = finger.forward((p1, p3))
+                q, rates = kin.forward(p1, p3)
             except FingerKinematicsError:
                 return None
-        cost = _cost(mm, q, mask)
+        m0, m1, m2, m3 = mm
+        w0, w1, w2, w3 = mask
+        r0, r1, r2, r3 = _residual(m0, m1, m2, m3, q)
+        cost = w0 * r0 * r0 + w1 * r1 * r1 + w2 * r2 * r2 + w3 * r3 * r3
         iters = 0
         for iters in range(1, int(cfg.max_iterations) + 1):  # noqa: B007 - the count is reported
-            jc = finger.closure_jacobian(q)
-            s00 = s01 = s11 = g0 = g1 = 0.0
-            for i, row in enumerate(ACTUATED_JOINTS):
-                w = mask[i]
-                if w == 0.0:
-                    continue
-                a, b = float(jc[row, 0]), float(jc[row, 1])
-                r = wrap_angle(mm[i] - float(q[row]))
-                s00 += w * a * a
-                s01 += w * a * b
-                s11 += w * b * b
-                g0 += w * a * r
-                g1 += w * b * r
+            dphi1, dphi3, dpsi1, dpsi3 = rates
+            # Weighted normal equations with the actuated rows of the closure Jacobian
+            # (1, 0), (0, 1), (dpsi1, dpsi3 - 1), (dphi1 - dpsi1, dphi3 - dpsi3).
+            a2, b2 = dpsi1, dpsi3 - 1.0
+            a3, b3 = dphi1 - dpsi1, dphi3 - dpsi3
+            s00 = w0 + w2 * a2 * a2 + w3 * a3 * a3
+            s01 = w2 * a2 * b2 + w3 * a3 * b3
+            s11 = w1 + w2 * b2 * b2 + w3 * b3 * b3
+            g0 = w0 * r0 + w2 * a2 * r2 + w3 * a3 * r3
+            g1 = w1 * r1 + w2 * b2 * r2 + w3 * b3 * r3
             det = s00 * s11 - s01 * s01
             if not det > 0.0:
                 return None
             d1 = (s11 * g0 - s01 * g1) / det
             d3 = (s00 * g1 - s01 * g0) / det
-            if math.hypot(d1, d3) <= cfg.tolerance:
+            size = _hypot(d1, d3)
+            if size <= tol:
                 break
             step = 1.0
             accepted = False
             for _ in range(int(cfg.max_halvings) + 1):
                 try:
-                    q_new = finger.forward((p1 + step * d1, p3 + step * d3))
+                    q_new, rates_new = kin.forward(p1 + step * d1, p3 + step * d3)
                 except FingerKinematicsError:
                     step *= 0.5
                     continue
-                cost_new = _cost(mm, q_new, mask)
-                if cost_new <= cost or step * math.hypot(d1, d3) <= cfg.tolerance:
+                n0, n1, n2, n3 = _residual(m0, m1, m2, m3, q_new)
+                cost_new = w0 * n0 * n0 + w1 * n1 * n1 + w2 * n2 * n2 + w3 * n3 * n3
+                if cost_new <= cost or step * size <= tol:
                     accepted = True
                     break
                 step *= 0.5
             if not accepted:
                 break
             p1, p3 = p1 + step * d1, p3 + step * d3
-            q, cost = q_new, cost_new
-            if step * math.hypot(d1, d3) <= cfg.tolerance:
+            q, rates, cost = q_new, rates_new, cost_new
+            r0, r1, r2, r3 = n0, n1, n2, n3
+            if step * size <= tol:
                 break
-        self._cache = ((float(q[0]), float(q[2])), q)
-        res = tuple(wrap_angle(mm[i] - float(q[row])) for i, row in enumerate(ACTUATED_JOINTS))
-        return q, (res[0], res[1], res[2], res[3]), iters
+        self._cache = (q[0], q[2], q, rates)
+        return q, (r0, r1, r2, r3), iters, rates
 
 
-def _cost(mm: tuple[float, float, float, float], q: FloatArray, mask: tuple[float, ...]) -> float:
-    total = 0.0
-    for i, row in enumerate(ACTUATED_JOINTS):
-        r = wrap_angle(mm[i] - float(q[row]))
-        total += mask[i] * r * r
-    return total
+def _wrap(a: float) -> float:
+    w = _rem(a, _TWO_PI)
+    return w + _TWO_PI if w <= -_PI else w
 
 
-def _rms(res: tuple[float, float, float, float], mask: tuple[float, ...]) -> float:
+def _residual(m0: float, m1: float, m2: float, m3: float, q: Q5) -> Quad:
+    """Measured minus fitted angle of joints 1, 3, 4, 5, wrapped [rad]."""
+    return _wrap(m0 - q[0]), _wrap(m1 - q[2]), _wrap(m2 - q[3]), _wrap(m3 - q[4])
+
+
+def _rms(res: Quad, mask: Quad) -> float:
     n = sum(1 for w in mask if w > 0.0)
     return math.sqrt(sum(res[i] * res[i] for i in range(4) if mask[i] > 0.0) / max(n, 1))

@@ -20,6 +20,17 @@ the projector on the null space: one active bound ``i``:
 P[ij, ij]^-1 (s_i m, s_j m)``. The solution varies continuously with the
 pose while the pattern stays feasible.
 
+Per cycle (:class:`PrestressTracker`): the active bounds of the optimum
+rarely change from one cycle to the next, so the candidate of the last
+active set is computed alone (one or two columns of ``P``, no 4x4 matrix)
+and accepted when it satisfies the Karush-Kuhn-Tucker conditions: every
+bound holds and the multipliers of the active ones are >= 0 (one active
+bound ``i``: ``m / P_ii > 0`` always; two: ``s_i x >= 0`` and ``s_j y >=
+0`` for ``tau_0 = x P e_i + y P e_j``). The problem is strictly convex on
+the null space, so such a point *is* the optimum the enumeration finds; only
+when the test fails (the active set changed) does the cycle enumerate the
+ten candidates, and remember the new active set.
+
 Because ``G(u)^T tau_0(u) = 0`` at *every* pose, the prestress adds no tip
 force anywhere, hence no tip stiffness: eq 34 is applied to the spring
 torques only.
@@ -58,6 +69,41 @@ def null_projector(G: Sequence[Sequence[float]]) -> list[list[float]] | None:
     return P
 
 
+def _enumerate(P: list[list[float]], signs: Signs, m: float) -> tuple[Quad | None, tuple[int, ...]]:
+    """The smallest admissible candidate among the ten and its active set (``()`` when none)."""
+    best: Quad | None = None
+    best_norm = float("inf")
+    active: tuple[int, ...] = ()
+    tol = _SLACK * m
+    for i in range(4):
+        pii = P[i][i]
+        if pii <= 1e-12:
+            continue
+        c = signs[i] * m / pii
+        cand = (c * P[0][i], c * P[1][i], c * P[2][i], c * P[3][i])
+        kept, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
+        if kept is not best:
+            best, active = kept, (i,)
+    for i, j in itertools.combinations(range(4), 2):
+        a, b, d = P[i][i], P[i][j], P[j][j]
+        det = a * d - b * b
+        if det <= 1e-12:
+            continue
+        ri, rj = signs[i] * m, signs[j] * m
+        x = (d * ri - b * rj) / det
+        y = (a * rj - b * ri) / det
+        cand = (
+            x * P[0][i] + y * P[0][j],
+            x * P[1][i] + y * P[1][j],
+            x * P[2][i] + y * P[2][j],
+            x * P[3][i] + y * P[3][j],
+        )
+        kept, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
+        if kept is not best:
+            best, active = kept, (i, j)
+    return best, active
+
+
 def prestress(G: Sequence[Sequence[float]], signs: Signs, magnitude: float) -> Quad | None:
     """The smallest null-space prestress with ``signs[i] * tau_0[i] >= magnitude``.
 
@@ -73,33 +119,7 @@ def prestress(G: Sequence[Sequence[float]], signs: Signs, magnitude: float) -> Q
     P = null_projector(G)
     if P is None:
         return None
-    m = magnitude
-    best: Quad | None = None
-    best_norm = float("inf")
-    tol = _SLACK * m
-    for i in range(4):
-        pii = P[i][i]
-        if pii <= 1e-12:
-            continue
-        c = signs[i] * m / pii
-        cand = (c * P[0][i], c * P[1][i], c * P[2][i], c * P[3][i])
-        best, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
-    for i, j in itertools.combinations(range(4), 2):
-        a, b, d = P[i][i], P[i][j], P[j][j]
-        det = a * d - b * b
-        if det <= 1e-12:
-            continue
-        ri, rj = signs[i] * m, signs[j] * m
-        x = (d * ri - b * rj) / det
-        y = (a * rj - b * ri) / det
-        cand = (
-            x * P[0][i] + y * P[0][j],
-            x * P[1][i] + y * P[1][j],
-            x * P[2][i] + y * P[2][j],
-            x * P[3][i] + y * P[3][j],
-        )
-        best, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
-    return best
+    return _enumerate(P, signs, magnitude)[0]
 
 
 def _keep(
@@ -129,3 +149,107 @@ def choose_signs(G: Sequence[Sequence[float]], magnitude: float) -> Signs | None
         if norm < best_norm:
             best, best_norm = signs, norm
     return best
+
+
+class PrestressTracker:
+    """:func:`prestress` for a fixed sign pattern, cycle after cycle, by its last active set.
+
+    Args:
+        signs: the sign pattern (from :func:`choose_signs`).
+        magnitude: the least magnitude per actuator [N*m], > 0.
+    """
+
+    __slots__ = ("_active", "magnitude", "signs")
+
+    def __init__(self, signs: Signs, magnitude: float) -> None:
+        self.signs = signs
+        self.magnitude = magnitude
+        self._active: tuple[int, ...] = ()
+
+    def solve(self, g: tuple[float, float, float, float, float, float, float, float]) -> Quad | None:
+        """The prestress at the pose whose actuated Jacobian is ``g`` (flat ``G8``, [rad/m]).
+
+        Returns:
+            The same as ``prestress(G, signs, magnitude)`` (see the module docstring).
+        """
+        a0, b0, a1, b1, a2, b2, a3, b3 = g
+        s00 = a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3
+        s01 = a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3
+        s11 = b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3
+        det = s00 * s11 - s01 * s01
+        if not det > 0.0:
+            return None
+        active = self._active
+        if active:
+            i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+            # u_k = (G^T G)^-1 g_k; P[k][i] = delta_ki - u_k . g_i (as null_projector).
+            u = (
+                (i00 * a0 + i01 * b0, i01 * a0 + i11 * b0),
+                (i00 * a1 + i01 * b1, i01 * a1 + i11 * b1),
+                (i00 * a2 + i01 * b2, i01 * a2 + i11 * b2),
+                (i00 * a3 + i01 * b3, i01 * a3 + i11 * b3),
+            )
+            cand = self._candidate(u, g, active)
+            if cand is not None:
+                return cand
+        P = null_projector([[a0, b0], [a1, b1], [a2, b2], [a3, b3]])
+        if P is None:
+            return None
+        best, self._active = _enumerate(P, self.signs, self.magnitude)
+        return best
+
+    def _candidate(
+        self,
+        u: tuple[tuple[float, float], ...],
+        g: tuple[float, float, float, float, float, float, float, float],
+        active: tuple[int, ...],
+    ) -> Quad | None:
+        """The candidate of ``active`` if it passes the optimality test, else None."""
+        signs, m = self.signs, self.magnitude
+        i = active[0]
+        gi0, gi1 = g[2 * i], g[2 * i + 1]
+        ci = (
+            (1.0 if i == 0 else 0.0) - (u[0][0] * gi0 + u[0][1] * gi1),
+            (1.0 if i == 1 else 0.0) - (u[1][0] * gi0 + u[1][1] * gi1),
+            (1.0 if i == 2 else 0.0) - (u[2][0] * gi0 + u[2][1] * gi1),
+            (1.0 if i == 3 else 0.0) - (u[3][0] * gi0 + u[3][1] * gi1),
+        )
+        if len(active) == 1:
+            pii = ci[i]
+            if pii <= 1e-12:
+                return None
+            c = signs[i] * m / pii
+            cand = (c * ci[0], c * ci[1], c * ci[2], c * ci[3])
+        else:
+            j = active[1]
+            gj0, gj1 = g[2 * j], g[2 * j + 1]
+            cj = (
+                (1.0 if j == 0 else 0.0) - (u[0][0] * gj0 + u[0][1] * gj1),
+                (1.0 if j == 1 else 0.0) - (u[1][0] * gj0 + u[1][1] * gj1),
+                (1.0 if j == 2 else 0.0) - (u[2][0] * gj0 + u[2][1] * gj1),
+                (1.0 if j == 3 else 0.0) - (u[3][0] * gj0 + u[3][1] * gj1),
+            )
+            a, b, d = ci[i], cj[i], cj[j]
+            det = a * d - b * b
+            if det <= 1e-12:
+                return None
+            ri, rj = signs[i] * m, signs[j] * m
+            x = (d * ri - b * rj) / det
+            y = (a * rj - b * ri) / det
+            if signs[i] * x < 0.0 or signs[j] * y < 0.0:
+                return None  # a multiplier < 0: the active set changed
+            cand = (
+                x * ci[0] + y * cj[0],
+                x * ci[1] + y * cj[1],
+                x * ci[2] + y * cj[2],
+                x * ci[3] + y * cj[3],
+            )
+        lo = m - _SLACK * m
+        if (
+            signs[0] * cand[0] >= lo
+            and signs[1] * cand[1] >= lo
+            and signs[2] * cand[2] >= lo
+            and signs[3] * cand[3] >= lo
+        ):
+            return cand
+        return None
