@@ -117,6 +117,7 @@ from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
 FloatArray = NDArray[np.float64]
 Quad = tuple[float, float, float, float]
 _ZERO4: Quad = (0.0, 0.0, 0.0, 0.0)
+_PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _rem = math.remainder
 #: Largest time step the force integrator accepts between two updates [s].
@@ -238,20 +239,19 @@ class _Cycle:
         self.g: G8 | None = None
 
 
-class _Plan:
-    """``G``, ``H`` and the joint errors at the planned pose, kept while its key stays the same."""
+#: The planned pose's (x, y_c, phi_d) key, its pose, G8, H12 (or None) and joint errors [rad].
+_PlanT = tuple[float, float, Quad, Q5, G8, H12 | None, Quad]
 
-    __slots__ = ("errp", "g", "h", "phi_d", "q", "uc")
 
-    def __init__(  # noqa: PLR0917 (a private record)
-        self, uc: tuple[float, float], phi_d: Quad, q: Q5, g: G8, h: H12 | None, errp: Quad
-    ) -> None:
-        self.uc = uc
-        self.phi_d = phi_d
-        self.q = q
-        self.g = g
-        self.h = h
-        self.errp = errp
+def _joint_errors(phi_d: Quad, p0: float, p1: float, p2: float, p3: float) -> Quad:
+    """``phi_d - phi`` of the actuated joints, each by ``math.remainder`` to [-pi, pi] [rad].
+
+    ``remainder`` is the identity inside (-pi, pi), the usual case, so it is called only outside.
+    """
+    e0, e1, e2, e3 = phi_d[0] - p0, phi_d[1] - p1, phi_d[2] - p2, phi_d[3] - p3
+    if -_PI < e0 < _PI and -_PI < e1 < _PI and -_PI < e2 < _PI and -_PI < e3 < _PI:
+        return e0, e1, e2, e3
+    return _rem(e0, _TWO_PI), _rem(e1, _TWO_PI), _rem(e2, _TWO_PI), _rem(e3, _TWO_PI)
 
 
 class LawOutput(NamedTuple):
@@ -574,7 +574,6 @@ class ComplianceController:
                 float,
                 float,
                 float,
-                G8 | None,
             ]
             | None
         ) = None
@@ -583,7 +582,7 @@ class ComplianceController:
         self._db_eps = DEADBAND_LINEAR_FRACTION
         self._qa_rate: tuple[float, float] = (0.0, 0.0)
         self._qa_rate_prev: tuple[float, float, float] | None = None
-        self._plan: _Plan | None = None
+        self._plan: _PlanT | None = None
         self._ctx = _Cycle()
 
     # ---------------------------------------------------------- properties
@@ -714,8 +713,8 @@ class ComplianceController:
         settings = self._settings
         kin = self._kin
 
-        # 1. estimation
-        if not _finite4(vel):
+        # 1. estimation (non-finite input: the sum is not finite either)
+        if vel is not _ZERO4 and not _finite4(vel):
             return self._fault(t, f"no pose from the pots: joint velocities not finite: {list(vel)}", None)
         if not _finite4(mm):
             return self._fault(
@@ -738,16 +737,7 @@ class ComplianceController:
 
         # 2. (re)start
         if not self._running or self._task is None:
-            self._running = True
-            self._task = HybridTask(settings.task, kin.tip(q[0], q[1]), t)
-            self._pending_task = False
-            self._scale = ScalarRamp(0.0, settings.ramp_time)
-            self._scale.retarget(1.0, t)
-            self._corr = 0.0
-            self._phi_d = None
-            self._qa_rate = (0.0, 0.0)
-            self._qa_rate_prev = None
-            self._law = self._make_law(settings)
+            self._restart(kin.tip(q[0], q[1]), t)
         elif self._pending_task:
             self._task = HybridTask(settings.task, self._desired or kin.tip(q[0], q[1]), t)
             self._pending_task = False
@@ -756,31 +746,27 @@ class ComplianceController:
         else:
             rates = self._estimator.actuated_rates(fused.rates, vel, fused.suspect)
 
-        # 3. task
+        # 3. task and joint targets
         K = self._kramp.value(t)
         f_target = self._force.value(t)
         penetration = f_target / K.yy + self._corr
-        point = self._task.point(t, penetration)
-        self._update_correction(point, f_target, fy_meas, dt)
+        task = self._task
+        assert task is not None
+        point = task.point(t, penetration)
+        if self._corr != 0.0 or settings.force.feedback_gain > 0.0:
+            self._update_correction(point, f_target, fy_meas, dt)  # acts from the next cycle on
         px, py = point.x, point.y
         self._desired = (px, py)
         message = ""
-        qd: Q5 | None
+        qd: Q5 | None = None
         try:
             qd = kin.inverse(px, py)
             phi_d: Quad = (qd[0], qd[2], qd[3], qd[4])
-            self._phi_d = phi_d
         except FingerKinematicsError as err:
-            qd = None
             message = f"desired tip unreachable, holding the last joint targets: {err}"
             phi_d = self._phi_d if self._phi_d is not None else (q[0], q[2], q[3], q[4])
-            self._phi_d = phi_d
-        err4: Quad = (
-            _rem(phi_d[0] - q[0], _TWO_PI),
-            _rem(phi_d[1] - q[2], _TWO_PI),
-            _rem(phi_d[2] - q[3], _TWO_PI),
-            _rem(phi_d[3] - q[4], _TWO_PI),
-        )
+        self._phi_d = phi_d
+        err4 = _joint_errors(phi_d, q[0], q[2], q[3], q[4])
 
         # 4. the pose the stiffness is scheduled on
         law = self._law
@@ -788,18 +774,21 @@ class ComplianceController:
         ctx = self._ctx
         ctx.err, ctx.rates, ctx.K = err4, rates, K
         g_meas: G8 | None = None
-        plan = self._plan if settings.stiffness_pose != "measured" else None
-        if plan is None and settings.stiffness_pose != "measured":
-            plan = self._make_plan(px, py, qd, phi_d, need_h)
-        elif plan is not None:
-            task = settings.task
-            uc = (px, min(py, task.wall_y)) if task.presses() else (px, py)
-            if plan.uc != uc or plan.phi_d != phi_d:
-                plan = self._make_plan(px, py, qd, phi_d, need_h)
-            elif need_h and plan.h is None:
-                plan.g, plan.h = kin.derivatives(plan.q)
+        plan = None
+        if settings.stiffness_pose != "measured":
+            tset = settings.task
+            ucy = (py if py < tset.wall_y else tset.wall_y) if tset.presses() else py
+            plan = self._plan
+            if (
+                plan is None
+                or plan[0] != px
+                or plan[1] != ucy
+                or plan[2] != phi_d
+                or (need_h and plan[5] is None)
+            ):
+                plan = self._make_plan(px, ucy, qd if ucy == py else None, phi_d, need_h)
         if plan is not None:
-            ctx.gp, ctx.hp, ctx.errp = plan.g, plan.h, plan.errp
+            ctx.gp, ctx.hp, ctx.errp = plan[4], plan[5], plan[6]
             if law.needs_measured_jacobian:
                 g_meas = kin.jacobian(q)
         else:  # measured (or the plan is unreachable)
@@ -846,39 +835,48 @@ class ComplianceController:
             penetration,
             self._corr,
             f_target,
-            g_meas,
         )
         return np.array(tau)
 
-    def _make_plan(self, px: float, py: float, qd: Q5 | None, phi_d: Quad, need_h: bool) -> _Plan | None:
+    def _restart(self, tip: tuple[float, float], t: float) -> None:
+        """(Re)start: the task from the measured tip, the torque scale from 0, a fresh law."""
+        settings = self._settings
+        self._running = True
+        self._task = HybridTask(settings.task, tip, t)
+        self._pending_task = False
+        self._scale = ScalarRamp(0.0, settings.ramp_time)
+        self._scale.retarget(1.0, t)
+        self._corr = 0.0
+        self._phi_d = None
+        self._qa_rate = (0.0, 0.0)
+        self._qa_rate_prev = None
+        self._law = self._make_law(settings)
+
+    def _make_plan(self, px: float, ucy: float, qd: Q5 | None, phi_d: Quad, need_h: bool) -> _PlanT | None:
         """G, H and joint errors at the equilibrium the task plans; None when it is unreachable.
 
         ``planned``: the desired tip with y limited to the wall surface while
-        pressing (``wall_slide``), else the desired tip itself. Scheduling on
-        the plan keeps k independent of the measured pose, so the stiffness
-        the springs show under a perturbation is exactly eq 34 (scheduling on
-        the measured pose adds ``G^T diag(e) dk/du`` under load). When it is
-        unreachable the cycle schedules on the measured pose.
+        pressing (``wall_slide``), else the desired tip itself (then ``qd``,
+        its inverse, is reused). Scheduling on the plan keeps k independent
+        of the measured pose, so the stiffness the springs show under a
+        perturbation is exactly eq 34 (scheduling on the measured pose adds
+        ``G^T diag(e) dk/du`` under load). When it is unreachable the cycle
+        schedules on the measured pose.
         """
         kin = self._kin
-        task = self._settings.task
-        uc = (px, min(py, task.wall_y)) if task.presses() else (px, py)
         try:
-            qc = qd if (qd is not None and uc[1] == py) else kin.inverse(uc[0], uc[1])
+            if qd is None:
+                qc, g, h = kin.inverse_derivatives(px, ucy, need_h)
+            else:
+                qc = qd
+                if need_h:
+                    g, h = kin.derivatives(qc)
+                else:
+                    g, h = kin.jacobian(qc), None
         except FingerKinematicsError:
             self._plan = None
             return None
-        if need_h:
-            g, h = kin.derivatives(qc)
-        else:
-            g, h = kin.jacobian(qc), None
-        errp: Quad = (
-            _rem(phi_d[0] - qc[0], _TWO_PI),
-            _rem(phi_d[1] - qc[2], _TWO_PI),
-            _rem(phi_d[2] - qc[3], _TWO_PI),
-            _rem(phi_d[3] - qc[4], _TWO_PI),
-        )
-        plan = self._plan = _Plan(uc, phi_d, qc, g, h, errp)
+        plan = self._plan = (px, ucy, phi_d, qc, g, h, _joint_errors(phi_d, qc[0], qc[2], qc[3], qc[4]))
         return plan
 
     def _differentiate(
@@ -949,7 +947,7 @@ class ComplianceController:
         """The :class:`ControllerState` of the last update, from the values it kept."""
         last = self._last
         assert last is not None
-        t, status, message, fused, point, K, out, cfg, blending, tau, penetration, corr, f_target, _ = last
+        t, status, message, fused, point, K, out, cfg, blending, tau, penetration, corr, f_target = last
         q = fused.q
         g, h = self._kin.derivatives(q)
         sp, ks = out.tau_spring, out.k_springs

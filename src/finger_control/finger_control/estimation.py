@@ -346,10 +346,11 @@ class JointStateEstimator:
             # (1, 0), (0, 1), (dpsi1, dpsi3 - 1), (dphi1 - dpsi1, dphi3 - dpsi3).
             a2, b2 = dpsi1, dpsi3 - 1.0
             a3, b3 = dphi1 - dpsi1, dphi3 - dpsi3
-            s00 = w0 + w2 * a2 * a2 + w3 * a3 * a3
-            s01 = w2 * a2 * b2 + w3 * a3 * b3
+            wa2, wa3 = w2 * a2, w3 * a3
+            s00 = w0 + wa2 * a2 + wa3 * a3
+            s01 = wa2 * b2 + wa3 * b3
             s11 = w1 + w2 * b2 * b2 + w3 * b3 * b3
-            g0 = w0 * r0 + w2 * a2 * r2 + w3 * a3 * r3
+            g0 = w0 * r0 + wa2 * r2 + wa3 * r3
             g1 = w1 * r1 + w2 * b2 * r2 + w3 * b3 * r3
             det = s00 * s11 - s01 * s01
             if not det > 0.0:
@@ -390,8 +391,12 @@ def _wrap(a: float) -> float:
 
 
 def _residual(m0: float, m1: float, m2: float, m3: float, q: Q5) -> Quad:
-    """Measured minus fitted angle of joints 1, 3, 4, 5, wrapped [rad]."""
-    return _wrap(m0 - q[0]), _wrap(m1 - q[2]), _wrap(m2 - q[3]), _wrap(m3 - q[4])
+    """Measured minus fitted angle of joints 1, 3, 4, 5, wrapped to (-pi, pi] [rad]."""
+    r0, r1, r2, r3 = m0 - q[0], m1 - q[2], m2 - q[3], m3 - q[4]
+    # The wrap is the identity in range (the usual case: residuals are small).
+    if -_PI < r0 <= _PI and -_PI < r1 <= _PI and -_PI < r2 <= _PI and -_PI < r3 <= _PI:
+        return r0, r1, r2, r3
+    return _wrap(r0), _wrap(r1), _wrap(r2), _wrap(r3)
 
 
 def _rms(res: Quad, mask: Quad) -> float:

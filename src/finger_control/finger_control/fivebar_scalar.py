@@ -57,13 +57,40 @@ _sin = math.sin
 _cos = math.cos
 _atan2 = math.atan2
 _sqrt = math.sqrt
+_hypot = math.hypot
 _rem = math.remainder
 
 
 def _wrap(a: float) -> float:
-    """``a`` wrapped to ``(-pi, pi]`` [rad] (as :func:`finger_control.kinematics.wrap_angle`)."""
+    """``a`` wrapped to ``(-pi, pi]`` [rad] (:func:`finger_control.kinematics.wrap_angle`).
+
+    The callers skip it for angles already in range, where it is the identity.
+    """
     w = _rem(a, _TWO_PI)
     return w + _TWO_PI if w <= -_PI else w
+
+
+def _condition(  # noqa: PLR0917 (private scalar helper)
+    k: tuple[float, ...], s5: float, c1: float, s1: float, spt: float, s4: float, cphi: float, sphi: float
+) -> float:
+    """cond(d(x, y)/d(theta1, theta3)) from the pose's sines and cosines (``FiveBar._condition``).
+
+    cond(J) = cond(s5 J), and s5 J is finite everywhere (kinematics module docstring).
+    ``k`` is :attr:`ScalarFiveBar._k`.
+    """
+    l1, l2, l3, d = k[0], k[1], k[2], k[5]
+    k1 = l2 * l1 * spt / d
+    m00 = -s5 * l1 * s1 - k1 * sphi
+    m10 = s5 * l1 * c1 + k1 * cphi
+    k3 = -l2 * l3 * s4 / d
+    m01 = -k3 * sphi
+    m11 = k3 * cphi
+    det = abs(m00 * m11 - m01 * m10)
+    fro2 = m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11
+    if det <= 1e-300 or fro2 == 0.0:
+        return math.inf
+    disc = fro2 * fro2 - 4.0 * det * det
+    return (fro2 + (_sqrt(disc) if disc > 0.0 else 0.0)) / (2.0 * det)
 
 
 class ScalarFiveBar:
@@ -73,41 +100,40 @@ class ScalarFiveBar:
         geometry: link lengths, right base and working mode (validated there).
     """
 
-    __slots__ = (
-        "_bx",
-        "_by",
-        "_c",
-        "_cmax",
-        "_d",
-        "_l1",
-        "_l2",
-        "_l3",
-        "_l4",
-        "_l5",
-        "_le",
-        "_re",
-        "geometry",
-    )
+    __slots__ = ("_k", "_mode", "geometry")
 
     def __init__(self, geometry: FiveBarGeometry) -> None:
         self.geometry = geometry
-        self._l1, self._l2, self._l3, self._l4, self._l5 = (
-            geometry.l1,
-            geometry.l2,
-            geometry.l3,
-            geometry.l4,
-            geometry.l5,
+        g = geometry
+        #: constants of the formulas, unpacked once per call: l1 .. l5 [m], d = l2 - l5 [m],
+        #: base3 [m], l1^2, l2^2, 2 l1 l2, l3^2, l4^2, 2 l3 l4 [m^2], max_condition, coupler sign.
+        self._k: tuple[float, ...] = (
+            g.l1,
+            g.l2,
+            g.l3,
+            g.l4,
+            g.l5,
+            g.l2 - g.l5,
+            g.base3[0],
+            g.base3[1],
+            g.l1 * g.l1,
+            g.l2 * g.l2,
+            2.0 * g.l1 * g.l2,
+            g.l3 * g.l3,
+            g.l4 * g.l4,
+            2.0 * g.l3 * g.l4,
+            g.max_condition,
+            float(g.coupler),
         )
-        self._d = geometry.l2 - geometry.l5  # joint 2 to joint 5 along link 2 [m]
-        self._bx, self._by = geometry.base3
-        self._le, self._re, self._c = geometry.left_elbow, geometry.right_elbow, geometry.coupler
-        self._cmax = geometry.max_condition
+        #: the working mode as (sin theta2 >= 0, sin theta4 >= 0, sin theta5 >= 0).
+        self._mode = (g.left_elbow > 0, g.right_elbow > 0, g.coupler > 0)
 
     # ------------------------------------------------------------------ poses
     def tip(self, t1: float, t2: float) -> tuple[float, float]:
         """Fingertip (x, y) [m] from theta1, theta2 [rad] (eqs 5-6)."""
+        k = self._k
         phi = t1 + t2
-        return self._l1 * _cos(t1) + self._l2 * _cos(phi), self._l1 * _sin(t1) + self._l2 * _sin(phi)
+        return k[0] * _cos(t1) + k[1] * _cos(phi), k[0] * _sin(t1) + k[1] * _sin(phi)
 
     def forward(self, t1: float, t3: float) -> tuple[Q5, Rates4]:
         """All five joint angles from (theta1, theta3) [rad], and the closure rates there.
@@ -121,13 +147,17 @@ class ScalarFiveBar:
                 another working mode, or it is (near) singular (as
                 :meth:`FiveBar.forward`).
         """
-        t1, t3 = _wrap(t1), _wrap(t3)
-        d, l1, l3, l4 = self._d, self._l1, self._l3, self._l4
+        k = self._k
+        l1, l3, l4, d = k[0], k[2], k[3], k[5]
+        if not -_PI < t1 <= _PI:
+            t1 = _wrap(t1)
+        if not -_PI < t3 <= _PI:
+            t3 = _wrap(t3)
         c1, s1 = _cos(t1), _sin(t1)
         p2x, p2y = l1 * c1, l1 * s1
-        p4x, p4y = self._bx + l3 * _cos(t3), self._by + l3 * _sin(t3)
+        p4x, p4y = k[6] + l3 * _cos(t3), k[7] + l3 * _sin(t3)
         wx, wy = p4x - p2x, p4y - p2y
-        r = math.hypot(wx, wy)
+        r = _hypot(wx, wy)
         if not (abs(d - l4) < r < d + l4):
             raise FingerKinematicsError(
                 f"forward kinematics: joints 2 and 4 are {r * 1e3:.3f} mm apart, outside "
@@ -138,22 +168,29 @@ class ScalarFiveBar:
         hh = d * d - a * a
         h = _sqrt(hh) if hh > 0.0 else 0.0
         ux, uy = wx / r, wy / r
-        sigma = -self._c  # sign of (p4 - p2) x (p5 - p2) = -sign(sin theta5)
+        sigma = -k[15]  # sign of (p4 - p2) x (p5 - p2) = -sign(sin theta5)
         p5x = p2x + a * ux - sigma * h * uy
         p5y = p2y + a * uy + sigma * h * ux
         phi_a = _atan2(p5y - p2y, p5x - p2x)
         psi_a = _atan2(p5y - p4y, p5x - p4x)
-        t2 = _wrap(phi_a - t1)
-        t4 = _wrap(psi_a - t3)
-        t5 = _wrap(phi_a - psi_a)
-        q = (t1, t2, t3, t4, t5)
-        phi = t1 + t2
-        psi = t3 + t4
+        t2 = phi_a - t1
+        if not -_PI < t2 <= _PI:
+            t2 = _wrap(t2)
+        t4 = psi_a - t3
+        if not -_PI < t4 <= _PI:
+            t4 = _wrap(t4)
+        t5 = phi_a - psi_a
+        if not -_PI < t5 <= _PI:
+            t5 = _wrap(t5)
         s2, s4, s5 = _sin(t2), _sin(t4), _sin(t5)
-        if (s2 >= 0.0) != (self._le > 0) or (s4 >= 0.0) != (self._re > 0) or (s5 >= 0.0) != (self._c > 0):
-            self._mode_error(q, "forward kinematics")
-        spt = _sin(psi - t1)
-        self._check(q, s5, c1, s1, spt, s4, _cos(phi), _sin(phi), "forward kinematics")
+        mode = self._mode
+        if (s2 >= 0.0) is not mode[0] or (s4 >= 0.0) is not mode[1] or (s5 >= 0.0) is not mode[2]:
+            self._mode_error((t1, t2, t3, t4, t5), "forward kinematics")
+        phi = t1 + t2
+        spt = _sin(t3 + t4 - t1)
+        cond = _condition(k, s5, c1, s1, spt, s4, _cos(phi), _sin(phi))
+        if not cond <= k[14]:
+            self._singular_error((t1, t2, t3, t4, t5), cond, "forward kinematics")
         ds5 = d * s5
         l4s5 = l4 * s5
         rates = (
@@ -162,7 +199,7 @@ class ScalarFiveBar:
             l1 * _sin(phi - t1) / l4s5,
             -l3 * _sin(phi - t3) / l4s5,
         )
-        return q, rates
+        return (t1, t2, t3, t4, t5), rates
 
     def inverse(self, x: float, y: float) -> Q5:
         """All five joint angles [rad] that put the fingertip at (x, y) [m].
@@ -171,86 +208,100 @@ class ScalarFiveBar:
             FingerKinematicsError: out of reach of either chain, another
                 coupler mode, or (near) singular (as :meth:`FiveBar.inverse`).
         """
-        l1, l2, l3, l4, l5 = self._l1, self._l2, self._l3, self._l4, self._l5
+        return self._inverse(x, y)[0]
+
+    def inverse_derivatives(self, x: float, y: float, hessian: bool = True) -> tuple[Q5, G8, H12 | None]:
+        """:meth:`inverse`, then ``G`` and (with ``hessian``) ``H`` there, sharing the trigonometry.
+
+        Raises:
+            FingerKinematicsError: as :meth:`inverse`.
+        """
+        q, c1, s1, cf, sf, s2, s4 = self._inverse(x, y)
+        _t1, t2, t3, t4, _ = q
+        psi = t3 + t4
+        g, h = _derivs(
+            self._k,
+            c1,
+            s1,
+            cf,
+            sf,
+            _cos(t3),
+            _sin(t3),
+            _cos(psi),
+            _sin(psi),
+            s2,
+            _cos(t2),
+            s4,
+            _cos(t4),
+            hessian,
+        )
+        return q, g, h
+
+    def _inverse(self, x: float, y: float) -> tuple[Q5, float, float, float, float, float, float]:
+        """The pose and cos/sin of theta1, cos/sin of Phi, sin theta2, sin theta4 (shared with G, H)."""
+        k = self._k
+        l1, l2, l3, l4, l5 = k[0], k[1], k[2], k[3], k[4]
         # Left chain (l1, l2) to the tip.
         r2 = x * x + y * y
-        c = (r2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+        c = (r2 - k[8] - k[9]) / k[10]
         if not -1.0 < c < 1.0:
             self._reach_error(x, y, r2, l1, l2, "left chain (l1, l2)")
-        e = self._le * math.acos(c)
-        t1 = _wrap(_atan2(y, x) - _atan2(l2 * _sin(e), l1 + l2 * _cos(e)))
-        t2 = _wrap(e)
+        e = math.acos(c) if self._mode[0] else -math.acos(c)
+        t1 = _atan2(y, x) - _atan2(l2 * _sin(e), l1 + l2 * _cos(e))
+        if not -_PI < t1 <= _PI:
+            t1 = _wrap(t1)
+        t2 = e
+        if not -_PI < t2 <= _PI:
+            t2 = _wrap(t2)
         phi = t1 + t2
         cf, sf = _cos(phi), _sin(phi)
         # Right chain (l3, l4) to joint 5.
-        px = x - l5 * cf - self._bx
-        py = y - l5 * sf - self._by
+        px = x - l5 * cf - k[6]
+        py = y - l5 * sf - k[7]
         r2 = px * px + py * py
-        c = (r2 - l3 * l3 - l4 * l4) / (2.0 * l3 * l4)
+        c = (r2 - k[11] - k[12]) / k[13]
         if not -1.0 < c < 1.0:
             self._reach_error(x, y, r2, l3, l4, "right chain (l3, l4)")
-        e = self._re * math.acos(c)
-        t3 = _wrap(_atan2(py, px) - _atan2(l4 * _sin(e), l3 + l4 * _cos(e)))
-        t4 = _wrap(e)
-        t5 = _wrap(phi - t3 - t4)
-        q = (t1, t2, t3, t4, t5)
+        e = math.acos(c) if self._mode[1] else -math.acos(c)
+        t3 = _atan2(py, px) - _atan2(l4 * _sin(e), l3 + l4 * _cos(e))
+        if not -_PI < t3 <= _PI:
+            t3 = _wrap(t3)
+        t4 = e
+        if not -_PI < t4 <= _PI:
+            t4 = _wrap(t4)
+        t5 = phi - t3 - t4
+        if not -_PI < t5 <= _PI:
+            t5 = _wrap(t5)
         s2, s4, s5 = _sin(t2), _sin(t4), _sin(t5)
-        if (s2 >= 0.0) != (self._le > 0) or (s4 >= 0.0) != (self._re > 0) or (s5 >= 0.0) != (self._c > 0):
-            self._mode_error(q, "inverse kinematics")
-        psi = t3 + t4
-        self._check(q, s5, _cos(t1), _sin(t1), _sin(psi - t1), s4, cf, sf, "inverse kinematics")
-        return q
+        mode = self._mode
+        if (s2 >= 0.0) is not mode[0] or (s4 >= 0.0) is not mode[1] or (s5 >= 0.0) is not mode[2]:
+            self._mode_error((t1, t2, t3, t4, t5), "inverse kinematics")
+        c1, s1 = _cos(t1), _sin(t1)
+        cond = _condition(k, s5, c1, s1, _sin(t3 + t4 - t1), s4, cf, sf)
+        if not cond <= k[14]:
+            self._singular_error((t1, t2, t3, t4, t5), cond, "inverse kinematics")
+        return (t1, t2, t3, t4, t5), c1, s1, cf, sf, s2, s4
 
     # -------------------------------------------------------------- checks
-    def _check(  # noqa: PLR0917 (private scalar helper)
-        self,
-        q: Q5,
-        s5: float,
-        c1: float,
-        s1: float,
-        spt: float,
-        s4: float,
-        cphi: float,
-        sphi: float,
-        what: str,
-    ) -> None:
-        """Raise when cond(d(x, y)/d(theta1, theta3)) exceeds the bound (``FiveBar._condition``)."""
-        cond = self._condition(s5, c1, s1, spt, s4, cphi, sphi)
-        if not cond <= self._cmax:
-            raise FingerKinematicsError(
-                f"{what}: pose q={[round(v, 6) for v in q]} rad is (near) singular: "
-                f"cond(d(x,y)/d(theta1,theta3)) = {cond:.4g} > max_condition {self._cmax:.4g}"
-            )
-
-    def _condition(  # noqa: PLR0917 (private scalar helper)
-        self, s5: float, c1: float, s1: float, spt: float, s4: float, cphi: float, sphi: float
-    ) -> float:
-        # cond(J) = cond(s5 J), s5 J finite everywhere (kinematics module docstring).
-        l2, d = self._l2, self._d
-        k1 = l2 * self._l1 * spt / d
-        m00 = -s5 * self._l1 * s1 - k1 * sphi
-        m10 = s5 * self._l1 * c1 + k1 * cphi
-        k3 = -l2 * self._l3 * s4 / d
-        m01 = -k3 * sphi
-        m11 = k3 * cphi
-        det = abs(m00 * m11 - m01 * m10)
-        fro2 = m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11
-        if det <= 1e-300 or fro2 == 0.0:
-            return math.inf
-        disc = fro2 * fro2 - 4.0 * det * det
-        return (fro2 + (_sqrt(disc) if disc > 0.0 else 0.0)) / (2.0 * det)
-
     def condition(self, q: Q5) -> float:
         """cond(d(x, y)/d(theta1, theta3)) at ``q`` (dimensionless; ``inf`` when singular)."""
         t1, t2, t3, t4, t5 = q
         phi = t1 + t2
-        return self._condition(
-            _sin(t5), _cos(t1), _sin(t1), _sin(t3 + t4 - t1), _sin(t4), _cos(phi), _sin(phi)
+        return _condition(
+            self._k, _sin(t5), _cos(t1), _sin(t1), _sin(t3 + t4 - t1), _sin(t4), _cos(phi), _sin(phi)
+        )
+
+    def _singular_error(self, q: Q5, cond: float, what: str) -> None:
+        bound = self._k[14]
+        raise FingerKinematicsError(
+            f"{what}: pose q={[round(v, 6) for v in q]} rad is (near) singular: "
+            f"cond(d(x,y)/d(theta1,theta3)) = {cond:.4g} > max_condition {bound:.4g}"
         )
 
     def _mode_error(self, q: Q5, what: str) -> None:
-        signs = tuple(int(math.copysign(1.0, _sin(q[k]))) for k in (1, 3, 4))
-        wanted = (self._le, self._re, self._c)
+        signs = tuple(int(math.copysign(1.0, _sin(q[i]))) for i in (1, 3, 4))
+        g = self.geometry
+        wanted = (g.left_elbow, g.right_elbow, g.coupler)
         raise FingerKinematicsError(
             f"{what}: pose q={[round(v, 6) for v in q]} rad is in mode "
             f"(sign sin theta2, theta4, theta5) = {signs}, not the configured working mode {wanted}"
@@ -269,15 +320,17 @@ class ScalarFiveBar:
     # ---------------------------------------------------------- derivatives
     def closure_rates(self, q: Q5) -> Rates4:
         """``(dPhi/dtheta1, dPhi/dtheta3, dpsi/dtheta1, dpsi/dtheta3)`` at ``q`` [rad/rad] (eqs 13-18)."""
+        k = self._k
         t1, t2, t3, t4, t5 = q
         phi = t1 + t2
-        ds5 = self._d * _sin(t5)
-        l4s5 = self._l4 * _sin(t5)
+        s5 = _sin(t5)
+        ds5 = k[5] * s5
+        l4s5 = k[3] * s5
         return (
-            self._l1 * _sin(t3 + t4 - t1) / ds5,
-            -self._l3 * _sin(t4) / ds5,
-            self._l1 * _sin(phi - t1) / l4s5,
-            -self._l3 * _sin(phi - t3) / l4s5,
+            k[0] * _sin(t3 + t4 - t1) / ds5,
+            -k[2] * _sin(t4) / ds5,
+            k[0] * _sin(phi - t1) / l4s5,
+            -k[2] * _sin(phi - t3) / l4s5,
         )
 
     def jacobian(self, q: Q5) -> G8:
@@ -291,89 +344,125 @@ class ScalarFiveBar:
         return g, h
 
     def _derivatives(self, q: Q5, hessian: bool) -> tuple[G8, H12 | None]:
-        # Left chain: u = l1 e(theta1) + l2 e(Phi); right chain:
-        # p5 = u - l5 e(Phi) = base3 + l3 e(theta3) + l4 e(psi), e(a) = (cos a, sin a),
-        # n(a) = (-sin a, cos a) = de/da. Implicit differentiation of both, chained through p5(u).
         t1, t2, t3, t4, _ = q
-        l1, l2, l3, l4, l5 = self._l1, self._l2, self._l3, self._l4, self._l5
         phi = t1 + t2
         psi = t3 + t4
-        c1, s1 = _cos(t1), _sin(t1)
-        cf, sf = _cos(phi), _sin(phi)
-        c3, s3 = _cos(t3), _sin(t3)
-        cp, sp = _cos(psi), _sin(psi)
-        s2, c2 = _sin(t2), _cos(t2)
-        s4, c4 = _sin(t4), _cos(t4)
-        # dtheta1/du = e(Phi)/(l1 s2), dPhi/du = -e(theta1)/(l2 s2).
-        ia = l1 * s2
-        g1x, g1y = cf / ia, sf / ia
-        ib = l2 * s2
-        gfx, gfy = -c1 / ib, -s1 / ib
-        # P = dp5/du = I - l5 n(Phi) gf^T, n(Phi) = (-sf, cf).
-        p00 = 1.0 + l5 * sf * gfx
-        p01 = l5 * sf * gfy
-        p10 = -l5 * cf * gfx
-        p11 = 1.0 - l5 * cf * gfy
-        # Right chain w.r.t. p5: dtheta3/dp5 = e(psi)/(l3 s4), dpsi/dp5 = -e(theta3)/(l4 s4).
-        i3 = l3 * s4
-        a3x, a3y = cp / i3, sp / i3
-        i4 = l4 * s4
-        apx, apy = -c3 / i4, -s3 / i4
-        g3x, g3y = p00 * a3x + p10 * a3y, p01 * a3x + p11 * a3y
-        gpx, gpy = p00 * apx + p10 * apy, p01 * apx + p11 * apy
-        g = (g1x, g1y, g3x, g3y, gpx - g3x, gpy - g3y, gfx - gpx, gfy - gpy)
-        if not hessian:
-            return g, None
-        # Hessians as symmetric triples; sym(wa, a, b, wc, c, d) = symmetric part of wa a b^T + wc c d^T.
-        g2x, g2y = gfx - g1x, gfy - g1y
-        wa, wc = 1.0 / ia, -c2 / (ia * s2)
-        # h1: a = n(Phi) = (-sf, cf), b = gf, c = e(Phi), d = g2.
-        h1xx = wa * -sf * gfx + wc * cf * g2x
-        h1xy = 0.5 * (wa * (-sf * gfy + cf * gfx) + wc * (cf * g2y + sf * g2x))
-        h1yy = wa * cf * gfy + wc * sf * g2y
-        wa, wc = -1.0 / ib, c2 / (ib * s2)
-        # hf: a = n(theta1) = (-s1, c1), b = g1, c = e(theta1), d = g2.
-        hfxx = wa * -s1 * g1x + wc * c1 * g2x
-        hfxy = 0.5 * (wa * (-s1 * g1y + c1 * g1x) + wc * (c1 * g2y + s1 * g2x))
-        hfyy = wa * c1 * g1y + wc * s1 * g2y
-        # Right chain Hessians with respect to p5.
-        a4x, a4y = apx - a3x, apy - a3y
-        wa, wc = 1.0 / i3, -c4 / (i3 * s4)
-        k3xx = wa * -sp * apx + wc * cp * a4x
-        k3xy = 0.5 * (wa * (-sp * apy + cp * apx) + wc * (cp * a4y + sp * a4x))
-        k3yy = wa * cp * apy + wc * sp * a4y
-        wa, wc = -1.0 / i4, c4 / (i4 * s4)
-        kpxx = wa * -s3 * a3x + wc * c3 * a4x
-        kpxy = 0.5 * (wa * (-s3 * a3y + c3 * a3x) + wc * (c3 * a4y + s3 * a4x))
-        kpyy = wa * c3 * a3y + wc * s3 * a4y
-        # Pull back through p5(u): P^T k P + sum_m g_m d^2 p5_m/du^2, with
-        # d^2 p5_m / du_i du_j = l5 e(Phi)_m gf_i gf_j - l5 n(Phi)_m hf_ij.
-        gxx, gxy, gyy = gfx * gfx, gfx * gfy, gfy * gfy
-        ge = l5 * (a3x * cf + a3y * sf)
-        gn = -l5 * (-a3x * sf + a3y * cf)
-        h3xx = p00 * p00 * k3xx + 2.0 * p00 * p10 * k3xy + p10 * p10 * k3yy + ge * gxx + gn * hfxx
-        h3xy = p00 * p01 * k3xx + (p00 * p11 + p10 * p01) * k3xy + p10 * p11 * k3yy + ge * gxy + gn * hfxy
-        h3yy = p01 * p01 * k3xx + 2.0 * p01 * p11 * k3xy + p11 * p11 * k3yy + ge * gyy + gn * hfyy
-        ge = l5 * (apx * cf + apy * sf)
-        gn = -l5 * (-apx * sf + apy * cf)
-        hpxx = p00 * p00 * kpxx + 2.0 * p00 * p10 * kpxy + p10 * p10 * kpyy + ge * gxx + gn * hfxx
-        hpxy = p00 * p01 * kpxx + (p00 * p11 + p10 * p01) * kpxy + p10 * p11 * kpyy + ge * gxy + gn * hfxy
-        hpyy = p01 * p01 * kpxx + 2.0 * p01 * p11 * kpxy + p11 * p11 * kpyy + ge * gyy + gn * hfyy
-        h = (
-            h1xx,
-            h1xy,
-            h1yy,
-            h3xx,
-            h3xy,
-            h3yy,
-            hpxx - h3xx,
-            hpxy - h3xy,
-            hpyy - h3yy,
-            hfxx - hpxx,
-            hfxy - hpxy,
-            hfyy - hpyy,
+        return _derivs(
+            self._k,
+            _cos(t1),
+            _sin(t1),
+            _cos(phi),
+            _sin(phi),
+            _cos(t3),
+            _sin(t3),
+            _cos(psi),
+            _sin(psi),
+            _sin(t2),
+            _cos(t2),
+            _sin(t4),
+            _cos(t4),
+            hessian,
         )
-        return g, h
+
+
+def _derivs(  # noqa: PLR0917 (closed-form scalar algebra, positional on purpose)
+    k: tuple[float, ...],
+    c1: float,
+    s1: float,
+    cf: float,
+    sf: float,
+    c3: float,
+    s3: float,
+    cp: float,
+    sp: float,
+    s2: float,
+    c2: float,
+    s4: float,
+    c4: float,
+    hessian: bool,
+) -> tuple[G8, H12 | None]:
+    """``G`` (and ``H``) from the cos/sin of theta1, Phi, theta3, psi, theta2, theta4.
+
+    Left chain: u = l1 e(theta1) + l2 e(Phi); right chain:
+    p5 = u - l5 e(Phi) = base3 + l3 e(theta3) + l4 e(psi), with e(a) = (cos a, sin a),
+    n(a) = (-sin a, cos a) = de/da; implicit differentiation of both, chained through p5(u)
+    (as ``FiveBar._inverse_derivatives``).
+    """
+    l1, l2, l3, l4, l5 = k[0], k[1], k[2], k[3], k[4]
+    # dtheta1/du = e(Phi)/(l1 s2), dPhi/du = -e(theta1)/(l2 s2).
+    ia = l1 * s2
+    g1x, g1y = cf / ia, sf / ia
+    ib = l2 * s2
+    gfx, gfy = -c1 / ib, -s1 / ib
+    # P = dp5/du = I - l5 n(Phi) gf^T, n(Phi) = (-sf, cf).
+    p00 = 1.0 + l5 * sf * gfx
+    p01 = l5 * sf * gfy
+    p10 = -l5 * cf * gfx
+    p11 = 1.0 - l5 * cf * gfy
+    # Right chain w.r.t. p5: dtheta3/dp5 = e(psi)/(l3 s4), dpsi/dp5 = -e(theta3)/(l4 s4).
+    i3 = l3 * s4
+    a3x, a3y = cp / i3, sp / i3
+    i4 = l4 * s4
+    apx, apy = -c3 / i4, -s3 / i4
+    g3x, g3y = p00 * a3x + p10 * a3y, p01 * a3x + p11 * a3y
+    gpx, gpy = p00 * apx + p10 * apy, p01 * apx + p11 * apy
+    g = (g1x, g1y, g3x, g3y, gpx - g3x, gpy - g3y, gfx - gpx, gfy - gpy)
+    if not hessian:
+        return g, None
+    # Hessians as symmetric triples; sym(wa, a, b, wc, c, d) = symmetric part of wa a b^T + wc c d^T.
+    g2x, g2y = gfx - g1x, gfy - g1y
+    wa, wc = 1.0 / ia, -c2 / (ia * s2)
+    # h1: a = n(Phi) = (-sf, cf), b = gf, c = e(Phi), d = g2.
+    h1xx = wa * -sf * gfx + wc * cf * g2x
+    h1xy = 0.5 * (wa * (-sf * gfy + cf * gfx) + wc * (cf * g2y + sf * g2x))
+    h1yy = wa * cf * gfy + wc * sf * g2y
+    wa, wc = -1.0 / ib, c2 / (ib * s2)
+    # hf: a = n(theta1) = (-s1, c1), b = g1, c = e(theta1), d = g2.
+    hfxx = wa * -s1 * g1x + wc * c1 * g2x
+    hfxy = 0.5 * (wa * (-s1 * g1y + c1 * g1x) + wc * (c1 * g2y + s1 * g2x))
+    hfyy = wa * c1 * g1y + wc * s1 * g2y
+    # Right chain Hessians with respect to p5.
+    a4x, a4y = apx - a3x, apy - a3y
+    wa, wc = 1.0 / i3, -c4 / (i3 * s4)
+    k3xx = wa * -sp * apx + wc * cp * a4x
+    k3xy = 0.5 * (wa * (-sp * apy + cp * apx) + wc * (cp * a4y + sp * a4x))
+    k3yy = wa * cp * apy + wc * sp * a4y
+    wa, wc = -1.0 / i4, c4 / (i4 * s4)
+    kpxx = wa * -s3 * a3x + wc * c3 * a4x
+    kpxy = 0.5 * (wa * (-s3 * a3y + c3 * a3x) + wc * (c3 * a4y + s3 * a4x))
+    kpyy = wa * c3 * a3y + wc * s3 * a4y
+    # Pull back through p5(u): P^T k P + sum_m g_m d^2 p5_m/du^2, with
+    # d^2 p5_m / du_i du_j = l5 e(Phi)_m gf_i gf_j - l5 n(Phi)_m hf_ij.
+    gxx, gxy, gyy = gfx * gfx, gfx * gfy, gfy * gfy
+    q00, q01, q11 = p00 * p00, p00 * p01, p01 * p01
+    q10, q1011, q11b = p10 * p10, p10 * p11, p11 * p11
+    x00, x01 = 2.0 * p00 * p10, p00 * p11 + p10 * p01
+    x11 = 2.0 * p01 * p11
+    ge = l5 * (a3x * cf + a3y * sf)
+    gn = -l5 * (-a3x * sf + a3y * cf)
+    h3xx = q00 * k3xx + x00 * k3xy + q10 * k3yy + ge * gxx + gn * hfxx
+    h3xy = q01 * k3xx + x01 * k3xy + q1011 * k3yy + ge * gxy + gn * hfxy
+    h3yy = q11 * k3xx + x11 * k3xy + q11b * k3yy + ge * gyy + gn * hfyy
+    ge = l5 * (apx * cf + apy * sf)
+    gn = -l5 * (-apx * sf + apy * cf)
+    hpxx = q00 * kpxx + x00 * kpxy + q10 * kpyy + ge * gxx + gn * hfxx
+    hpxy = q01 * kpxx + x01 * kpxy + q1011 * kpyy + ge * gxy + gn * hfxy
+    hpyy = q11 * kpxx + x11 * kpxy + q11b * kpyy + ge * gyy + gn * hfyy
+    h = (
+        h1xx,
+        h1xy,
+        h1yy,
+        h3xx,
+        h3xy,
+        h3yy,
+        hpxx - h3xx,
+        hpxy - h3xy,
+        hpyy - h3yy,
+        hfxx - hpxx,
+        hfxy - hpxy,
+        hfyy - hpyy,
+    )
+    return g, h
 
 
 def jacobian_rows(g: G8) -> list[list[float]]:
