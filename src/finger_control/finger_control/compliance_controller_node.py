@@ -213,6 +213,10 @@ class InCycleLaw:
         s = _Sample((p[0], p[2], p[3], p[4]), (v[0], v[2], v[3], v[4]), sample.stamp, stamp, t)
         return self._node.step(s, self._wrench() if self._wrench is not None else None)
 
+    def publish(self) -> None:
+        """The command is on the bus: publish what the cycle produced."""
+        self._node.publish_pending()
+
     def on_drives_off(self, reason: str) -> None:
         """The drives went off: stop commanding (the law ramps in afresh when they return)."""
         self._origin = None
@@ -300,6 +304,7 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         self._lock = threading.RLock()  # the law runs in the driver's thread in the one-process stack
         self._in_cycle = False
         self._t_last: float | None = None  # [s] the law's time at the last update
+        self._pending_publication: tuple[tuple[float, ...], _Sample] | None = None
         self._used: _Sample | None = None
         self._wrench: tuple[float, float, float] | None = None  # fx, fy, received
         self._driver_faults: dict[str, str] = {}
@@ -509,6 +514,7 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         w = self._wrench
         wrench = (w[0], w[1]) if w is not None and now - w[2] <= self._wrench_timeout else None
         self.step(sample, wrench)
+        self.publish_pending()
 
     def step(self, sample: _Sample, wrench: tuple[float, float] | None) -> tuple[float, ...] | None:
         """Run the law on one sample, publish the command (and every ``state_decimation``-th
@@ -537,6 +543,17 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
             self.get_logger().info(f"commanding again (was: {self._stopped})")
             self._stopped = None
         torques = (float(tau[0]), float(tau[1]), float(tau[2]), float(tau[3]))
+        self._pending_publication = (torques, sample)
+        return torques
+
+    def publish_pending(self) -> None:
+        """Publish what the last :meth:`step` commanded (``/finger/effort_command``) and,
+        every ``state_decimation``-th cycle, the state; in the one-process stack the driver
+        calls it once the command frame is on the bus, so publishing never delays it."""
+        pending, self._pending_publication = self._pending_publication, None
+        if pending is None:
+            return
+        torques, sample = pending
         self._cmd_msg.data = list(torques)
         self._cmd_pub.publish(self._cmd_msg)
         self._published += 1
@@ -545,7 +562,6 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         if self._cycles >= self._decimation:
             self._cycles = 0
             self._publish_state(sample)
-        return torques
 
     def in_cycle_law(
         self, period: float, wrench: Callable[[], tuple[float, float] | None] | None = None

@@ -101,3 +101,54 @@ def boost_current_thread(offset: int = LOOP_THREAD_BOOST) -> bool:
     except (OSError, AttributeError):
         return False
     return True
+
+
+@dataclass
+class GcPauses:
+    """Garbage-collector pauses of this process since :func:`quiet_gc` (a collection holds
+    the interpreter, and so every thread of the loop, for its whole duration).
+
+    Attributes:
+        count: collections.
+        longest: [s] the longest.
+        total: [s] all of them.
+    """
+
+    count: int = 0
+    longest: float = 0.0
+    total: float = 0.0
+
+
+GC_PAUSES = GcPauses()
+"""This process's collector pauses (filled once :func:`quiet_gc` ran)."""
+
+
+def quiet_gc() -> GcPauses:
+    """Keep the garbage collector's pauses short in a loop process: collect once, then
+    freeze everything alive now (the modules, nodes, parameters, messages types made at
+    start-up) so that later full collections no longer walk it, and time every
+    collection into :data:`GC_PAUSES`. Call it once the process is set up.
+
+    Returns:
+        The pause record.
+    """
+    import gc
+    import time
+
+    gc.collect()
+    gc.freeze()
+    if not getattr(quiet_gc, "_installed", False):
+        started: list[float] = []
+
+        def timer(phase: str, info: dict[str, int]) -> None:
+            if phase == "start":
+                started.append(time.perf_counter())
+            elif started:
+                pause = time.perf_counter() - started.pop()
+                GC_PAUSES.count += 1
+                GC_PAUSES.total += pause
+                GC_PAUSES.longest = max(GC_PAUSES.longest, pause)
+
+        gc.callbacks.append(timer)
+        quiet_gc._installed = True  # type: ignore[attr-defined]
+    return GC_PAUSES

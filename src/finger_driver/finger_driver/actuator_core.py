@@ -403,6 +403,8 @@ class DriverSnapshot:
         cycle_period_max: [s] largest such interval since the previous snapshot.
         soft_start_remaining: [s] until torque applies in full after enabling (0 when
             done or not enabled).
+        superseded_cycles: cycles closed but not answered because a newer one closed
+            before the host got to answer (the host fell a cycle behind).
     """
 
     mode: DriverMode
@@ -435,6 +437,7 @@ class DriverSnapshot:
     cycle_period_mean: float
     cycle_period_max: float
     soft_start_remaining: float = 0.0
+    superseded_cycles: int = 0
 
 
 class CycleController(Protocol):
@@ -445,11 +448,16 @@ class CycleController(Protocol):
     command nothing new (the stored command then ages towards ``command_timeout``).
     :meth:`on_drives_off` is called once when the drives leave the enabled mode (fault,
     estop, deactivate), with the reason, so the law resets and ramps in afresh later.
+    :meth:`publish` is called by the node after the command frame went out.
     """
 
     def on_cycle(self, sample: JointSample) -> Sequence[float] | None: ...
 
     def on_drives_off(self, reason: str) -> None: ...
+
+    def publish(self) -> None:
+        """Called once the command answering a cycle is on the bus: publish what the cycle
+        produced (topics for others), never before the command."""
 
 
 def wrap_angle(angle: float) -> float:
@@ -508,6 +516,7 @@ class _Counters:
     commands_clamped: int = 0
     commands_rejected: dict[str, int] = field(default_factory=dict)
     command_timeouts: int = 0
+    superseded_cycles: int = 0
 
 
 class ActuatorDriverCore:
@@ -939,6 +948,8 @@ class ActuatorDriverCore:
         self._last_cycle_time = now
         sample = self._sample(now)
         if defer:
+            if self._pending is not None:
+                self._counters.superseded_cycles += 1  # a newer cycle came before its answer
             self._unanswered = True
             self._pending = sample
             self._last_sample = sample
@@ -956,6 +967,11 @@ class ActuatorDriverCore:
         )
         self._last_sample = sample
         return CycleOutput(command, sample)
+
+    @property
+    def pending_stamp(self) -> float | None:
+        """[s] monotonic receive time of the cycle waiting for its answer, or ``None``."""
+        return None if self._pending is None else self._pending.stamp
 
     def answer(self, now: float) -> TorqueCommand | None:
         """The command that answers the newest cycle closed with ``defer`` since the last
@@ -1170,6 +1186,7 @@ class ActuatorDriverCore:
             commands_clamped=counters.commands_clamped,
             commands_rejected=dict(counters.commands_rejected),
             command_timeouts=counters.command_timeouts,
+            superseded_cycles=counters.superseded_cycles,
             command_stale=self._command_time is None
             or now - self._command_time > self.config.command_timeout,
             applied=self._applied,

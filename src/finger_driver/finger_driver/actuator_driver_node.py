@@ -43,6 +43,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from finger_control.realtime import GC_PAUSES
 from finger_control.ros_spin import run_node
 from finger_driver.actuator_core import (
     JOINT_NAMES,
@@ -190,9 +191,14 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         self._lifecycle = "unconfigured"
         self._frame_time_mean = 0.0
         self._frame_time_max = 0.0
+        self._answer_time_mean = 0.0
+        self._answer_time_max = 0.0
         self._last_error_log = 0.0
         self._cycle_controller: CycleController | None = None
-        self._listeners: list[tuple[Callable[[Any, float], None], Callable[[float], None]]] = []
+        self._listeners: list[
+            tuple[Callable[[Any, float], None], Callable[[float], None], Callable[[], None]]
+        ] = []
+        self._unpublished: list[JointSample] = []
         self._stamp_anchor_ns: int | None = None
         self.stamp_reanchors = 0
         """Times the sample-time anchor of the ``/joint_states`` stamps was re-taken."""
@@ -202,7 +208,7 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         self._diag_pub = self.create_publisher(
             DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         )
-        self.create_subscription(
+        self._command_sub = self.create_subscription(
             Float64MultiArray,
             "/finger/effort_command",
             self._on_command,
@@ -218,21 +224,31 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             self._autostart_timer = self.create_timer(0.0, self._autostart)
 
     def add_frame_listener(
-        self, on_message: Callable[[Any, float], None], on_idle: Callable[[float], None]
+        self,
+        on_message: Callable[[Any, float], None],
+        on_idle: Callable[[float], None],
+        flush: Callable[[], None] = lambda: None,
     ) -> None:
         """Hand every received frame (``on_message(message, now)``) and the idle ticks
         (``on_idle(now)``) on to another node of this process, from the receive thread,
-        after the driver's own handling (the F/T reader of the one-process stack)."""
-        self._listeners.append((on_message, on_idle))
+        after the driver's own handling (the F/T reader of the one-process stack);
+        ``flush()`` after each batch of frames, once the cycle's command went out (the
+        listener publishes then)."""
+        self._listeners.append((on_message, on_idle, flush))
 
     def attach_cycle_controller(self, controller: CycleController) -> None:
         """Run ``controller`` inside the feedback cycle (one process, one thread: sense,
-        compute, command). From then on ``/finger/effort_command`` is ignored (counted in
-        :attr:`topic_commands_ignored`). Call before configure, or it applies from the next one."""
+        compute, command). From then on ``/finger/effort_command`` is not subscribed (the law
+        publishes it, for the record). Call before configure, or it applies from the next one."""
         with self._lock:
             self._cycle_controller = controller
             if self._core is not None:
                 self._core.controller = controller
+        # Nor is it taken at all: each message would wake the shared executor, which then
+        # holds the interpreter the receive thread needs, 1000 times a second.
+        if self._command_sub is not None:
+            self.destroy_subscription(self._command_sub)
+            self._command_sub = None
 
     # ------------------------------------------------------------ lifecycle
     def _autostart(self) -> None:
@@ -402,8 +418,8 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
                         self._check_ready(core, now)
             self._after(before, now)
         if sample is not None:
-            self._publish_joints(sample)
-        for listener, _ in self._listeners:
+            self._unpublished.append(sample)  # after the command (batch end)
+        for listener, _, _ in self._listeners:
             listener(message, now)
         elapsed = time.perf_counter() - start
         self._frame_time_mean += 0.001 * (elapsed - self._frame_time_mean)
@@ -417,10 +433,24 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             if core is None:
                 return
             before = core.mode
+            closed = core.pending_stamp
             command = core.answer(now)
             if command is not None:
                 self._send(command, now)
+                if closed is not None:
+                    spent = time.monotonic() - closed
+                    self._answer_time_mean += 0.001 * (spent - self._answer_time_mean)
+                    self._answer_time_max = max(self._answer_time_max, spent)
             self._after(before, now)
+        # The command is out: now what others read of this cycle.
+        samples, self._unpublished = self._unpublished, []
+        for sample in samples:
+            self._publish_joints(sample)
+        law = self._cycle_controller
+        if law is not None and command is not None:
+            law.publish()
+        for _, _, flush in self._listeners:
+            flush()
 
     def _check_ready(self, core: ActuatorDriverCore, now: float) -> None:
         """While configuring: set the ready event once the bridge and all four
@@ -440,7 +470,7 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             before = core.mode
             core.on_tick(now)
             self._after(before, now)
-        for _, idle in self._listeners:
+        for _, idle, _ in self._listeners:
             idle(now)
 
     def _on_pump_error(self, exc: BaseException, where: str) -> None:
@@ -538,8 +568,12 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             self._frame_time_max,
             0 if pump is None else pump.handler_errors,
             0 if pump is None else pump.recv_errors,
+            GC_PAUSES.longest,
+            self._answer_time_mean,
+            self._answer_time_max,
         )
         self._frame_time_max = 0.0
+        self._answer_time_max = 0.0
         return actuator_reports(
             self.get_name(),
             self._lifecycle,

@@ -42,7 +42,7 @@ from rclpy.executors import ExternalShutdownException
 
 from finger_control.compliance_controller_node import ComplianceControllerNode
 from finger_control.errors import FingerControlError
-from finger_control.realtime import DEFAULT_FIFO_PRIORITY, raise_priority
+from finger_control.realtime import DEFAULT_FIFO_PRIORITY, quiet_gc, raise_priority
 from finger_control.ros_env import ensure_local_ros_env
 from finger_control.ros_spin import shutdown, spin_until_shutdown
 from finger_driver.actuator_driver_node import ActuatorDriverNode
@@ -109,6 +109,7 @@ def main(args: list[str] | None = None) -> int:
         executor = rclpy.executors.SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
+        quiet_gc()  # what exists now is never walked again by a full collection
         spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

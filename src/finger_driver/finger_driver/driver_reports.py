@@ -57,12 +57,19 @@ class FrameTiming:
         frame_max: [s] largest one since the previous report.
         handler_errors: exceptions the receive thread caught.
         recv_errors: exceptions ``recv`` raised.
+        gc_pause_max: [s] longest garbage-collector pause of the process.
+        answer_mean: [s] mean time from receiving the frame that closed a cycle to sending
+            the command that answers it (host side: parse, law, encode, send).
+        answer_max: [s] largest one since the previous report.
     """
 
     frame_mean: float = 0.0
     frame_max: float = 0.0
     handler_errors: int = 0
     recv_errors: int = 0
+    gc_pause_max: float = 0.0
+    answer_mean: float = 0.0
+    answer_max: float = 0.0
 
 
 def actuator_reports(
@@ -173,10 +180,14 @@ def actuator_reports(
             (
                 ("cycles", str(snap.cycles)),
                 ("incomplete_cycles", str(snap.incomplete_cycles)),
+                ("superseded_cycles", str(snap.superseded_cycles)),
                 ("period_mean_ms", _ms(snap.cycle_period_mean)),
                 ("period_max_ms", _ms(snap.cycle_period_max)),
                 ("frame_time_mean_ms", _ms(timing.frame_mean)),
                 ("frame_time_max_ms", _ms(timing.frame_max)),
+                ("gc_pause_max_ms", _ms(timing.gc_pause_max)),
+                ("answer_time_mean_ms", _ms(timing.answer_mean)),
+                ("answer_time_max_ms", _ms(timing.answer_max)),
                 ("handler_errors", str(timing.handler_errors)),
                 ("recv_errors", str(timing.recv_errors)),
             ),

@@ -42,7 +42,10 @@ class FrameSource(Protocol):
     between frames, both from its receive thread."""
 
     def add_frame_listener(
-        self, on_message: Callable[[Any, float], None], on_idle: Callable[[float], None]
+        self,
+        on_message: Callable[[Any, float], None],
+        on_idle: Callable[[float], None],
+        flush: Callable[[], None] = ...,
     ) -> None: ...
 
     def get_name(self) -> str: ...
@@ -127,6 +130,7 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
         self._bus_name = f"{params['interface']}:{params['channel']}"
         self._last_error = ""
         self._latest: WrenchSample | None = None
+        self._unpublished: list[tuple[WrenchSample, str]] = []
         self._pub = self.create_publisher(WrenchStamped, "/ft_sensor/wrench", qos_profile_sensor_data)
         self._diag_pub = self.create_publisher(
             DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -145,7 +149,7 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
         if self._source is not None:
             # One process, one bus: the frames come from the actuator driver's receive
             # thread, in the order they were on the wire.
-            self._source.add_frame_listener(self._on_message, self._on_idle)
+            self._source.add_frame_listener(self._on_message, self._on_idle, self._flush)
             self._bus = self._source
             self._bus_name = f"shared with {self._source.get_name()}"
             self._reconnect_timer.cancel()
@@ -204,6 +208,16 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
             sample = self._core.on_frame(message.arbitration_id, message.data, now)
             frame_id = self._frame_id
         if sample is not None:
+            if self._source is not None:
+                self._latest = sample
+                self._unpublished.append((sample, frame_id))  # after the cycle's command
+            else:
+                self._publish(sample, frame_id)
+
+    def _flush(self) -> None:
+        """Publish the samples of the last batch (shared bus: the command went out)."""
+        pending, self._unpublished = self._unpublished, []
+        for sample, frame_id in pending:
             self._publish(sample, frame_id)
 
     def _on_idle(self, now: float) -> None:

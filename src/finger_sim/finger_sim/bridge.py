@@ -565,13 +565,15 @@ class Bridge:
             return out
         frames: list[tuple[int, bytes]] = []
         if self._state is not BridgeState.BOOT:
-            if now + half >= self._next_feedback:
-                frames.extend(self._feedback())
-                self._next_feedback = _advance(self._next_feedback, 1.0 / self.config.cycle_rate, now)
+            # The F/T pair first: a host that answers the feedback cycle at 0x181 has the
+            # wrench of the same instant by then, whatever the transport's timing.
             if now + half >= self._next_ft:
                 if self._active(FaultKind.FT_STOPPED) is None:
                     frames.extend(self._ft())
                 self._next_ft = _advance(self._next_ft, 1.0 / self.config.ft_rate, now)
+            if now + half >= self._next_feedback:
+                frames.extend(self._feedback())
+                self._next_feedback = _advance(self._next_feedback, 1.0 / self.config.cycle_rate, now)
         if now + half >= self._next_heartbeat:
             frames.append(self._heartbeat())
             self._next_heartbeat = _advance(self._next_heartbeat, 1.0 / self.config.heartbeat_rate, now)

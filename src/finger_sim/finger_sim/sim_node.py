@@ -48,7 +48,7 @@ hub's thread (socket I/O and parsing) and the executor's thread share the GIL.
 The simulation thread waits for its next deadline inside ``bus.recv`` (GIL
 released) and holds the runner's lock only while stepping; the ROS callbacks
 take that lock briefly to read the ground truth or change a fault. ``main()``
-lowers Python's switch interval to 0.5 ms so that the simulation thread, when
+lowers Python's switch interval to 0.2 ms so that the simulation thread, when
 it wakes, gets the GIL back within a fraction of its period (the default 5 ms
 would cost several 1 kHz cycles). ``bench/bench_sim.py`` gives the figures.
 
@@ -88,7 +88,7 @@ from std_srvs.srv import Trigger
 
 from finger_control.errors import FingerControlError
 from finger_control.params_file import default_config_dir, load_params
-from finger_control.realtime import raise_priority
+from finger_control.realtime import GC_PAUSES, quiet_gc, raise_priority
 from finger_control.ros_spin import run_node
 from finger_driver.errors import FingerDriverError
 from finger_sim.errors import FingerSimError
@@ -324,6 +324,7 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
         self._joint_msg.name = list(JOINT_NAMES)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
+        quiet_gc()  # the set-up is never walked again by a full collection
         self.runner.start()
         self.get_logger().info(
             f"simulated finger on {self._transport.description}, bridge at "
@@ -509,6 +510,8 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
             loop_error=self.runner.error,
             plant_error=self.runner.plant_error,
             external_force=self.external_force,
+            gc_pause_max=GC_PAUSES.longest,
+            answers=self.runner.answer_latency(),
         )
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
@@ -549,7 +552,7 @@ def main(args: list[str] | None = None) -> int:
     """Run the node until interrupted. Returns the process exit code."""
     # The simulation thread must get the GIL back within a fraction of its period when
     # it wakes (the default switch interval is 5 ms).
-    sys.setswitchinterval(0.0005)
+    sys.setswitchinterval(0.0002)
     errors = (FingerSimError, FingerDriverError, FingerControlError)
     return run_node(SimNode, args, errors, "sim", error_code=2)
 

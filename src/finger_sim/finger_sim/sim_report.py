@@ -60,6 +60,8 @@ def diagnostic_reports(
     plant_error: BaseException | None = None,
     external_force: tuple[float, float] = (0.0, 0.0),
     rtf_warn: float = RTF_WARN,
+    gc_pause_max: float = 0.0,
+    answers: tuple[float, float, float, int, int] = (math.nan, math.nan, math.nan, 0, 0),
 ) -> list[Report]:
     """The sim node's statuses.
 
@@ -76,6 +78,9 @@ def diagnostic_reports(
         plant_error: the jam (singular pose), if any.
         external_force: (fx, fy) [N] applied at the tip, base frame.
         rtf_warn: window real-time factor below which the loop reports WARN.
+        gc_pause_max: [s] longest garbage-collector pause of the process.
+        answers: the host's answer latency p50, p99, max [s] (recent window), the answers
+            counted and the cycles stepped before their answer (``SimBridgeRunner.answer_latency``).
 
     Returns:
         ``simulation``, ``bridge`` and ``transport`` reports.
@@ -102,6 +107,14 @@ def diagnostic_reports(
             ("max_lateness [ms]", _fmt(stats.max_lateness * 1e3)),
             ("mean_cycle_cost [ms]", _fmt(stats.mean_cycle_cost * 1e3)),
             ("external_force [N]", f"{external_force[0]:.3f}, {external_force[1]:.3f}"),
+            ("lockstep", "armed" if stats.lockstep_armed else ("waiting" if stats.lockstep else "off")),
+            ("lockstep_timeouts", str(stats.lockstep_timeouts)),
+            ("gc_pause_max [ms]", _fmt(gc_pause_max * 1e3)),
+            ("answer_latency_p50 [ms]", _fmt(answers[0] * 1e3)),
+            ("answer_latency_p99 [ms]", _fmt(answers[1] * 1e3)),
+            ("answer_latency_max [ms]", _fmt(answers[2] * 1e3)),
+            ("answers", str(answers[3])),
+            ("late_answers", str(answers[4])),
         ),
     )
     fault_text = "; ".join(f.spec for f in faults)

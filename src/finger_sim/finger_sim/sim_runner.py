@@ -42,6 +42,7 @@ one-process stack does).
 
 from __future__ import annotations
 
+import collections
 import copy
 import logging
 import math
@@ -59,6 +60,7 @@ from numpy.typing import NDArray
 from finger_control.params_file import load_params
 from finger_control.realtime import boost_current_thread
 from finger_driver.can_bus import open_bus
+from finger_driver.protocol import FEEDBACK_IDS
 from finger_sim.bridge import Bridge, BridgeConfig, BridgeStats, WireFrame
 from finger_sim.can_hub import CanHub, HubBus
 from finger_sim.errors import FingerSimError, PlantSingularityError, SimConfigError
@@ -70,6 +72,8 @@ if TYPE_CHECKING:
 LOG = logging.getLogger(__name__)
 
 CONFIG_FILES = ("finger.yaml", "hardware.yaml", "sim.yaml")
+LATENCY_WINDOW = 10_000
+"""Cycles over which the host's answer latency is kept (10 s at 1 kHz)."""
 """The params files the simulator reads from a config directory, in order."""
 
 FloatArray = NDArray[np.float64]
@@ -210,6 +214,9 @@ class SimBridgeRunner:
         self._lockstep_timeouts = 0
         self._lockstep_start = math.nan
         self._accepted_at_feedback = 0
+        self._feedback_sent_at: float | None = None
+        self._answer_latency: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
+        self._late_answers = 0
         # The sensor noise's generator as it starts, to restart it in lock step.
         self._rng_start = copy.deepcopy(plant.rng.bit_generator.state)
         self.lock = threading.RLock()
@@ -313,8 +320,11 @@ class SimBridgeRunner:
             is_error=bool(message.is_error_frame),
             is_extended=bool(message.is_extended_id or message.is_remote_frame),
         )
-        if self._lockstep is not None and bridge.accepted_commands != self._accepted_at_feedback:
+        if not self._answered and bridge.accepted_commands != self._accepted_at_feedback:
             self._answered = True
+            if self._feedback_sent_at is not None:
+                self._answer_latency.append(time.monotonic() - self._feedback_sent_at)
+        if self._lockstep is not None and self._answered:
             self._gating = True
             if not self._armed and any(bridge.drives[1]):
                 self._arm()
@@ -326,6 +336,27 @@ class SimBridgeRunner:
         self.plant.rng.bit_generator.state = copy.deepcopy(self._rng_start)
         self.bridge.restart_schedule(self._time, self._seed)
         LOG.info("lock step armed at simulated time %.4f s", self.plant.time)
+
+    def _gating_any(self) -> bool:
+        """Whether the host has answered any cycle yet (before that nothing counts as late)."""
+        return bool(self._answer_latency)
+
+    def answer_latency(self) -> tuple[float, float, float, int, int]:
+        """The host's answers to the feedback, over the last ``LATENCY_WINDOW`` cycles.
+
+        Returns:
+            (p50, p99, max) [s] from sending a cycle's feedback to the command that
+            answered it, the answers counted, and the cycles that stepped before their
+            answer had arrived (the plant ran on an older command) since the start.
+        """
+        with self.lock:
+            values = sorted(self._answer_latency)
+            late = self._late_answers
+        if not values:
+            return math.nan, math.nan, math.nan, 0, late
+        def pct(p: float) -> float:
+            return values[min(len(values) - 1, int(p * len(values)))]
+        return pct(0.5), pct(0.99), values[-1], len(values), late
 
     @property
     def frozen(self) -> bool:
@@ -368,8 +399,14 @@ class SimBridgeRunner:
         return self._time
 
     def step_cycle(self) -> None:
-        """One bridge cycle: read what the bus holds, step the plant by one period,
-        send the bridge's frames.
+        """One bridge cycle: read what the bus holds (the host's answer to the last
+        feedback is applied now), send the bridge's frames (the feedback samples the
+        finger as it is at the start of the cycle), then step the plant by one period.
+
+        So the host has a whole period to answer a feedback before the step that its
+        command acts in, and the command computed from the sample taken at ``t`` acts
+        over ``[t + T, t + 2 T]``: one cycle of delay, as a digital loop with a
+        zero-order hold has (and the same in real time and in lock step).
 
         If the plant reaches a singular pose (:class:`PlantSingularityError`) it stays
         there (:attr:`plant_error` set) and the bridge reports ``FAULT`` with every
@@ -378,11 +415,20 @@ class SimBridgeRunner:
         start = time.thread_time()
         with self.lock:
             self._drain()
+            if self._feedback_sent_at is not None and not self._answered and self._gating_any():
+                self._late_answers += 1  # this step runs on the command of an older cycle
             frozen = self.frozen
             if frozen:
                 # Every waiting sample reads the same: the noise restarts from the seed.
                 self.plant.rng.bit_generator.state = copy.deepcopy(self._rng_start)
-            elif self.plant_error is None:
+            frames = self.bridge.tick(self._time)
+            self._send(frames)
+            self._accepted_at_feedback = self.bridge.accepted_commands
+            self._answered = False
+            self._feedback_sent_at = (
+                time.monotonic() if any(f.can_id == FEEDBACK_IDS[-1] for f in frames) else None
+            )
+            if not frozen and self.plant_error is None:
                 try:
                     self.plant.step(self._period)
                 except PlantSingularityError as err:
@@ -390,9 +436,6 @@ class SimBridgeRunner:
                     LOG.error("plant jammed: %s; the bridge reports FAULT until reset_plant()", err)
                     self.bridge.inject(Fault(FaultKind.BRIDGE_FAULT), self._time)
             self._time += self._period
-            self._send(self.bridge.tick(self._time))
-            self._accepted_at_feedback = self.bridge.accepted_commands
-            self._answered = False
             self._cycles += 1
             for hook in self._hooks:
                 hook(self)
