@@ -4,7 +4,7 @@
   <name>finger_control</name>
   <version>0.1.0</version>
   <description>Five-bar finger kinematics, stiffness synthesis and the independent joint-based compliance controller.</description>
-  <maintainer email="finger@localhost">Five-bar finger maintainers</maintainer>
+  <maintainer email="finger-maintainers@example.com">Five-bar finger maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
@@ -14,6 +14,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

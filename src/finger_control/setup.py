@@ -36,7 +36,7 @@ setup(
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="Five-bar finger maintainers",
-    maintainer_email="finger@localhost",
+    maintainer_email="finger-maintainers@example.com",
     description="Five-bar finger kinematics, stiffness synthesis and compliance controller.",
     license="Apache-2.0",
     entry_points={

@@ -4,7 +4,7 @@
   <name>finger_driver</name>
   <version>0.1.0</version>
   <description>Actuator driver and F/T sensor reader for the five-bar finger's CAN/VME bridge.</description>
-  <maintainer email="finger@localhost">Five-bar finger maintainers</maintainer>
+  <maintainer email="finger-maintainers@example.com">Five-bar finger maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>finger_control</exec_depend>
@@ -15,6 +15,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <test_depend>python3-pytest</test_depend>

@@ -33,7 +33,7 @@ setup(
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="Five-bar finger maintainers",
-    maintainer_email="finger@localhost",
+    maintainer_email="finger-maintainers@example.com",
     description="Actuator driver and F/T sensor reader nodes for the five-bar finger CAN/VME bridge.",
     license="Apache-2.0",
     entry_points={

@@ -4,7 +4,7 @@
   <name>finger_sim</name>
   <version>0.1.0</version>
   <description>Mock hardware for the five-bar finger: closed-chain dynamics behind an emulated CAN/VME bridge, plus bag record and replay.</description>
-  <maintainer email="finger@localhost">Five-bar finger maintainers</maintainer>
+  <maintainer email="finger-maintainers@example.com">Five-bar finger maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>finger_control</exec_depend>
@@ -16,12 +16,16 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-ruamel.yaml</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>mcap-ros2-support</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -33,7 +33,7 @@ setup(
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="Five-bar finger maintainers",
-    maintainer_email="finger@localhost",
+    maintainer_email="finger-maintainers@example.com",
     description="Five-bar finger simulator behind an emulated CAN/VME bridge; bag record and replay.",
     license="Apache-2.0",
     entry_points={
