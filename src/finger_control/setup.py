@@ -3,18 +3,22 @@
 Besides the Python modules, the install carries what the ROS tools look for:
 the ament index marker, package.xml, the params files of config/ and the `ros2 run` executables in
 `lib/finger_control/` (pip ignores setup.cfg's `install_scripts`, so those are shipped
-as data files too).
+as data files too; ../setup_lib_executables.py writes the installing interpreter
+into their first line, as pip does for console scripts).
 """
 
 from __future__ import annotations
 
+import sys
 from glob import glob
 from pathlib import Path
 
 from setuptools import find_packages, setup
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # src/: the shared build helper
+from setup_lib_executables import lib_executables_cmdclass
+
 package_name = "finger_control"
-here = Path(__file__).resolve().parent
 
 
 data_files = [
@@ -22,9 +26,10 @@ data_files = [
     ("share/" + package_name, ["package.xml"]),
     ("lib/" + package_name, sorted(glob("scripts/*"))),
 ]
-# The workspace-level params files live in ../../config; finger_control owns them.
-config_dir = here.parent.parent / "config"
-data_files.append(("share/" + package_name + "/config", sorted(str(p) for p in config_dir.glob("*.yaml"))))
+# The workspace-level params files live in ../../config; finger_control owns them and
+# reaches them through its config -> ../../config symlink (colcon wants data files relative
+# to the package, and links them one by one under --symlink-install).
+data_files.append(("share/" + package_name + "/config", sorted(glob("config/*.yaml"))))
 data_files.append(("share/" + package_name + "/launch", sorted(glob("launch/*.py"))))
 
 setup(
@@ -33,6 +38,7 @@ setup(
     packages=find_packages(exclude=["test"]),
     package_data={package_name: ["py.typed"]},
     data_files=data_files,
+    cmdclass=lib_executables_cmdclass(package_name),
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="Five-bar finger maintainers",

@@ -3,18 +3,22 @@
 Besides the Python modules, the install carries what the ROS tools look for:
 the ament index marker, package.xml and the `ros2 run` executables in
 `lib/finger_sim/` (pip ignores setup.cfg's `install_scripts`, so those are shipped
-as data files too).
+as data files too; ../setup_lib_executables.py writes the installing interpreter
+into their first line, as pip does for console scripts).
 """
 
 from __future__ import annotations
 
+import sys
 from glob import glob
 from pathlib import Path
 
 from setuptools import find_packages, setup
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # src/: the shared build helper
+from setup_lib_executables import lib_executables_cmdclass
+
 package_name = "finger_sim"
-here = Path(__file__).resolve().parent
 
 
 data_files = [
@@ -30,6 +34,7 @@ setup(
     packages=find_packages(exclude=["test"]),
     package_data={package_name: ["py.typed"]},
     data_files=data_files,
+    cmdclass=lib_executables_cmdclass(package_name),
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="Five-bar finger maintainers",
