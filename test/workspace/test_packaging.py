@@ -9,13 +9,19 @@ prefix, exactly where ``ros2 run`` looks (through ``AMENT_PREFIX_PATH``);
 from __future__ import annotations
 
 import ast
+import json
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from ros2_run import ROS2_RUN_CODE, clean_env, run_until_ready_then_interrupt
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("finger_control", "finger_driver", "finger_sim")
@@ -103,31 +109,24 @@ def test_run_node_keeps_discovery_on_localhost_before_init() -> None:
     assert calls.index("ensure_local_ros_env") < calls.index("init")
 
 
-def _check_ros_layout(prefix: Path, pkg: str) -> None:
+def _check_ros_layout(prefix: Path, pkg: str, interpreter: str) -> None:
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / pkg).is_file()
     assert (prefix / "share" / pkg / "package.xml").is_file()
     for name in ROS2_RUN_EXECUTABLES[pkg]:
         exe = prefix / "lib" / pkg / name
         assert exe.is_file(), exe
         assert os.access(exe, os.X_OK), f"{exe} is not executable"
+        first_line = exe.read_text(encoding="utf-8").split("\n", 1)[0]
+        assert first_line == f"#!{interpreter}", f"{exe} does not start with the installing interpreter"
 
 
-def _ros2_run_lookup(prefixes: list[Path]) -> dict[str, list[str]]:
-    """What ``ros2 run`` would find: packages via the ament index, executables in lib/<pkg>."""
-    code = (
-        "import json, os\n"
-        "from ament_index_python.packages import get_package_prefix\n"
-        "out = {}\n"
-        f"for pkg in {list(PACKAGES)!r}:\n"
-        "    lib = os.path.join(get_package_prefix(pkg), 'lib', pkg)\n"
-        "    out[pkg] = sorted(f for f in os.listdir(lib) if os.access(os.path.join(lib, f), os.X_OK))\n"
-        "print(json.dumps(out))\n"
+def _ros2_run_lookup(env: dict[str, str]) -> dict[str, dict[str, Any]]:
+    """What ``ros2 run`` finds in ``env``: {pkg: {"prefix": ..., "executables": [...]}}."""
+    result = subprocess.run(
+        [sys.executable, "-c", ROS2_RUN_CODE, "executables", *PACKAGES],
+        env=env, capture_output=True, text=True, check=True,
     )
-    env = dict(os.environ, AMENT_PREFIX_PATH=os.pathsep.join(str(p) for p in prefixes))
-    result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    import json
-
-    found: dict[str, list[str]] = json.loads(result.stdout)
+    found: dict[str, dict[str, Any]] = json.loads(result.stdout)
     return found
 
 
@@ -139,30 +138,105 @@ def test_plain_pip_install_is_visible_to_the_ros_tools(tmp_path: Path) -> None:
     cmd += [str(REPO / "src" / pkg) for pkg in PACKAGES]
     subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path)
     for pkg in PACKAGES:
-        _check_ros_layout(prefix, pkg)
+        _check_ros_layout(prefix, pkg, sys.executable)
     config = prefix / "share" / "finger_control" / "config"
-    assert {p.name for p in config.glob("*.yaml")} >= {"finger.yaml", "hardware.yaml"}
-    found = _ros2_run_lookup([prefix])
+    assert {p.name for p in config.glob("*.yaml")} == {p.name for p in (REPO / "config").glob("*.yaml")}
+    # A pip install has no setup.bash: AMENT_PREFIX_PATH names the prefix (README, pip path).
+    found = _ros2_run_lookup(dict(os.environ, AMENT_PREFIX_PATH=str(prefix)))
     for pkg, names in ROS2_RUN_EXECUTABLES.items():
-        assert names <= set(found[pkg]), (pkg, found[pkg])
+        assert Path(found[pkg]["prefix"]) == prefix
+        assert names <= set(found[pkg]["executables"]), (pkg, found[pkg])
+
+
+def _colcon() -> tuple[str, str]:
+    """colcon's command and the interpreter it runs (and builds) with."""
+    colcon = Path(sys.executable).parent / "colcon"
+    if not colcon.exists():
+        which = shutil.which("colcon")
+        if which is None:
+            pytest.fail("colcon is not installed: requirements.txt pins colcon-common-extensions")
+        colcon = Path(which)
+    first_line = colcon.read_text(encoding="utf-8").split("\n", 1)[0]
+    assert first_line.startswith("#!"), colcon
+    return str(colcon), first_line[2:].strip()
+
+
+def _build_env() -> dict[str, str]:
+    """This process's environment without anything that points at other installs."""
+    drop = {"PYTHONPATH", "AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "CMAKE_PREFIX_PATH"}
+    return {k: v for k, v in os.environ.items() if k not in drop}
+
+
+@pytest.fixture(scope="module")
+def colcon_workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A temporary workspace with ``colcon build`` of this checkout's src/ (build/, install/, log/)."""
+    colcon, _ = _colcon()
+    ws = tmp_path_factory.mktemp("colcon_ws")
+    result = subprocess.run(
+        [colcon, "build", "--base-paths", str(REPO / "src")],
+        capture_output=True, text=True, cwd=ws, env=_build_env(), check=False,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    return ws
+
+
+def test_colcon_identifies_every_package_as_ament_python(tmp_path: Path) -> None:
+    colcon, _ = _colcon()
+    result = subprocess.run(
+        [colcon, "list", "--base-paths", str(REPO / "src")],
+        capture_output=True, text=True, cwd=tmp_path, env=_build_env(), check=True,
+    )
+    types = {line.split()[0]: line.split()[-1] for line in result.stdout.splitlines() if line.strip()}
+    assert types == {pkg: "(ros.ament_python)" for pkg in PACKAGES}, result.stdout + result.stderr
 
 
 @pytest.mark.slow
-def test_colcon_build_produces_the_ros_layout(tmp_path: Path) -> None:
-    colcon = Path(sys.executable).parent / "colcon"
-    if not colcon.exists() and shutil.which("colcon") is None:
-        pytest.fail("colcon is not installed: requirements.txt pins colcon-common-extensions")
-    exe = str(colcon) if colcon.exists() else "colcon"
-    subprocess.run(
-        [exe, "build", "--base-paths", str(REPO / "src"), "--build-base", str(tmp_path / "build"),
-         "--install-base", str(tmp_path / "install")],
-        check=True, capture_output=True, cwd=tmp_path,
-    )
-    prefixes = []
+def test_colcon_build_produces_the_ros_layout(colcon_workspace: Path) -> None:
+    _, interpreter = _colcon()
     for pkg in PACKAGES:
-        prefix = tmp_path / "install" / pkg
-        _check_ros_layout(prefix, pkg)
-        prefixes.append(prefix)
-    found = _ros2_run_lookup(prefixes)
+        prefix = colcon_workspace / "install" / pkg
+        _check_ros_layout(prefix, pkg, interpreter)
+        # colcon-ros installs the hook that puts the prefix on AMENT_PREFIX_PATH
+        assert (prefix / "share" / pkg / "hook" / "ament_prefix_path.dsv").is_file()
+
+
+def _in_fresh_bash(script: str) -> tuple[list[str], dict[str, str]]:
+    """Command and environment of ``bash -c '. install/setup.bash && <script>'`` (run it in the
+    workspace) started clean: no venv on PATH, no AMENT_PREFIX_PATH, no PYTHONPATH. The ROS
+    tools' Python (the one with ament_index_python) is given to the script as $ROS_TOOLS_PYTHON."""
+    env = clean_env(ROS_TOOLS_PYTHON=sys.executable, ROS2_RUN_CODE=ROS2_RUN_CODE)
+    return ["bash", "--noprofile", "--norc", "-c", f". install/setup.bash && {script}"], env
+
+
+@pytest.mark.slow
+def test_setup_bash_alone_lets_ros2_run_find_every_executable(colcon_workspace: Path) -> None:
+    cmd, env = _in_fresh_bash(
+        'printf "%s\\n" "$AMENT_PREFIX_PATH" && '
+        '"$ROS_TOOLS_PYTHON" -c "$ROS2_RUN_CODE" executables finger_control finger_driver finger_sim',
+    )
+    result = subprocess.run(cmd, env=env, cwd=colcon_workspace, capture_output=True, text=True, check=False)
+    assert result.returncode == 0, result.stdout + result.stderr
+    ament_prefix_path, lookup = result.stdout.splitlines()[-2:]
+    install = colcon_workspace / "install"
+    assert {Path(p) for p in ament_prefix_path.split(os.pathsep)} == {install / pkg for pkg in PACKAGES}
+    found = json.loads(lookup)
     for pkg, names in ROS2_RUN_EXECUTABLES.items():
-        assert names <= set(found[pkg]), (pkg, found[pkg])
+        assert Path(found[pkg]["prefix"]) == install / pkg
+        assert names <= set(found[pkg]["executables"]), (pkg, found[pkg])
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_controller_runs_through_setup_bash_and_stops_on_sigint(colcon_workspace: Path) -> None:
+    """``ros2 run finger_control compliance_controller`` with the installed params files,
+    resolved through the ament index that setup.bash sets up, and a foreign python on PATH."""
+    cmd, env = _in_fresh_bash(
+        'exe=$("$ROS_TOOLS_PYTHON" -c "$ROS2_RUN_CODE" resolve finger_control compliance_controller) && '
+        'share=$("$ROS_TOOLS_PYTHON" -c "$ROS2_RUN_CODE" share finger_control) && '
+        'exec "$exe" --ros-args --params-file "$share/config/finger.yaml" '
+        '--params-file "$share/config/controller.yaml"',
+    )
+    run = run_until_ready_then_interrupt(cmd, env, "compliance controller ready", cwd=colcon_workspace)
+    assert run.ready, run.output
+    assert run.returncode == 0, run.output
+    assert "Traceback" not in run.output, run.output
