@@ -240,3 +240,25 @@ def test_controller_runs_through_setup_bash_and_stops_on_sigint(colcon_workspace
     assert run.ready, run.output
     assert run.returncode == 0, run.output
     assert "Traceback" not in run.output, run.output
+
+
+@pytest.mark.slow
+def test_colcon_symlink_install_writes_launchers_and_keeps_the_sources(tmp_path: Path) -> None:
+    """Under --symlink-install the data files are links into the source, except the lib/<pkg>/
+    launchers: those become files with colcon's interpreter, and the sources keep their line."""
+    colcon, interpreter = _colcon()
+    result = subprocess.run(
+        [colcon, "build", "--symlink-install", "--base-paths", str(REPO / "src")],
+        capture_output=True, text=True, cwd=tmp_path, env=_build_env(), check=False,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    for pkg in PACKAGES:
+        prefix = tmp_path / "install" / pkg
+        _check_ros_layout(prefix, pkg, interpreter)
+        assert (prefix / "share" / pkg / "package.xml").is_symlink()
+        for name in ROS2_RUN_EXECUTABLES[pkg]:
+            assert not (prefix / "lib" / pkg / name).is_symlink()
+            source = REPO / "src" / pkg / "scripts" / name
+            assert source.read_text(encoding="utf-8").startswith("#!/usr/bin/env python3\n"), source
+    config = tmp_path / "install" / "finger_control" / "share" / "finger_control" / "config"
+    assert (config / "controller.yaml").resolve() == (REPO / "config" / "controller.yaml").resolve()
