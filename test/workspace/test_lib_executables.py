@@ -23,6 +23,7 @@ import setuptools  # noqa: F401  (before the helper: setuptools provides its dis
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from ros2_run import FOREIGN_PATH, clean_env, run_until_ready_then_interrupt
+from source_tree import copy_sources
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("finger_control", "finger_driver", "finger_sim")
@@ -103,6 +104,7 @@ def _fresh_venv_with_the_packages(root: Path) -> Path:
     """A new venv (no network: the pinned dependencies come from this venv through a .pth
     line, after the new venv's own site-packages) with the three packages pip-installed
     by its own interpreter, as `make install` does. Returns the venv's python."""
+    src = copy_sources(root / "checkout")
     venv = root / "fresh"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)],
                    check=True, capture_output=True)
@@ -114,7 +116,7 @@ def _fresh_venv_with_the_packages(root: Path) -> Path:
     dev_site = sysconfig.get_paths()["purelib"]
     Path(site, "dev_venv_dependencies.pth").write_text(dev_site + "\n", encoding="utf-8")
     cmd = [str(python), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-deps",
-           "--no-build-isolation", "--ignore-installed", *(str(REPO / "src" / pkg) for pkg in PACKAGES)]
+           "--no-build-isolation", "--ignore-installed", *(str(src / pkg) for pkg in PACKAGES)]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     subprocess.run(cmd, check=True, capture_output=True, cwd=root, env=env)
     return python

@@ -22,6 +22,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from ros2_run import ROS2_RUN_CODE, clean_env, run_until_ready_then_interrupt
+from source_tree import copy_sources
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("finger_control", "finger_driver", "finger_sim")
@@ -135,7 +136,8 @@ def test_plain_pip_install_is_visible_to_the_ros_tools(tmp_path: Path) -> None:
     prefix = tmp_path / "prefix"
     cmd = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
            "--disable-pip-version-check", "--prefix", str(prefix)]
-    cmd += [str(REPO / "src" / pkg) for pkg in PACKAGES]
+    src = copy_sources(tmp_path / "checkout")
+    cmd += [str(src / pkg) for pkg in PACKAGES]
     subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path)
     for pkg in PACKAGES:
         _check_ros_layout(prefix, pkg, sys.executable)
