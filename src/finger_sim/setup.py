@@ -20,7 +20,6 @@ from setup_lib_executables import lib_executables_cmdclass
 
 package_name = "finger_sim"
 
-
 data_files = [
     ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
     ("share/" + package_name, ["package.xml"]),

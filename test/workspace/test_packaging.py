@@ -1,9 +1,12 @@
 """The three packages install so that the ROS tools find them.
 
 A plain (non-editable) pip install must leave the ament index marker,
-package.xml, the config files and the ``lib/<pkg>/`` executables under the
-prefix, exactly where ``ros2 run`` looks (through ``AMENT_PREFIX_PATH``);
-``colcon build`` must produce the same layout.
+package.xml, the config files and the ``lib/<pkg>/`` executables (first line:
+the installing interpreter) under the prefix, exactly where ``ros2 run`` looks
+(through ``AMENT_PREFIX_PATH``); ``colcon build`` must produce the same layout
+as ``(ros.ament_python)`` packages, so that ``install/setup.bash`` alone is
+enough for ``ros2 run``: the environment it makes is what the colcon tests use,
+not prefixes passed in by hand.
 """
 
 from __future__ import annotations
