@@ -43,6 +43,7 @@ setup(
         "console_scripts": [
             "finger-compliance-controller = finger_control.compliance_controller_node:main",
             "finger-stiffness-table = finger_control.stiffness_table:main",
+            "finger-maps = finger_control.maps:main",
         ],
     },
 )
