@@ -72,7 +72,8 @@ def test_reduced_inertia_matches_the_simulator_dynamics() -> None:
 
     params = load_params([CONFIG / "finger.yaml", CONFIG / "hardware.yaml", CONFIG / "sim.yaml"], "sim")
     g = FINGER.geometry
-    dyn = FiveBarDynamics(FINGER, RigidBodyParams.from_params(params, (g.left_elbow, g.right_elbow, g.coupler)))
+    modes = (g.left_elbow, g.right_elbow, g.coupler)
+    dyn = FiveBarDynamics(FINGER, RigidBodyParams.from_params(params, modes))
     plant = PlantModel.from_params(params)
     checked = 0
     for x in np.linspace(-0.04, 0.01, 6):
@@ -93,7 +94,7 @@ def test_plant_from_config_reads_the_simulator_parameters() -> None:
     assert plant.rotor_inertia == pytest.approx((1e-7 * 15.0**2,) * 4)  # motor side x ratio^2
     assert plant.gear_stiffness == (60.0, 60.0, 60.0, 60.0)
     assert plant.without_droop().speed_droop == (0.0, 0.0, 0.0, 0.0)
-    with pytest.raises(StabilityError, match="links.mass"):
+    with pytest.raises(StabilityError, match=r"links\.mass"):
         PlantModel.from_params({})
 
 
@@ -128,7 +129,8 @@ def test_default_stiffness_joint_based_is_stable_at_the_slide_poses(rate: float,
             "environment_damping": ((0.0, 0.0), (0.0, float(WALL["wall.damping"]))),
         }
     model = loop_model(PlantModel.from_config(CONFIG), rate, **env)
-    results = [check_stiffness(model, q, EXPERIMENT.k_matrix, "joint_based", BOUNDS) for q in slide_poses()]
+    K = EXPERIMENT.k_matrix
+    results = [check_stiffness(model, q, K, "joint_based", bounds=BOUNDS) for q in slide_poses()]
     for r in results:
         assert r.stable, r.reason
         assert r.spectral_radius <= math.exp(-model.min_decay_rate / rate)
@@ -141,7 +143,7 @@ def test_issue_stiffness_needs_base_joint_gains_of_14_to_24() -> None:
         J = FINGER.forward_jacobian(q)
         gains.append((J.T @ K_ISSUE @ J)[0, 0])
     assert min(gains) <= 14.5 and max(gains) >= 23.5
-    assert 10.0 < min(gains) and max(gains) < 30.0
+    assert min(gains) > 10.0 and max(gains) < 30.0
 
 
 def test_issue_stiffness_operational_unstable_without_droop_stable_with_it() -> None:
@@ -182,7 +184,7 @@ def test_nearest_stable_stiffness_reports_when_the_ray_leaves_the_realisable_set
     q = slide_poses()[4]
 
     def check(K: np.ndarray) -> Any:
-        return check_stiffness(model, q, K, "joint_based", BOUNDS)
+        return check_stiffness(model, q, K, "joint_based", bounds=BOUNDS)
 
     with pytest.raises(StabilityError, match="not realisable"):
         nearest_stable_stiffness(check, EXPERIMENT.k_matrix)
@@ -199,13 +201,12 @@ def _simulate(cp: ContinuousPlant, Kq: np.ndarray, Dq: np.ndarray, rate: float, 
     norms = []
     for _ in range(steps):
         command = -(Kq @ x[0:2] + Dq @ x[2:4])
-        applied = pending
+        held = cp.b @ pending
         for _ in range(40):
-            f = lambda s: cp.a @ s + cp.b @ applied  # noqa: E731
-            k1 = f(x)
-            k2 = f(x + 0.5 * h * k1)
-            k3 = f(x + 0.5 * h * k2)
-            k4 = f(x + h * k3)
+            k1 = cp.a @ x + held
+            k2 = cp.a @ (x + 0.5 * h * k1) + held
+            k3 = cp.a @ (x + 0.5 * h * k2) + held
+            k4 = cp.a @ (x + h * k3) + held
             x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         pending = command
         norms.append(float(np.linalg.norm(x)))

@@ -134,6 +134,7 @@ def compute_maps(
     finger: FiveBar,
     model: LoopModel,
     K: FloatArray,
+    *,
     bounds: SynthesisBounds,
     xs: FloatArray,
     ys: FloatArray,
@@ -168,7 +169,7 @@ def compute_maps(
             rad_o[iy, ix] = ro.spectral_radius
             op[iy, ix] = Region.USABLE if ro.stable else Region.UNSTABLE
             try:
-                rj = check_stiffness(model, q, K, FeedbackScheme.JOINT_BASED, bounds)
+                rj = check_stiffness(model, q, K, FeedbackScheme.JOINT_BASED, bounds=bounds)
             except StiffnessInfeasibleError:
                 jb[iy, ix] = Region.NOT_REALISABLE
                 continue
@@ -291,7 +292,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         x0, x1, y0, y1 = workspace_box(setup.finger)
         xs = np.linspace(x0, x1, ns.resolution)
         ys = np.linspace(y0, y1, ns.resolution)
-        maps = compute_maps(setup.finger, setup.model, K, setup.bounds, xs, ys)
+        maps = compute_maps(setup.finger, setup.model, K, bounds=setup.bounds, xs=xs, ys=ys)
     except FingerControlError as err:
         print(f"finger-maps: {err}", file=sys.stderr)
         return 1
@@ -308,7 +309,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{reachable} reachable points"
     )
     for scheme in FeedbackScheme:
-        parts = ", ".join(f"{r.name.lower()} {maps.count(scheme, r)}" for r in Region if r is not Region.UNREACHABLE)
+        counted = [r for r in Region if r is not Region.UNREACHABLE]
+        parts = ", ".join(f"{r.name.lower()} {maps.count(scheme, r)}" for r in counted)
         print(f"  {scheme.value}: {parts}")
     finite4 = maps.mu_double_prime_4[np.isfinite(maps.mu_double_prime_4)]
     finite2 = maps.mu_double_prime_2[np.isfinite(maps.mu_double_prime_2)]

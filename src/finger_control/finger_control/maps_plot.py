@@ -57,7 +57,8 @@ def plot_manipulability(maps: WorkspaceMaps, path: Path, slide: Slide | None = N
         _frame(ax, f"log10 mu' [rad^4/m^4], {title}")
         _slide(ax, slide)
     fig.colorbar(mesh, ax=axes[0, :], shrink=0.9, label="log10 mu'")
-    for col, (mu, title) in enumerate(zip((maps.mu_double_prime_4, maps.mu_double_prime_2), titles, strict=True)):
+    inverse_conditions = (maps.mu_double_prime_4, maps.mu_double_prime_2)
+    for col, (mu, title) in enumerate(zip(inverse_conditions, titles, strict=True)):
         ax = axes[1, col]
         mesh = ax.pcolormesh(X, Y, mu, shading="nearest", cmap="magma", vmin=0.0, vmax=1.0)
         _frame(ax, f"mu'' = 1/cond(W), {title}")
@@ -92,7 +93,7 @@ def plot_regions(maps: WorkspaceMaps, path: Path, slide: Slide | None = None) ->
         f"{droop} motor speed droop",
         fontsize=11,
     )
-    fig.get_layout_engine().set(rect=(0.0, 0.06, 1.0, 0.94))  # type: ignore[union-attr]
+    fig.get_layout_engine().set(rect=(0.0, 0.06, 1.0, 0.94))
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path

@@ -650,6 +650,7 @@ def check_stiffness(
     q: ArrayLike,
     K: ArrayLike,
     scheme: FeedbackScheme | str,
+    *,
     bounds: SynthesisBounds | None = None,
     tau: ArrayLike | None = None,
 ) -> StabilityResult:
