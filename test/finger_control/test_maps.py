@@ -105,6 +105,7 @@ def test_command_writes_small_pngs(tmp_path: Path, capsys: pytest.CaptureFixture
         assert 1000 < path.stat().st_size < 200_000
     text = capsys.readouterr().out
     assert "joint_based: not_realisable" in text and "wrote" in text
+    assert "slide, joint_based: stable" in text and "slide, operational: stable" in text
 
 
 def test_command_rejects_a_non_positive_definite_k(tmp_path: Path) -> None:

@@ -28,6 +28,7 @@ PATH_EXECUTABLES = {
     "finger-actuator-driver",
     "finger-ft-sensor",
     "finger-compliance-controller",
+    "finger-maps",
     "finger-sim",
     "finger-record",
     "finger-replay",

@@ -41,8 +41,11 @@ from finger_control.stability import (
     LoopModel,
     PlantModel,
     StabilityError,
+    StabilityResult,
     SynthesisBounds,
     check_stiffness,
+    nearest_stable_stiffness,
+    worst,
 )
 from finger_control.wall_experiment import WallExperiment
 
@@ -248,6 +251,36 @@ def load_setup(config_dir: Path, *, rate: float | None = None, droop: bool = Tru
     return MapsSetup(finger, experiment, model, bounds)
 
 
+def slide_report(setup: MapsSetup, K: FloatArray) -> list[str]:
+    """One line per scheme: the worst loop along the wall slide (free space, at the contact poses)
+    and, when unstable, the nearest stable K along the ray (:func:`nearest_stable_stiffness`)."""
+    finger, exp = setup.finger, setup.experiment
+    poses = [finger.inverse((float(x), exp.wall_y)) for x in exp.xs()]
+    lines = []
+    for scheme in FeedbackScheme:
+
+        def check(Ks: FloatArray, scheme: FeedbackScheme = scheme) -> StabilityResult:
+            return worst(check_stiffness(setup.model, q, Ks, scheme, bounds=setup.bounds) for q in poses)
+
+        try:
+            found = nearest_stable_stiffness(check, K)
+        except StiffnessInfeasibleError as err:
+            lines.append(f"  slide, {scheme.value}: not realisable ({err.reason})")
+            continue
+        except StabilityError as err:
+            lines.append(f"  slide, {scheme.value}: {err}")
+            continue
+        line = f"  slide, {scheme.value}: {found.requested.reason}"
+        if found.scale < 1.0:
+            Kn = found.stiffness
+            line += (
+                f"; nearest stable K = {found.scale:.3g} K = [[{Kn[0, 0]:.4g}, {Kn[0, 1]:.4g}], "
+                f"[{Kn[1, 0]:.4g}, {Kn[1, 1]:.4g}]] N/m"
+            )
+        lines.append(line)
+    return lines
+
+
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="finger-maps",
@@ -293,6 +326,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         xs = np.linspace(x0, x1, ns.resolution)
         ys = np.linspace(y0, y1, ns.resolution)
         maps = compute_maps(setup.finger, setup.model, K, bounds=setup.bounds, xs=xs, ys=ys)
+        report = slide_report(setup, K)
     except FingerControlError as err:
         print(f"finger-maps: {err}", file=sys.stderr)
         return 1
@@ -319,6 +353,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"  median mu'': four actuators {float(np.median(finite4)):.3g}, "
             f"base pair {float(np.median(finite2)):.3g}"
         )
+    for line in report:
+        print(line)
     for path in paths:
         print(f"wrote {path}")
     return 0
