@@ -756,7 +756,11 @@ def nearest_stable_stiffness(
         raise StabilityError(f"no stable stiffness down to {min_scale:g} K; the request: {requested.reason}")
     while hi - lo > tolerance * hi:
         mid = 0.5 * (lo + hi)
-        r = check(mid * Km)
+        try:
+            r = check(mid * Km)
+        except StiffnessInfeasibleError:
+            hi = mid  # not usable either: keep the bracket on the realisable, stable side
+            continue
         if r.stable:
             lo, found = mid, r
         else:
