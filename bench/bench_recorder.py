@@ -5,9 +5,9 @@ Run: .venv/bin/python bench/bench_recorder.py [--duration 60] [--rate 1000] [--s
 
 A publisher in this process emulates the running stack: the nine 1 kHz topics
 (joint states, commands, wrench, controller tip/force/stiffness, simulator ground truth;
-CDR bytes from finger_sim.bag_synth, published serialized with the stack's QoS:
+CDR bytes from finger_sim.bags.synth, published serialized with the stack's QoS:
 sensor-data for the state, reliable depth 10 for the command) at ``--rate`` Hz each.
-The recorder runs as its own process (``python -m finger_sim.recorder_node``) with its
+The recorder runs as its own process (``python -m finger_sim.bags.recorder_node``) with its
 defaults (MCAP, 256 KiB chunks, 0.5 s flush). At the end the publisher waits for the
 recorder's /diagnostics to report every message received (or 10 s), stops it with SIGINT
 and reads its close report. Printed: messages sent and received, written and dropped
@@ -36,8 +36,8 @@ os.environ["PYTHONPATH"] = os.pathsep.join([*SRC, os.environ.get("PYTHONPATH", "
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 
-from finger_sim.bag_procs import RecorderProcess  # noqa: E402
-from finger_sim.bag_synth import STACK_TOPICS, stack_messages  # noqa: E402
+from finger_sim.bags.procs import RecorderProcess  # noqa: E402
+from finger_sim.bags.synth import STACK_TOPICS, stack_messages  # noqa: E402
 from machine import describe_machine  # noqa: E402
 
 
@@ -61,7 +61,7 @@ def run(duration: float, rate: float, storage: str, out: Path, sigkill: bool = F
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
-    from finger_sim.bag_ros import message_class
+    from finger_sim.bags.ros import message_class
 
     rclpy.init()
     node = rclpy.create_node("bench_stack")
@@ -170,7 +170,7 @@ def _killed(
     duration: float,
 ) -> int:
     """SIGKILL the recorder right after the last message, reindex, report what survived."""
-    from finger_sim.bag_reindex import reindex
+    from finger_sim.bags.reindex import reindex
 
     rec.stop(signal.SIGKILL)
     t_kill = time.monotonic()

@@ -1,4 +1,4 @@
-# Bag record and replay (finger_sim.recorder_node, finger_sim.replay_node).
+# Bag record and replay (finger_sim.bags.recorder_node, finger_sim.bags.replay_node).
 # Node names are the executables': `record` (ros2 run finger_sim record / finger-record)
 # and `replay` (ros2 run finger_sim replay / finger-replay).
 #   ros2 run finger_sim record --ros-args --params-file config/recorder.yaml -p output:=runs/wall_01

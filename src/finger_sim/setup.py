@@ -39,9 +39,9 @@ setup(
     entry_points={
         "console_scripts": [
             "finger-sim = finger_sim.sim_node:main",
-            "finger-record = finger_sim.recorder_node:main",
-            "finger-replay = finger_sim.replay_node:main",
-            "finger-bag = finger_sim.bag_cli:main",
+            "finger-record = finger_sim.bags.recorder_node:main",
+            "finger-replay = finger_sim.bags.replay_node:main",
+            "finger-bag = finger_sim.bags.cli:main",
             "finger-stack = finger_sim.stack:main",
         ],
     },

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from finger_sim.bag_series import read_series
+from finger_sim.bags.series import read_series
 from finger_sim.stack import StackOptions, free_port, main, stack_params
 
 

@@ -131,7 +131,7 @@ def run_stack(options: StackOptions) -> int:
         ProcessSpec("compliance_controller", _node("finger_control.compliance_controller_node", params)),
     ]
     if options.record:
-        specs.insert(0, ProcessSpec("record", _node("finger_sim.recorder_node", params)))
+        specs.insert(0, ProcessSpec("record", _node("finger_sim.bags.recorder_node", params)))
     with ProcessGroup(env=env, log_dir=options.output / "logs", stop_timeout=10.0) as group:
         for spec in specs:
             group.start(spec)
@@ -155,8 +155,8 @@ def run_stack(options: StackOptions) -> int:
 
 def report(options: StackOptions) -> None:
     """Print the contact-force tracking of the run and write its figures."""
-    from finger_sim.bag_plot import plot_bag
-    from finger_sim.bag_series import read_series
+    from finger_sim.bags.plot import plot_bag
+    from finger_sim.bags.series import read_series
 
     bag = options.output / "bag"
     experiment = load_params(options.config_dir / "finger.yaml")

@@ -2,7 +2,7 @@
 
 The subscription callbacks only call :meth:`RecorderCore.offer` (count, time-stamp,
 enqueue: no deserialisation, no I/O), so a 1 kHz stack is not slowed by the disk; one
-writer thread owns the :class:`~finger_sim.bag_writer.BagWriter`. Nothing is lost
+writer thread owns the :class:`~finger_sim.bags.writer.BagWriter`. Nothing is lost
 silently: per topic the core counts messages received, dropped because the queue was
 full, skipped while paused, written to the storage and flushed to the file
 (:class:`TopicCounts`).
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
-from finger_sim.bag_writer import BagWriter, TopicSpec, WriterSettings
+from finger_sim.bags.writer import BagWriter, TopicSpec, WriterSettings
 from finger_sim.errors import BagError
 
 

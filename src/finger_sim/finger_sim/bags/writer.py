@@ -2,12 +2,12 @@
 
 A bag is a folder ``<name>/`` holding ``<name>_0.mcap`` (or ``.db3``), ``<name>_1...``
 after splits, and ``metadata.yaml`` (rosbag2 format version 9), written at every split
-and at close. The storage files are written by :mod:`finger_sim.bag_mcap` and
-:mod:`finger_sim.bag_sqlite`; messages are held in memory until ``chunk_size`` bytes
+and at close. The storage files are written by :mod:`finger_sim.bags.mcap_file` and
+:mod:`finger_sim.bags.sqlite_file`; messages are held in memory until ``chunk_size`` bytes
 are pending or ``flush_interval`` seconds have passed, then written out (an MCAP chunk,
 or one sqlite3 transaction). What a SIGKILL loses is what was pending: at most
 ``max(chunk_size bytes, flush_interval s)`` of messages. ``finger-bag reindex``
-(:mod:`finger_sim.bag_reindex`) rebuilds the rest.
+(:mod:`finger_sim.bags.reindex`) rebuilds the rest.
 
 Readable by rosbags (:class:`rosbags.rosbag2.Reader`), the ``mcap`` library, and the
 rosbag2 tools. Example::
@@ -32,9 +32,9 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import dump_qos_v9
 from ruamel.yaml import YAML
 
-from finger_sim.bag_mcap import Channel, McapFile, Schema
-from finger_sim.bag_sqlite import Sqlite3File
-from finger_sim.bag_types import DEFINITION_ENCODING, SERIALIZATION_FORMAT, TypeInfo, qos_to_yaml
+from finger_sim.bags.mcap_file import Channel, McapFile, Schema
+from finger_sim.bags.msgtypes import DEFINITION_ENCODING, SERIALIZATION_FORMAT, TypeInfo, qos_to_yaml
+from finger_sim.bags.sqlite_file import Sqlite3File
 from finger_sim.errors import BagError
 
 BAG_VERSION = 9

@@ -1,4 +1,4 @@
-"""Write-read round trips of finger_sim.bag_writer for both storages (rosbags' reader)."""
+"""Write-read round trips of finger_sim.bags.writer for both storages (rosbags' reader)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,8 @@ import pytest
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 
-from finger_sim.bag_mcap import MAGIC, McapFormatError, scan_mcap
-from finger_sim.bag_synth import STACK_TOPICS, stack_messages, write_synthetic_bag
-from finger_sim.bag_types import (
+from finger_sim.bags.mcap_file import MAGIC, McapFormatError, scan_mcap
+from finger_sim.bags.msgtypes import (
     BagTypeError,
     TypeResolver,
     make_qos,
@@ -24,7 +23,8 @@ from finger_sim.bag_types import (
     qos_to_yaml,
     subscription_qos,
 )
-from finger_sim.bag_writer import BagWriter, StorageId, TopicSpec, WriterSettings
+from finger_sim.bags.synth import STACK_TOPICS, stack_messages, write_synthetic_bag
+from finger_sim.bags.writer import BagWriter, StorageId, TopicSpec, WriterSettings
 from finger_sim.errors import BagError
 
 STORAGES = [StorageId.MCAP, StorageId.SQLITE3]

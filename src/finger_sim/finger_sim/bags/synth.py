@@ -3,7 +3,7 @@
 :func:`stack_messages` makes, per control cycle, the messages the running stack
 publishes (joint states, commands, wrench, controller tip/force/stiffness and the
 simulator's ground truth), serialized to CDR with rosbags; :func:`write_synthetic_bag`
-writes them with :class:`~finger_sim.bag_writer.BagWriter`. The values follow a
+writes them with :class:`~finger_sim.bags.writer.BagWriter`. The values follow a
 smooth made-up wall-contact run (not a simulation): the tip slides along x while the
 normal force rises to ``target_force``.
 """
@@ -17,8 +17,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from finger_sim.bag_types import TypeResolver, make_qos
-from finger_sim.bag_writer import BagWriter, StorageId, TopicSpec, WriterSettings
+from finger_sim.bags.msgtypes import TypeResolver, make_qos
+from finger_sim.bags.writer import BagWriter, StorageId, TopicSpec, WriterSettings
 
 SENSOR = make_qos(reliable=False, depth=5)
 COMMAND = make_qos(reliable=True, depth=10)

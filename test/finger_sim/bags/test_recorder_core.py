@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 from rosbags.rosbag2 import Reader
 
-from finger_sim.bag_recorder import RecorderCore
-from finger_sim.bag_synth import stack_messages
-from finger_sim.bag_types import TypeResolver, make_qos
-from finger_sim.bag_writer import BagWriter, TopicSpec, WriterSettings
+from finger_sim.bags.msgtypes import TypeResolver, make_qos
+from finger_sim.bags.recorder import RecorderCore
+from finger_sim.bags.synth import stack_messages
+from finger_sim.bags.writer import BagWriter, TopicSpec, WriterSettings
 from finger_sim.errors import BagError
 
 

@@ -31,8 +31,8 @@ def bag_info(path: Path) -> dict[str, Any]:
     Raises:
         BagError: the bag cannot be opened (no metadata.yaml: run ``reindex``).
     """
-    from finger_sim.bag_reindex import storage_files
-    from finger_sim.bag_series import open_reader
+    from finger_sim.bags.reindex import storage_files
+    from finger_sim.bags.series import open_reader
 
     storage, paths = storage_files(path)
     reader = open_reader(path)
@@ -84,7 +84,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_reindex(args: argparse.Namespace) -> int:
-    from finger_sim.bag_reindex import reindex
+    from finger_sim.bags.reindex import reindex
 
     report = reindex(Path(args.bag), dry_run=args.dry_run)
     for f in report.files:
@@ -101,7 +101,7 @@ def _cmd_reindex(args: argparse.Namespace) -> int:
 
 
 def _cmd_controller_replay(args: argparse.Namespace) -> int:
-    from finger_sim.bag_controller_replay import compare_controller, make_controller
+    from finger_sim.bags.controller_replay import compare_controller, make_controller
 
     files = [Path(p) for p in args.params] if args.params else _default_params()
     result = compare_controller(Path(args.bag), make_controller(files, args.node), tolerance=args.tolerance)
@@ -121,7 +121,7 @@ def _default_params() -> list[Path]:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from finger_sim.bag_plot import plot_bag
+    from finger_sim.bags.plot import plot_bag
 
     out = Path(args.out) if args.out else Path(args.bag) / "plots"
     result = plot_bag(Path(args.bag), out, target_force=args.target_force, band=args.band)

@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from finger_sim.bag_series import iter_decoded
+from finger_sim.bags.series import iter_decoded
 from finger_sim.errors import BagError
 
 JOINT_STATES = "/joint_states"

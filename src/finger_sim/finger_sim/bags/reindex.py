@@ -2,9 +2,9 @@
 
 Like ``ros2 bag reindex``, it rebuilds what the writer did not get to write, from what is
 on disk: for MCAP files the summary (schemas, channels, chunk indexes, statistics) and
-footer, after cutting a torn trailing record (:func:`finger_sim.bag_mcap.recover_mcap`);
+footer, after cutting a torn trailing record (:func:`finger_sim.bags.mcap_file.recover_mcap`);
 for sqlite3 files it folds the WAL journal into the ``.db3`` file
-(:func:`finger_sim.bag_sqlite.recover_sqlite`); then ``metadata.yaml`` for the whole bag.
+(:func:`finger_sim.bags.sqlite_file.recover_sqlite`); then ``metadata.yaml`` for the whole bag.
 Every complete message on disk is kept. Running it on a bag that was closed properly
 changes nothing but rewrites an identical ``metadata.yaml``.
 
@@ -30,10 +30,10 @@ import re
 from pathlib import Path
 from typing import NamedTuple
 
-from finger_sim.bag_mcap import McapContents, recover_mcap
-from finger_sim.bag_sqlite import recover_sqlite, store_sqlite_metadata
-from finger_sim.bag_types import TypeInfo, qos_from_yaml
-from finger_sim.bag_writer import (
+from finger_sim.bags.mcap_file import McapContents, recover_mcap
+from finger_sim.bags.msgtypes import TypeInfo, qos_from_yaml
+from finger_sim.bags.sqlite_file import recover_sqlite, store_sqlite_metadata
+from finger_sim.bags.writer import (
     FileStat,
     StorageId,
     TopicSpec,

@@ -1,6 +1,6 @@
 """Run the recorder as a child process (for tests and the benchmark; no rclpy import).
 
-:class:`RecorderProcess` starts ``python -m finger_sim.recorder_node --ros-args ...``
+:class:`RecorderProcess` starts ``python -m finger_sim.bags.recorder_node --ros-args ...``
 with DDS discovery kept on localhost, captures its output to a file, stops it with a
 signal and parses the per-topic counts it prints at close.
 """
@@ -62,7 +62,7 @@ class RecorderProcess:
         params_file: Path | None = None,
     ) -> None:
         self.log_path = Path(log_path)
-        args = [sys.executable, "-m", "finger_sim.recorder_node", "--ros-args"]
+        args = [sys.executable, "-m", "finger_sim.bags.recorder_node", "--ros-args"]
         if params_file is not None:
             args += ["--params-file", str(params_file)]
         for name, value in params.items():

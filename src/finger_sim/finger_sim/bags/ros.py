@@ -9,7 +9,7 @@ from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos
 
-from finger_sim.bag_types import BagTypeError, QosChoice, normalize_msgtype, qos_from_policies
+from finger_sim.bags.msgtypes import BagTypeError, QosChoice, normalize_msgtype, qos_from_policies
 
 
 def message_class(msgtype: str) -> Any:

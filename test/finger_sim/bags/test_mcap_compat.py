@@ -13,9 +13,9 @@ import pytest
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from finger_sim.bag_recorder import RecorderCore
-from finger_sim.bag_types import TypeResolver, make_qos
-from finger_sim.bag_writer import TopicSpec, WriterSettings
+from finger_sim.bags.msgtypes import TypeResolver, make_qos
+from finger_sim.bags.recorder import RecorderCore
+from finger_sim.bags.writer import TopicSpec, WriterSettings
 
 
 def _decode_all(path: Path) -> dict[str, list[Any]]:
@@ -102,7 +102,7 @@ def test_bag_the_recorder_node_wrote_decodes_completely(
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from finger_sim.bag_procs import RecorderProcess
+    from finger_sim.bags.procs import RecorderProcess
 
     bag = tmp_path / "rec"
     node = rclpy.create_node("compat_pub", context=ros_context)

@@ -50,10 +50,10 @@ from std_srvs.srv import Trigger
 
 from finger_control.ros_env import ensure_local_ros_env
 from finger_control.ros_spin import shutdown, spin_until_shutdown
-from finger_sim.bag_recorder import RecorderCore, TopicCounts
-from finger_sim.bag_ros import message_class, profile_from_choice, qos_from_profile
-from finger_sim.bag_types import BagTypeError, TypeResolver, subscription_qos
-from finger_sim.bag_writer import StorageId, TopicSpec, WriterSettings
+from finger_sim.bags.msgtypes import BagTypeError, TypeResolver, subscription_qos
+from finger_sim.bags.recorder import RecorderCore, TopicCounts
+from finger_sim.bags.ros import message_class, profile_from_choice, qos_from_profile
+from finger_sim.bags.writer import StorageId, TopicSpec, WriterSettings
 from finger_sim.errors import BagError
 
 NODE_NAME = "record"

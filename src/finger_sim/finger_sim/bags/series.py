@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 from rosbags.rosbag2 import Reader
 
-from finger_sim.bag_types import BagTypeError, TypeResolver
+from finger_sim.bags.msgtypes import BagTypeError, TypeResolver
 from finger_sim.errors import BagError
 
 FloatArray = NDArray[np.float64]

@@ -17,10 +17,10 @@ from typing import Any
 import pytest
 from rosbags.rosbag2 import Reader
 
-from finger_sim.bag_cli import main as bag_main
-from finger_sim.bag_mcap import OP_MESSAGE_INDEX, scan_mcap
-from finger_sim.bag_reindex import reindex
-from finger_sim.bag_writer import StorageId
+from finger_sim.bags.cli import main as bag_main
+from finger_sim.bags.mcap_file import OP_MESSAGE_INDEX, scan_mcap
+from finger_sim.bags.reindex import reindex
+from finger_sim.bags.writer import StorageId
 
 STORAGES = [StorageId.MCAP, StorageId.SQLITE3]
 
@@ -28,9 +28,9 @@ STORAGES = [StorageId.MCAP, StorageId.SQLITE3]
 _KILLED_WRITER = """
 import json, os, signal, sys
 from pathlib import Path
-from finger_sim.bag_synth import STACK_TOPICS, stack_messages
-from finger_sim.bag_types import TypeResolver
-from finger_sim.bag_writer import BagWriter, StorageId, TopicSpec, WriterSettings
+from finger_sim.bags.synth import STACK_TOPICS, stack_messages
+from finger_sim.bags.msgtypes import TypeResolver
+from finger_sim.bags.writer import BagWriter, StorageId, TopicSpec, WriterSettings
 path, storage, n = Path(sys.argv[1]), StorageId(sys.argv[2]), int(sys.argv[3])
 r = TypeResolver()
 bag = BagWriter(path, WriterSettings(storage=storage, chunk_size=16384, flush_interval=60.0)).open()
@@ -142,7 +142,7 @@ def test_sigkill_of_the_recorder_node_then_reindex(
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from finger_sim.bag_procs import RecorderProcess
+    from finger_sim.bags.procs import RecorderProcess
 
     bag = tmp_path / f"kill_{storage.value}"
     node = rclpy.create_node("crash_pub", context=ros_context)

@@ -18,7 +18,7 @@ Node name ``replay``; parameters in ``config/recorder.yaml`` (section ``replay``
 Services ``~/pause``, ``~/resume`` (std_srvs/Trigger). Messages are published as
 recorded (serialized bytes, header stamps untouched) with the recorded timing (receive
 times), on publishers whose reliability and durability are the recorded publishers'
-(:func:`finger_sim.bag_types.publisher_qos`), so a controller subscribed with the
+(:func:`finger_sim.bags.msgtypes.publisher_qos`), so a controller subscribed with the
 sensor-data profile gets replayed ``/joint_states`` and ``/ft_sensor/wrench`` exactly
 as live ones.
 """
@@ -41,9 +41,9 @@ from std_srvs.srv import Trigger
 
 from finger_control.ros_env import ensure_local_ros_env
 from finger_control.ros_spin import shutdown, spin_until_shutdown
-from finger_sim.bag_replay import NS, BagSource, ReplayCore, ReplayError, parse_remaps, select_topics
-from finger_sim.bag_ros import message_class, profile_from_choice
-from finger_sim.bag_types import publisher_qos
+from finger_sim.bags.msgtypes import publisher_qos
+from finger_sim.bags.replay import NS, BagSource, ReplayCore, ReplayError, parse_remaps, select_topics
+from finger_sim.bags.ros import message_class, profile_from_choice
 from finger_sim.errors import BagError
 
 NODE_NAME = "replay"

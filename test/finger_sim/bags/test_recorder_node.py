@@ -11,7 +11,7 @@ import pytest
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from finger_sim.bag_procs import RecorderProcess
+from finger_sim.bags.procs import RecorderProcess
 
 pytestmark = [pytest.mark.ros]
 
@@ -22,7 +22,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from finger_sim.recorder_node import RecorderNode  # noqa: E402
+from finger_sim.bags.recorder_node import RecorderNode  # noqa: E402
 
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from finger_sim.bag_series import BagSeries, Series, read_series
+from finger_sim.bags.series import BagSeries, Series, read_series
 from finger_sim.errors import BagError
 
 

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from finger_sim.bag_cli import bag_info, main
-from finger_sim.bag_series import read_series
-from finger_sim.bag_synth import STACK_TOPICS, write_synthetic_bag
-from finger_sim.bag_writer import StorageId
+from finger_sim.bags.cli import bag_info, main
+from finger_sim.bags.series import read_series
+from finger_sim.bags.synth import STACK_TOPICS, write_synthetic_bag
+from finger_sim.bags.writer import StorageId
 
 PNG = b"\x89PNG\r\n\x1a\n"
 N_CTL = 100  # control cycles in the controller-replay bags
@@ -87,14 +87,14 @@ def _controller_bag(path: Path, perturb: float) -> None:
     (as the live controller would), plus ``perturb`` N*m on tau_3."""
     import numpy as np
 
-    from finger_sim.bag_controller_replay import make_controller
-    from finger_sim.bag_types import TypeResolver, make_qos
-    from finger_sim.bag_writer import BagWriter, TopicSpec
+    from finger_sim.bags.controller_replay import make_controller
+    from finger_sim.bags.msgtypes import TypeResolver, make_qos
+    from finger_sim.bags.writer import BagWriter, TopicSpec
 
     resolver = TypeResolver()
     ts = resolver.typestore
     T = ts.types
-    live = make_controller([Path(__file__).resolve().parents[2] / "config" / "finger.yaml"])
+    live = make_controller([Path(__file__).resolve().parents[3] / "config" / "finger.yaml"])
     with BagWriter(path) as bag:
         ids = {
             name: bag.add_topic(TopicSpec(name, resolver.resolve(mt), (make_qos(reliable=True),)))
@@ -128,7 +128,7 @@ def test_controller_replay_passes_on_its_own_commands_and_catches_a_change(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     pytest.importorskip("finger_control.controller")
-    config = Path(__file__).resolve().parents[2] / "config" / "finger.yaml"
+    config = Path(__file__).resolve().parents[3] / "config" / "finger.yaml"
     same, changed = tmp_path / "same", tmp_path / "changed"
     _controller_bag(same, 0.0)
     _controller_bag(changed, 0.01)

@@ -16,8 +16,8 @@ from typing import Any
 import pytest
 from rosbags.rosbag2 import Reader
 
-from finger_sim.bag_replay import BagSource, Due, ReplayCore, ReplayError, parse_remaps, select_topics
-from finger_sim.bag_synth import write_synthetic_bag
+from finger_sim.bags.replay import BagSource, Due, ReplayCore, ReplayError, parse_remaps, select_topics
+from finger_sim.bags.synth import write_synthetic_bag
 
 TOPICS = ["/joint_states", "/ft_sensor/wrench", "/finger/effort_command"]
 
@@ -80,7 +80,7 @@ rclpy = pytest.importorskip("rclpy")
 def _replay_node(ros_context: Any, bag: Path, **params: Any) -> Any:
     from rclpy.parameter import Parameter
 
-    from finger_sim.replay_node import ReplayNode
+    from finger_sim.bags.replay_node import ReplayNode
 
     overrides = [Parameter("bag", value=str(bag)), Parameter("delay", value=0.3)]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
@@ -193,7 +193,7 @@ def _run_replay(bag: Path, *params: str) -> subprocess.Popen[str]:
     args = [
         sys.executable,
         "-m",
-        "finger_sim.replay_node",
+        "finger_sim.bags.replay_node",
         "--ros-args",
         "-p",
         f"bag:={bag}",
