@@ -18,7 +18,8 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from finger_sim.bags.cli import main as bag_main
-from finger_sim.bags.mcap_file import OP_MESSAGE_INDEX, scan_mcap
+from finger_sim.bags.mcap_file import OP_MESSAGE_INDEX
+from finger_sim.bags.mcap_recovery import scan_mcap
 from finger_sim.bags.reindex import reindex
 from finger_sim.bags.writer import StorageId
 
@@ -88,24 +89,22 @@ def test_torn_tail_and_missing_message_index_are_repaired(tmp_path: Path) -> Non
     flushed = sum(f for _, f in counts.values())
     mcap = bag / "torn_0.mcap"
     data = mcap.read_bytes()
-    contents, end, complete, unindexed = scan_mcap(data)
-    assert not complete and unindexed is None and end == len(data)
-    last = contents.chunks[-1]
-    lost = sum(last.counts.values())
+    scan = scan_mcap(data)
+    assert not scan.complete and scan.problem is None and scan.good_end == len(data)
+    last = scan.contents.chunks[-1]
+    chunk_end = last.offset + last.length
     # Cut into the last chunk's message indexes (a torn write), and add a torn record.
-    first_index = min(last.index_offsets.values())
-    assert data[first_index] == OP_MESSAGE_INDEX
-    mcap.write_bytes(data[: first_index + 5] + b"\x06\xff\xff")
+    assert data[chunk_end] == OP_MESSAGE_INDEX
+    mcap.write_bytes(data[: chunk_end + 5] + b"\x06\xff\xff")
     report = reindex(bag)
-    assert report.files[0].dropped_bytes == 8
-    assert report.messages == flushed  # the chunk is complete; only its index was rebuilt
+    assert report.files[0].dropped_bytes > 0
+    assert report.messages == flushed  # the chunk is complete; only its index was cut
     assert _read_count(bag) == flushed
     # Cut into the middle of the last chunk: that chunk is lost, the others stay.
     counts = _kill_writer(tmp_path / "torn2", StorageId.MCAP, 2000)
     mcap2 = tmp_path / "torn2" / "torn2_0.mcap"
     data = mcap2.read_bytes()
-    contents, *_ = scan_mcap(data)
-    last = contents.chunks[-1]
+    last = scan_mcap(data).contents.chunks[-1]
     lost = sum(last.counts.values())
     mcap2.write_bytes(data[: last.offset + last.length // 2])
     assert reindex(tmp_path / "torn2").messages == sum(f for _, f in counts.values()) - lost

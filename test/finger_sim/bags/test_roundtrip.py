@@ -11,7 +11,8 @@ import pytest
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 
-from finger_sim.bags.mcap_file import MAGIC, McapFormatError, scan_mcap
+from finger_sim.bags.mcap_file import MAGIC, McapCompression, McapFormatError
+from finger_sim.bags.mcap_recovery import scan_mcap
 from finger_sim.bags.msgtypes import (
     BagTypeError,
     TypeResolver,
@@ -57,14 +58,33 @@ def test_roundtrip_keeps_every_message_byte_for_byte(tmp_path: Path, storage: St
 @pytest.mark.parametrize("storage", STORAGES)
 def test_split_by_size_makes_several_files_read_as_one_bag(tmp_path: Path, storage: StorageId) -> None:
     bag = tmp_path / "split"
-    settings = WriterSettings(storage=storage, max_bagfile_size=60_000, chunk_size=20_000)
-    write_synthetic_bag(bag, settings=settings, duration=0.4, rate=500.0)
+    settings = WriterSettings(storage=storage, max_bagfile_size=storage.min_split_size, chunk_size=20_000)
+    write_synthetic_bag(bag, settings=settings, duration=1.0, rate=500.0)
     files = sorted(bag.glob(f"*{storage.extension}"))
     assert len(files) >= 3
     assert [f.name for f in files][:2] == [f"split_0{storage.extension}", f"split_1{storage.extension}"]
     got = _read_all(bag)
-    assert len(got) == 9 * 200
+    assert len(got) == 9 * 500
     assert [t for _, t, _ in got] == sorted(t for _, t, _ in got)
+
+
+@pytest.mark.parametrize(("storage", "minimum"), [(StorageId.SQLITE3, 86_016), (StorageId.MCAP, 65_536)])
+def test_a_split_size_below_what_one_file_needs_is_refused(storage: StorageId, minimum: int) -> None:
+    with pytest.raises(BagError, match=f"below what one {storage.value} file needs.*at least {minimum} B"):
+        WriterSettings(storage=storage, max_bagfile_size=2000)
+    with pytest.raises(BagError, match=str(minimum)):
+        WriterSettings(storage=storage, max_bagfile_size=minimum - 1)
+    assert WriterSettings(storage=storage, max_bagfile_size=minimum).max_bagfile_size == minimum
+    assert WriterSettings(storage=storage, max_bagfile_size=0).max_bagfile_size == 0
+
+
+def test_compression_is_for_mcap_only() -> None:
+    with pytest.raises(BagError, match="MCAP only"):
+        WriterSettings(storage=StorageId.SQLITE3, compression=McapCompression.ZSTD)
+    assert McapCompression.parse("ZSTD") is McapCompression.ZSTD
+    assert McapCompression.parse("") is McapCompression.NONE
+    with pytest.raises(BagError, match="unknown compression"):
+        McapCompression.parse("brotli")
 
 
 def test_split_by_duration(tmp_path: Path) -> None:
@@ -116,9 +136,9 @@ def test_mcap_layout_follows_the_spec(tmp_path: Path) -> None:
     assert data[:8] == MAGIC and data[-8:] == MAGIC
     summary_start, offsets_start, _crc = struct.unpack_from("<QQI", data, len(data) - 8 - 20)
     assert 0 < summary_start < offsets_start < len(data)
-    contents, _end, complete, unindexed = scan_mcap(data)
-    assert complete and unindexed is None
-    assert sum(contents.channel_counts().values()) == 9 * 10
+    scan = scan_mcap(data)
+    assert scan.complete and scan.problem is None and not scan.torn
+    assert sum(scan.contents.channel_counts().values()) == 9 * 10
     with pytest.raises(McapFormatError):
         scan_mcap(b"not an mcap file at all")
 

@@ -88,8 +88,12 @@ def _cmd_reindex(args: argparse.Namespace) -> int:
 
     report = reindex(Path(args.bag), dry_run=args.dry_run)
     for f in report.files:
+        if f.removed:
+            verb = "would remove" if args.dry_run else "removed"
+            print(f"{f.path}: {verb} (empty, unfinished last file: no complete message)")
+            continue
         state = "complete" if f.was_complete else "recovered"
-        extra = f", cut {f.dropped_bytes} torn bytes" if f.dropped_bytes else ""
+        extra = f", left out {f.dropped_bytes} torn bytes" if f.dropped_bytes else ""
         print(f"{f.path}: {state}, {f.messages} messages{extra}")
     for topic, n in sorted(report.topics.items()):
         print(f"  {topic}: {n}")

@@ -1,27 +1,29 @@
 """Recover a bag whose writer died (SIGKILL, power loss): ``finger-bag reindex`` (pure).
 
 Like ``ros2 bag reindex``, it rebuilds what the writer did not get to write, from what is
-on disk: for MCAP files the summary (schemas, channels, chunk indexes, statistics) and
-footer, after cutting a torn trailing record (:func:`finger_sim.bags.mcap_file.recover_mcap`);
-for sqlite3 files it folds the WAL journal into the ``.db3`` file
-(:func:`finger_sim.bags.sqlite_file.recover_sqlite`); then ``metadata.yaml`` for the whole bag.
-Every complete message on disk is kept. Running it on a bag that was closed properly
-changes nothing but rewrites an identical ``metadata.yaml``.
+on disk, and never loses a message that is on disk:
 
-What survives a SIGKILL of the recorder (``finger-bag reindex BAG`` afterwards):
+* MCAP: a complete file is left as it is; a torn one is copied, every complete record
+  kept (zstd and lz4 chunks are read), with the official ``mcap`` Writer beside the
+  original, and the copy replaces it only if it holds at least as many messages
+  (:func:`finger_sim.bags.mcap_recovery.recover_mcap`). A file with a complete but
+  unreadable record (a corrupt chunk, an unknown compression) is refused with the
+  reason and left unchanged.
+* sqlite3: the WAL journal is folded into the ``.db3`` file
+  (:func:`finger_sim.bags.sqlite_file.recover_sqlite`).
+* An empty or unfinished last file (the writer killed during a split: a ``.db3`` of
+  0 bytes or without its tables, plus its ``-journal``; an ``.mcap`` without a
+  complete message) is removed with its journal files.
 
-* MCAP (ours): every chunk written out, i.e. all but the last ``chunk_size`` bytes
-  (256 KiB) or ``flush_interval`` (0.5 s) of messages, whichever is less, plus what
-  was still queued. Measured with the stack's nine topics at 1 kHz, killed right
-  after the last message (``bench/bench_recorder.py --duration 20 --sigkill``):
-  97.7-99.1 % recovered, the last 180-490 ms lost (2 shared cores, load 5-8).
-* sqlite3 (ours, WAL journal, a commit per write-out): every committed transaction,
-  the same bound; measured 98.8 % (the last 250 ms lost).
-* For comparison, rosbags' own writer: MCAP keeps its 1 MiB chunks (92.7 % of 90 000
-  messages, the last ~0.7 s lost, recovered by this reindex); sqlite3 commits only at
-  close, so nothing survives (0 of 90 000).
-* Power loss: what the OS had written to disk; with ``fsync: true`` every write-out is
-  fsync-ed (MCAP) or committed with ``synchronous=FULL`` (sqlite3).
+Then ``metadata.yaml`` is rewritten for the files kept. Running it on a bag that was
+closed properly changes nothing but rewrites an identical ``metadata.yaml``.
+
+What survives a SIGKILL of the recorder: every write-out (an MCAP chunk, a sqlite3
+commit), i.e. all but the last ``chunk_size`` bytes or ``flush_interval`` seconds of
+messages, whichever is less, plus what was still queued; measured figures are in the
+README (``bench/bench_recorder.py --duration 20 --sigkill [--storage sqlite3]``).
+Power loss: what the OS had written to disk; with ``fsync: true`` every write-out is
+fsync-ed (MCAP) or committed with ``synchronous=FULL`` (sqlite3).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import re
 from pathlib import Path
 from typing import NamedTuple
 
-from finger_sim.bags.mcap_file import McapContents, recover_mcap
+from finger_sim.bags.mcap_recovery import McapContents, is_unstarted, recover_mcap
 from finger_sim.bags.msgtypes import TypeInfo, qos_from_yaml
 from finger_sim.bags.sqlite_file import recover_sqlite, store_sqlite_metadata
 from finger_sim.bags.writer import (
@@ -52,13 +54,16 @@ class FileReport(NamedTuple):
         path: file name inside the bag folder.
         messages: complete messages kept.
         was_complete: the writer had closed it properly.
-        dropped_bytes: bytes of a torn trailing record cut off (MCAP; 0 for sqlite3).
+        dropped_bytes: bytes of a torn tail not carried into the repaired file (MCAP;
+            0 for sqlite3).
+        removed: an empty, unfinished last file that was removed (``dry_run``: would be).
     """
 
     path: str
     messages: int
     was_complete: bool
     dropped_bytes: int
+    removed: bool = False
 
 
 class ReindexReport(NamedTuple):
@@ -127,49 +132,99 @@ def _merge(into: dict[str, TopicStat], topics: list[TopicStat]) -> None:
             have.count += t.count
 
 
+def _remove_with_journals(path: Path) -> None:
+    """Delete a storage file and its sqlite3 journal files, if any.
+
+    Raises:
+        BagError: a file cannot be deleted.
+    """
+    for p in (path, *(path.with_name(path.name + s) for s in ("-journal", "-wal", "-shm"))):
+        try:
+            p.unlink(missing_ok=True)
+        except OSError as err:
+            raise BagError(f"cannot remove {p}: {err}") from err
+
+
+def _recover_sqlite_file(
+    path: Path, dry_run: bool, removable: bool
+) -> tuple[FileStat, list[TopicStat], FileReport]:
+    """Recover one ``.db3`` file; an unfinished one without messages is removed if ``removable``.
+
+    Raises:
+        BagError: unreadable, or without rosbag2 tables and not removable.
+    """
+    srec = recover_sqlite(path, dry_run=dry_run)
+    if (not srec.has_schema or (not srec.closed and not sum(srec.counts.values()))) and removable:
+        if not dry_run:
+            _remove_with_journals(path)
+        return FileStat(path.name), [], FileReport(path.name, 0, False, 0, removed=True)
+    if not srec.has_schema:
+        raise BagError(
+            f"{path} has no rosbag2 tables (its writer died before the first commit) and is the "
+            "bag's only file: nothing to recover"
+        )
+    file_topics = []
+    for tid, (name, msgtype, qos_yaml, rihs01) in sorted(srec.topics.items()):
+        encoding_def = srec.definitions.get(msgtype, ("ros2msg", ""))
+        spec = TopicSpec(name, TypeInfo(msgtype, encoding_def[1], rihs01), tuple(qos_from_yaml(qos_yaml)))
+        file_topics.append(TopicStat(spec, srec.counts.get(tid, 0)))
+    lo, hi = srec.time_range
+    count = sum(srec.counts.values())
+    stat = FileStat(path.name, lo if count else 2**63 - 1, hi, count)
+    report = FileReport(path.name, count, srec.closed, 0)
+    if not dry_run:
+        store_sqlite_metadata(path, dump_yaml(bag_metadata(StorageId.SQLITE3, [stat], file_topics)).strip())
+    return stat, file_topics, report
+
+
+def _recover_mcap_file(path: Path, dry_run: bool) -> tuple[FileStat, list[TopicStat], FileReport]:
+    def per_file(contents: McapContents) -> str:
+        stat = _mcap_file_stat(path.name, contents)
+        return dump_yaml(bag_metadata(StorageId.MCAP, [stat], _mcap_topics(contents))).strip()
+
+    rec = recover_mcap(path, per_file, dry_run=dry_run)
+    stat = _mcap_file_stat(path.name, rec.contents)
+    report = FileReport(path.name, rec.messages, rec.was_complete, rec.dropped_bytes)
+    return stat, _mcap_topics(rec.contents), report
+
+
 def reindex(bag_dir: Path, *, dry_run: bool = False) -> ReindexReport:
     """Recover every storage file of a bag and rewrite its ``metadata.yaml``.
+
+    An empty or unfinished last file (no complete message, writer killed during a split)
+    is removed, if the bag has other files; any other file that cannot be read stops the
+    reindex with the reason, before ``metadata.yaml`` is touched.
 
     Args:
         bag_dir: the bag folder.
         dry_run: report only; change nothing.
 
     Returns:
-        What was found and kept.
+        What was found, kept and removed.
 
     Raises:
-        BagError: not a bag folder, or a file that cannot be recovered.
+        BagError: not a bag folder, or a file that cannot be recovered without losing
+            data (left unchanged).
     """
     storage, paths = storage_files(bag_dir)
     files: list[FileStat] = []
     reports: list[FileReport] = []
     topics: dict[str, TopicStat] = {}
-    for path in paths:
+    for i, path in enumerate(paths):
+        removable = i == len(paths) - 1 and len(paths) > 1
         if storage is StorageId.MCAP:
-
-            def per_file(contents: McapContents, name: str = path.name) -> str:
-                stat = _mcap_file_stat(name, contents)
-                return dump_yaml(bag_metadata(storage, [stat], _mcap_topics(contents))).strip()
-
-            rec = recover_mcap(path, per_file, dry_run=dry_run)
-            stat = _mcap_file_stat(path.name, rec.contents)
-            file_topics = _mcap_topics(rec.contents)
-            reports.append(FileReport(path.name, stat.count, rec.was_complete, rec.dropped_bytes))
+            if removable and is_unstarted(path):
+                reports.append(FileReport(path.name, 0, False, path.stat().st_size, removed=True))
+                if not dry_run:
+                    _remove_with_journals(path)
+                continue
+            stat, file_topics, report = _recover_mcap_file(path, dry_run)
         else:
-            srec = recover_sqlite(path, dry_run=dry_run)
-            file_topics = []
-            for tid, (name, msgtype, qos_yaml, rihs01) in sorted(srec.topics.items()):
-                encoding_def = srec.definitions.get(msgtype, ("ros2msg", ""))
-                spec = TopicSpec(
-                    name, TypeInfo(msgtype, encoding_def[1], rihs01), tuple(qos_from_yaml(qos_yaml))
-                )
-                file_topics.append(TopicStat(spec, srec.counts.get(tid, 0)))
-            lo, hi = srec.time_range
-            count = sum(srec.counts.values())
-            stat = FileStat(path.name, lo if count else 2**63 - 1, hi, count)
-            if not dry_run:
-                store_sqlite_metadata(path, dump_yaml(bag_metadata(storage, [stat], file_topics)).strip())
-            reports.append(FileReport(path.name, count, srec.closed, 0))
+            stat, file_topics, report = _recover_sqlite_file(path, dry_run, removable)
+            if report.removed:
+                reports.append(report)
+                continue
+        reports.append(report)
         files.append(stat)
         _merge(topics, file_topics)
     metadata_path = None

@@ -146,6 +146,8 @@ class SqliteRecovery(NamedTuple):
         time_range: (first, last) receive time in ns, (0, 0) without messages.
         definitions: type -> (encoding, definition text).
         closed: the writer had stored its metadata row (it was closed properly).
+        has_schema: the rosbag2 tables exist (False: the writer was killed before its
+            first commit, e.g. during a split: an empty file).
     """
 
     topics: dict[int, tuple[str, str, str, str]]
@@ -153,6 +155,7 @@ class SqliteRecovery(NamedTuple):
     time_range: tuple[int, int]
     definitions: dict[str, tuple[str, str]]
     closed: bool
+    has_schema: bool = True
 
 
 def recover_sqlite(path: Path, *, dry_run: bool = False) -> SqliteRecovery:
@@ -163,7 +166,8 @@ def recover_sqlite(path: Path, *, dry_run: bool = False) -> SqliteRecovery:
         dry_run: read only (a WAL journal is then read but left as it is).
 
     Returns:
-        Topics, counts, time range and definitions found.
+        Topics, counts, time range and definitions found (``has_schema`` False and
+        nothing else for a file whose writer died before its first commit).
 
     Raises:
         BagError: the file is not a readable rosbag2 sqlite3 database.
@@ -180,6 +184,11 @@ def recover_sqlite(path: Path, *, dry_run: bool = False) -> SqliteRecovery:
         check = conn.execute("PRAGMA quick_check").fetchone()
         if not check or check[0] != "ok":
             raise BagError(f"{path} fails the sqlite3 integrity check: {check}")
+        tables = {
+            str(r[0]) for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
+        }
+        if not {"topics", "messages"} <= tables:
+            return SqliteRecovery({}, {}, (0, 0), {}, False, has_schema=False)
         topics = {
             int(r[0]): (str(r[1]), str(r[2]), str(r[3]), str(r[4]))
             for r in conn.execute(

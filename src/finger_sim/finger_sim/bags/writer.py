@@ -2,11 +2,12 @@
 
 A bag is a folder ``<name>/`` holding ``<name>_0.mcap`` (or ``.db3``), ``<name>_1...``
 after splits, and ``metadata.yaml`` (rosbag2 format version 9), written at every split
-and at close. The storage files are written by :mod:`finger_sim.bags.mcap_file` and
-:mod:`finger_sim.bags.sqlite_file`; messages are held in memory until ``chunk_size`` bytes
-are pending or ``flush_interval`` seconds have passed, then written out (an MCAP chunk,
-or one sqlite3 transaction). What a SIGKILL loses is what was pending: at most
-``max(chunk_size bytes, flush_interval s)`` of messages. ``finger-bag reindex``
+and at close. The MCAP files are written by the official ``mcap`` Writer
+(:mod:`finger_sim.bags.mcap_file`), the sqlite3 files by :mod:`finger_sim.bags.sqlite_file`;
+messages are held in memory until ``chunk_size`` bytes are pending or ``flush_interval``
+seconds have passed, then written out (an MCAP chunk, ended with the Writer's
+``flush()``, or one sqlite3 transaction). What a SIGKILL loses is what was pending: at
+most ``max(chunk_size bytes, flush_interval s)`` of messages. ``finger-bag reindex``
 (:mod:`finger_sim.bags.reindex`) rebuilds the rest.
 
 Readable by rosbags (:class:`rosbags.rosbag2.Reader`), the ``mcap`` library, and the
@@ -32,7 +33,7 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import dump_qos_v9
 from ruamel.yaml import YAML
 
-from finger_sim.bags.mcap_file import Channel, McapFile, Schema
+from finger_sim.bags.mcap_file import McapCompression, McapFile
 from finger_sim.bags.msgtypes import DEFINITION_ENCODING, SERIALIZATION_FORMAT, TypeInfo, qos_to_yaml
 from finger_sim.bags.sqlite_file import Sqlite3File
 from finger_sim.errors import BagError
@@ -63,6 +64,19 @@ class StorageId(enum.Enum):
         except ValueError as err:
             raise BagError(f"unknown storage {text!r}: use 'mcap' or 'sqlite3'") from err
 
+    @property
+    def min_split_size(self) -> int:
+        """The smallest ``max_bagfile_size`` accepted [bytes] (see :data:`MIN_SPLIT_SIZE`)."""
+        return MIN_SPLIT_SIZE[self]
+
+
+MIN_SPLIT_SIZE = {StorageId.SQLITE3: 86_016, StorageId.MCAP: 65_536}
+"""Smallest ``max_bagfile_size`` per storage [bytes]. sqlite3: rosbag2 Jazzy's bound (its
+sqlite3 plugin refuses less; an empty ``.db3`` with the stack's twelve topics is 40 KiB, so
+a smaller limit splits after every message). MCAP: 64 KiB, four times the fixed part of a
+file with the stack's twelve topics (header, schemas, channels, summary and footer:
+15.5 KiB), so that a file holds messages and not mostly its own overhead."""
+
 
 @dataclass(frozen=True)
 class WriterSettings:
@@ -78,6 +92,11 @@ class WriterSettings:
         flush_interval: write out pending messages at least this often (s); this
             bounds what a SIGKILL loses in time.
         fsync: ``fsync`` after every write-out (survives power loss; costs I/O).
+        compression: MCAP chunk compression (none, zstd, lz4); sqlite3 takes only none.
+
+    Raises:
+        BagError: a negative limit, a split size below :data:`MIN_SPLIT_SIZE`, a
+            non-positive chunk size or interval, compression with sqlite3.
     """
 
     storage: StorageId = StorageId.MCAP
@@ -86,10 +105,19 @@ class WriterSettings:
     chunk_size: int = 262_144
     flush_interval: float = 0.5
     fsync: bool = False
+    compression: McapCompression = McapCompression.NONE
 
     def __post_init__(self) -> None:
         if self.max_bagfile_size < 0 or self.max_bagfile_duration < 0:
             raise BagError("split limits must be >= 0")
+        minimum = self.storage.min_split_size
+        if 0 < self.max_bagfile_size < minimum:
+            raise BagError(
+                f"max_bagfile_size {self.max_bagfile_size} B is below what one {self.storage.value} "
+                f"file needs: use 0 (no split) or at least {minimum} B"
+            )
+        if self.storage is StorageId.SQLITE3 and self.compression is not McapCompression.NONE:
+            raise BagError(f"compression {self.compression.value!r} is for MCAP only; sqlite3 takes 'none'")
         if self.chunk_size < 1 or self.flush_interval <= 0:
             raise BagError("chunk_size must be >= 1 byte and flush_interval > 0 s")
 
@@ -220,10 +248,10 @@ class _Storage(Protocol):
 
 
 class _McapStorage:
-    """Adapter of :class:`McapFile` to the storage protocol (schemas per type)."""
+    """Adapter of :class:`McapFile` to the storage protocol (one schema per type)."""
 
-    def __init__(self, path: Path, fsync: bool) -> None:
-        self.file = McapFile(path, fsync=fsync)
+    def __init__(self, path: Path, fsync: bool, compression: McapCompression) -> None:
+        self.file = McapFile(path, fsync=fsync, compression=compression)
         self._schemas: dict[str, int] = {}
 
     @property
@@ -237,12 +265,11 @@ class _McapStorage:
     def add_topic(self, topic_id: int, spec: TopicSpec) -> None:
         sid = self._schemas.get(spec.type.msgtype)
         if sid is None:
-            sid = self._schemas[spec.type.msgtype] = len(self._schemas) + 1
-            self.file.add_schema(
-                Schema(sid, spec.type.msgtype, DEFINITION_ENCODING, spec.type.msgdef.encode())
+            sid = self._schemas[spec.type.msgtype] = self.file.add_schema(
+                spec.type.msgtype, DEFINITION_ENCODING, spec.type.msgdef.encode()
             )
         metadata = {"offered_qos_profiles": qos_to_yaml(spec.qos), "topic_type_hash": spec.type.rihs01}
-        self.file.add_channel(Channel(topic_id, sid, spec.name, SERIALIZATION_FORMAT, metadata))
+        self.file.add_channel(topic_id, sid, spec.name, SERIALIZATION_FORMAT, metadata)
 
     def write(self, topic_id: int, timestamp_ns: int, data: bytes | memoryview) -> None:
         self.file.write(topic_id, timestamp_ns, data)
@@ -350,7 +377,7 @@ class BagWriter:
         file_path = self.path / name
         storage: _McapStorage | _SqliteStorage
         if self.settings.storage is StorageId.MCAP:
-            storage = _McapStorage(file_path, self.settings.fsync)
+            storage = _McapStorage(file_path, self.settings.fsync, self.settings.compression)
         else:
             storage = _SqliteStorage(file_path, self.settings.fsync)
         for tid, topic in enumerate(self.topics, start=1):
