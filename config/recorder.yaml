@@ -23,11 +23,12 @@ record:
     all: false                    # record every discovered topic
     exclude: [""]                 # never recorded ("" = none)
     discovery_period: 1.0         # [s] how often new topics are looked for
-    max_bagfile_size: 0           # [bytes] split the bag into a new file at this size; 0 = never
+    max_bagfile_size: 0           # [bytes] split the bag into a new file at this size; 0 = never (min 86016 sqlite3, 65536 mcap)
     max_bagfile_duration: 0.0     # [s] split at this span of receive time; 0 = never
     chunk_size: 262144            # [bytes] pending messages written out (MCAP chunk / sqlite3 commit) at this size
     flush_interval: 0.5           # [s] ... and at least this often: a SIGKILL loses at most this much
     fsync: false                  # fsync every write-out (survives power loss; more I/O)
+    compression: none             # MCAP chunk compression: none | zstd | lz4 (sqlite3: none)
     queue_size: 100000            # [messages] writer queue bound; beyond it messages are dropped and counted
     subscription_depth: 1000      # [messages] keep-last depth of the recorder's subscriptions
     diagnostics_period: 1.0       # [s] per-topic counts on /diagnostics

@@ -18,7 +18,7 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from finger_sim.bags.cli import main as bag_main
-from finger_sim.bags.mcap_file import OP_MESSAGE_INDEX
+from finger_sim.bags.mcap_file import OP_MESSAGE_INDEX, McapCompression
 from finger_sim.bags.mcap_recovery import scan_mcap
 from finger_sim.bags.reindex import reindex
 from finger_sim.bags.writer import StorageId
@@ -31,10 +31,13 @@ import json, os, signal, sys
 from pathlib import Path
 from finger_sim.bags.synth import STACK_TOPICS, stack_messages
 from finger_sim.bags.msgtypes import TypeResolver
+from finger_sim.bags.mcap_file import McapCompression
 from finger_sim.bags.writer import BagWriter, StorageId, TopicSpec, WriterSettings
 path, storage, n = Path(sys.argv[1]), StorageId(sys.argv[2]), int(sys.argv[3])
+compression = McapCompression(sys.argv[4])
 r = TypeResolver()
-bag = BagWriter(path, WriterSettings(storage=storage, chunk_size=16384, flush_interval=60.0)).open()
+settings = WriterSettings(storage=storage, chunk_size=16384, flush_interval=60.0, compression=compression)
+bag = BagWriter(path, settings).open()
 ids = {t: bag.add_topic(TopicSpec(t, r.resolve(mt), (q,))) for t, (mt, q) in STACK_TOPICS.items()}
 for i, s in enumerate(stack_messages(10.0, 1000.0, resolver=r)):
     if i == n:
@@ -45,9 +48,11 @@ os.kill(os.getpid(), signal.SIGKILL)
 """
 
 
-def _kill_writer(path: Path, storage: StorageId, n: int) -> dict[str, list[int]]:
+def _kill_writer(
+    path: Path, storage: StorageId, n: int, compression: McapCompression = McapCompression.NONE
+) -> dict[str, list[int]]:
     proc = subprocess.run(
-        [sys.executable, "-c", _KILLED_WRITER, str(path), storage.value, str(n)],
+        [sys.executable, "-c", _KILLED_WRITER, str(path), storage.value, str(n), compression.value],
         capture_output=True,
         text=True,
         timeout=120,
@@ -62,11 +67,16 @@ def _read_count(path: Path) -> int:
         return sum(1 for _ in reader.messages())
 
 
-@pytest.mark.parametrize("storage", STORAGES)
-def test_reindex_recovers_exactly_what_was_flushed(tmp_path: Path, storage: StorageId) -> None:
+@pytest.mark.parametrize(
+    ("storage", "compression"),
+    [(StorageId.SQLITE3, McapCompression.NONE), *((StorageId.MCAP, c) for c in McapCompression)],
+)
+def test_reindex_recovers_exactly_what_was_flushed(
+    tmp_path: Path, storage: StorageId, compression: McapCompression
+) -> None:
     bag = tmp_path / "killed"
     n = 2500
-    counts = _kill_writer(bag, storage, n)
+    counts = _kill_writer(bag, storage, n, compression)
     written = sum(w for w, _ in counts.values())
     flushed = sum(f for _, f in counts.values())
     assert written == n and 0 < flushed < n
@@ -76,7 +86,7 @@ def test_reindex_recovers_exactly_what_was_flushed(tmp_path: Path, storage: Stor
     assert report.topics == {t: f for t, (_, f) in counts.items()}
     assert _read_count(bag) == flushed
     print(
-        f"\n[{storage.value}] synthetic writer SIGKILLed after {n} messages: recovered {flushed} "
+        f"\n[{storage.value}, {compression.value}] synthetic writer SIGKILLed after {n} messages: recovered {flushed} "
         f"({100.0 * flushed / n:.1f} %), lost the unflushed last chunk of {n - flushed}"
     )
     again = reindex(bag)  # idempotent

@@ -214,3 +214,56 @@ def test_all_topics_with_exclusions(
     assert counts["/some/other_topic"].written == 10
     assert "/rosout" not in counts and "/parameter_events" not in counts
     assert _bag_counts(bag)["/some/other_topic"] == 10
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_compression_parameter_writes_compressed_chunks(
+    tmp_path: Path, ros_context: Any, spin_until: Callable[..., bool], compression: str
+) -> None:
+    from rclpy.parameter import Parameter
+
+    from finger_sim.bags.mcap_file import McapCompression
+    from finger_sim.bags.mcap_recovery import scan_mcap
+
+    bag = tmp_path / "zip"
+    overrides = [
+        Parameter("output", value=str(bag)),
+        Parameter("topics", value=["/joint_states"]),
+        Parameter("compression", value=compression),
+        Parameter("fsync", value=True),
+        Parameter("chunk_size", value=2000),
+        Parameter("discovery_period", value=0.1),
+    ]
+    recorder = RecorderNode(context=ros_context, parameter_overrides=overrides)
+    node = rclpy.create_node("zip_test", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(recorder)
+    executor.add_node(node)
+    pub = node.create_publisher(JointState, "/joint_states", RELIABLE)
+    try:
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0, 10.0)
+        _publish(executor, pub, 60)
+        assert spin_until(executor, lambda: any(c.written == 60 for c in recorder.core.counts()), 10.0)
+    finally:
+        recorder.close()
+        executor.remove_node(recorder)
+        recorder.destroy_node()
+        node.destroy_node()
+    assert _bag_counts(bag)["/joint_states"] == 60
+    scan = scan_mcap((bag / "zip_0.mcap").read_bytes())
+    assert scan.complete and len(scan.contents.chunks) > 1
+    assert {c.compression for c in scan.contents.chunks} == {McapCompression(compression)}
+
+
+def test_a_split_size_below_one_file_stops_the_recorder_with_the_reason(tmp_path: Path) -> None:
+    bag = tmp_path / "tiny"
+    params = {"output": str(bag), "storage": "sqlite3", "max_bagfile_size": 2000}
+    rec = RecorderProcess(params, tmp_path / "rec.log").start()
+    try:
+        assert rec.wait_for_output(r"finger-record: max_bagfile_size 2000 B is below", 30.0), rec.output()
+        assert "at least 86016 B" in rec.output()
+        status = rec.wait(30.0)
+    finally:
+        rec.stop(signal.SIGKILL)
+    assert status == 1, rec.output()
+    assert not bag.exists()

@@ -89,6 +89,15 @@ class RecorderProcess:
         """True while the child runs."""
         return self._proc is not None and self._proc.poll() is None
 
+    def wait(self, timeout: float) -> int | None:
+        """Wait up to ``timeout`` s for the child to exit by itself; its exit status, or None."""
+        if self._proc is None:
+            raise BagError("recorder not started")
+        try:
+            return int(self._proc.wait(timeout))
+        except subprocess.TimeoutExpired:
+            return None
+
     def output(self) -> str:
         """What the child printed so far."""
         return self.log_path.read_text(encoding="utf-8", errors="replace") if self.log_path.exists() else ""

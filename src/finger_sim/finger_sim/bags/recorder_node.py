@@ -10,9 +10,13 @@ Node name ``record``; parameters in ``config/recorder.yaml`` (section ``record``
 * ``discovery_period`` [s]: how often new topics are looked for (topics that appear
   later are picked up).
 * ``max_bagfile_size`` [bytes], ``max_bagfile_duration`` [s]: split limits, 0 = off.
+  A size below what one file needs (86016 B for sqlite3, 65536 B for MCAP:
+  :data:`finger_sim.bags.writer.MIN_SPLIT_SIZE`) is refused at start.
 * ``chunk_size`` [bytes], ``flush_interval`` [s]: pending messages are written to the
   file (MCAP chunk / sqlite3 commit) at this size or age; a SIGKILL loses at most that.
 * ``fsync`` (bool): fsync each write-out (power-loss safe).
+* ``compression`` (string): MCAP chunk compression, ``none`` (default), ``zstd`` or ``lz4``
+  (sqlite3: ``none`` only).
 * ``queue_size`` [messages]: writer queue bound; beyond it messages are dropped and
   counted. ``subscription_depth`` [messages]: keep-last depth of the subscriptions.
 * ``drain_batch`` [messages]: a callback also takes up to this many messages already
@@ -50,6 +54,7 @@ from std_srvs.srv import Trigger
 
 from finger_control.ros_env import ensure_local_ros_env
 from finger_control.ros_spin import shutdown, spin_until_shutdown
+from finger_sim.bags.mcap_file import McapCompression
 from finger_sim.bags.msgtypes import BagTypeError, TypeResolver, subscription_qos
 from finger_sim.bags.recorder import RecorderCore, TopicCounts
 from finger_sim.bags.ros import message_class, profile_from_choice, qos_from_profile
@@ -164,6 +169,9 @@ class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
             "flush_interval", 0.5, _float("write out at least this often [s]", 0.001, 60.0)
         )
         self.declare_parameter("fsync", False, text(description="fsync every write-out", read_only=True))
+        self.declare_parameter(
+            "compression", "none", text(description="MCAP chunk compression: none, zstd, lz4", read_only=True)
+        )
         self.declare_parameter("queue_size", 100_000, _int("writer queue bound [messages]", 1, 10**8))
         self.declare_parameter("subscription_depth", 1000, _int("subscription keep-last depth", 1, 10**6))
         self.declare_parameter(
@@ -183,6 +191,7 @@ class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
             chunk_size=int(p("chunk_size").value),
             flush_interval=float(p("flush_interval").value),
             fsync=bool(p("fsync").value),
+            compression=McapCompression.parse(str(p("compression").value)),
         )
         self.bag_path = Path(output).absolute()
         self.core = RecorderCore(self.bag_path, settings, queue_size=int(p("queue_size").value)).start()
@@ -207,9 +216,10 @@ class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
         for param in params:
-            if param.name == "storage":
+            if param.name in {"storage", "compression"}:
                 try:
-                    StorageId.parse(str(param.value))
+                    parse = StorageId.parse if param.name == "storage" else McapCompression.parse
+                    parse(str(param.value))
                 except BagError as err:
                     return SetParametersResult(successful=False, reason=str(err))
             if param.name in {"topics", "exclude"} and any(
@@ -333,10 +343,15 @@ class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the recorder until SIGINT/SIGTERM; prints the per-topic counts at close."""
+    """Run the recorder until SIGINT/SIGTERM; prints the per-topic counts at close.
+
+    Returns:
+        0, or 1 when the settings are refused (message on stderr).
+    """
     ensure_local_ros_env()
     rclpy.init(args=args)
     node: RecorderNode | None = None
+    status = 0
     try:
         node = RecorderNode()
         executor = SingleThreadedExecutor()
@@ -344,6 +359,9 @@ def main(args: list[str] | None = None) -> int:
         spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except BagError as err:
+        print(f"finger-record: {err}", file=sys.stderr, flush=True)
+        status = 1
     finally:
         if node is not None:
             counts = node.close()
@@ -352,7 +370,7 @@ def main(args: list[str] | None = None) -> int:
                 print(f"finger-record:   {line}", flush=True)
             node.destroy_node()
         shutdown()
-    return 0
+    return status
 
 
 if __name__ == "__main__":
