@@ -86,7 +86,8 @@ def test_reindex_recovers_exactly_what_was_flushed(
     assert report.topics == {t: f for t, (_, f) in counts.items()}
     assert _read_count(bag) == flushed
     print(
-        f"\n[{storage.value}, {compression.value}] synthetic writer SIGKILLed after {n} messages: recovered {flushed} "
+        f"\n[{storage.value}, {compression.value}] synthetic writer SIGKILLed after {n} messages: "
+        f"recovered {flushed} "
         f"({100.0 * flushed / n:.1f} %), lost the unflushed last chunk of {n - flushed}"
     )
     again = reindex(bag)  # idempotent

@@ -90,7 +90,9 @@ def test_a_complete_compressed_bag_is_left_byte_for_byte(
 
 
 @pytest.mark.parametrize("compression", COMPRESSIONS)
-def test_a_torn_compressed_bag_keeps_every_complete_chunk(tmp_path: Path, compression: CompressionType) -> None:
+def test_a_torn_compressed_bag_keeps_every_complete_chunk(
+    tmp_path: Path, compression: CompressionType
+) -> None:
     bag = tmp_path / "torn"
     path = _official_bag(bag, compression, 5000)
     chunks = _chunk_offsets(path)
@@ -118,7 +120,7 @@ def test_a_corrupt_chunk_is_refused_and_the_file_left_unchanged(
     offset, length = chunks[5]
     data[offset + length - 20] ^= 0xFF  # a flipped bit inside chunk 5's compressed data
     path.write_bytes(bytes(data))
-    with pytest.raises(BagError, match="cannot be read.*left unchanged"):
+    with pytest.raises(BagError, match=r"cannot be read.*left unchanged"):
         reindex(bag)
     assert path.read_bytes() == bytes(data)
     assert bag_main(["reindex", str(bag)]) == 2
@@ -207,7 +209,8 @@ def _check_split_recovery(bag: Path, ext: str, counts: dict[str, list[int]]) -> 
     flushed = sum(f for _, f in counts.values())
     assert flushed > 0
     report = reindex(bag)
-    assert [(f.path, f.removed) for f in report.files] == [(f"{bag.name}_0{ext}", False), (f"{bag.name}_1{ext}", True)]
+    names = [f"{bag.name}_0{ext}", f"{bag.name}_1{ext}"]
+    assert [(f.path, f.removed) for f in report.files] == [(names[0], False), (names[1], True)]
     assert report.messages == flushed
     assert sorted(p.name for p in bag.iterdir()) == sorted([f"{bag.name}_0{ext}", "metadata.yaml"])
     meta = (bag / "metadata.yaml").read_text(encoding="utf-8")
