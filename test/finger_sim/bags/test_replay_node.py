@@ -3,8 +3,10 @@ offset, include/exclude, /clock, pause/resume, loop, and clean exits."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -13,10 +15,20 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
-from finger_sim.bags.replay import BagSource, Due, ReplayCore, ReplayError, parse_remaps, select_topics
+from finger_sim.bags.replay import (
+    BagSource,
+    ClockSchedule,
+    Due,
+    ReplayCore,
+    ReplayError,
+    parse_remaps,
+    publish_due,
+    select_topics,
+)
 from finger_sim.bags.synth import write_synthetic_bag
 
 TOPICS = ["/joint_states", "/ft_sensor/wrench", "/finger/effort_command"]
@@ -54,6 +66,57 @@ def test_replay_core_schedules_rate_pause_and_loop() -> None:
     assert len(looped.due(0.1)) == 5 + 5 + 2 and looped.loops == 2 and not looped.finished
     with pytest.raises(ReplayError):
         ReplayCore(lambda: iter(msgs), 0, rate=0.0)
+
+
+def _poll(schedule: ClockSchedule, times: list[float]) -> list[float]:
+    return [t for t in times if schedule.due(t)]
+
+
+def test_clock_schedule_keeps_the_asked_rate_under_tick_jitter() -> None:
+    rng = np.random.default_rng(7)
+    gaps = rng.uniform(0.0002, 0.003, 20_000)  # a ~1 kHz tick with jitter [s]
+    gaps[rng.choice(gaps.size, 40, replace=False)] = 0.045  # and 45 ms stalls (> 2 clock periods)
+    times = list(100.0 + np.cumsum(gaps))
+    for hz in (10.0, 50.0, 200.0):
+        sent = _poll(ClockSchedule(hz, 100.0), times)
+        span = times[-1] - 100.0
+        assert abs(len(sent) - hz * span) <= 1.0, (hz, len(sent), hz * span)
+        assert all(b > a for a, b in itertools.pairwise(sent))  # at most one per tick
+
+
+def test_clock_schedule_drops_a_long_stall_instead_of_bursting() -> None:
+    schedule = ClockSchedule(50.0, 0.0)
+    assert _poll(schedule, [0.0, 0.001, 0.019, 0.020]) == [0.0, 0.020]
+    # a 2 s stall, then a 1 kHz tick again: the backlog beyond max_lag (0.25 s) is dropped
+    after = _poll(schedule, [2.0 + 0.001 * i for i in range(1000)])
+    assert schedule.dropped > 0
+    burst = [t for t in after if t < 2.1]
+    assert len(burst) <= 0.25 * 50 + 2 + 0.1 * 50
+    assert abs(len(after) - (len(burst) + 50 * (2.999 - 2.1))) <= 2
+    with pytest.raises(ReplayError):
+        ClockSchedule(0.0, 0.0)
+
+
+@pytest.mark.parametrize("cost", [0.00002, 0.0003])
+def test_clock_keeps_its_rate_while_a_slow_machine_publishes_a_backlog(cost: float) -> None:
+    """A fake machine that needs ``cost`` s per published message (0.3 ms: it can publish only
+    a third of a 9 kHz bag, so every tick has a backlog) and runs a tick every 1 ms."""
+    msgs = [Due("/a", i * 111_111, b"") for i in range(9 * 5000)]  # 9 kHz for 5 s of bag time
+    core = ReplayCore(lambda: iter(msgs), 0, now=0.0)
+    clock = ClockSchedule(50.0, 0.0)
+    t = [0.0]
+    clocks: list[float] = []
+
+    def publish(_msg: Due) -> None:
+        t[0] += cost
+
+    published = 0
+    while t[0] < 4.0:
+        tick_start = t[0]
+        published += publish_due(core, clock, lambda: t[0], publish, clocks.append)
+        t[0] = max(t[0], tick_start + 0.001)
+    assert abs(len(clocks) - 50 * t[0]) <= 1.5, (len(clocks), t[0])
+    assert published == core.published and (published < 9000 * 4 if cost > 1e-4 else published >= 9000 * 3.9)
 
 
 def test_remaps_and_selection() -> None:
@@ -235,3 +298,73 @@ def test_replay_process_exits_at_end_and_on_sigterm(
         sub.destroy_node()
     assert looping.returncode == 0, out
     assert "Traceback" not in out
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("rate", [1.0, 2.0])
+def test_clock_comes_out_at_the_asked_rate(
+    tmp_path: Path, rate: float, ros_context: Any, spin_until: Callable[..., bool]
+) -> None:
+    """Counted against bag time: /clock stamps in a window of the bag, 50 Hz of wall time."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    path = tmp_path / "long"
+    write_synthetic_bag(path, duration=2.0, rate=1000.0)  # the stack's nine topics at 1 kHz
+    replay = _replay_node(ros_context, path, clock=50.0, rate=rate)
+    sub = rclpy.create_node("clock_sub", context=ros_context)
+    clocks: list[int] = []
+    sub.create_subscription(
+        Clock,
+        "/clock",
+        lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec),
+        QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT),
+    )
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(replay)
+    executor.add_node(sub)
+    with BagSource(path) as src:
+        start, end = src.start_ns, src.end_ns
+    try:
+        assert spin_until(executor, lambda: bool(clocks) and clocks[-1] >= end, 30.0), len(clocks)
+    finally:
+        executor.remove_node(replay)
+        replay.destroy_node()
+        sub.destroy_node()
+    lo, hi = start + 250_000_000, end - 250_000_000
+    window = [c for c in clocks if lo <= c <= hi]
+    expected = 50.0 * (hi - lo) / 1e9 / rate  # 50 per second of wall time
+    print(f"\n/clock at rate {rate}: {len(window)} stamps in the window, {expected:.1f} expected")
+    assert 0.8 * expected <= len(window) <= expected + 3
+    assert clocks == sorted(clocks)
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_replay_prints_its_summary_after_sigint(
+    bag: Path, ros_context: Any, spin_until: Callable[..., bool]
+) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+
+    sub = rclpy.create_node("sigint_sub", context=ros_context)
+    got: list[Any] = []
+    sub.create_subscription(JointState, "/joint_states", got.append, qos_profile_sensor_data)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(sub)
+    looping = _run_replay(bag, "loop:=true", "clock:=50.0")
+    try:
+        assert spin_until(executor, lambda: len(got) > 50, 20.0), len(got)
+        looping.send_signal(signal.SIGINT)
+        out, _ = looping.communicate(timeout=20)
+    finally:
+        if looping.poll() is None:
+            looping.kill()
+        sub.destroy_node()
+    assert looping.returncode == 0, out
+    assert "Traceback" not in out
+    match = re.search(r"finger-replay: published (\d+) messages, (\d+) /clock", out)
+    assert match, out
+    assert int(match.group(1)) >= len(got) and int(match.group(2)) > 0

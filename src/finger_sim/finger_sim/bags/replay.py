@@ -4,6 +4,11 @@ A message received at bag time ``t`` (ns) is due at wall time
 ``anchor + (t - t_first - start_offset) / rate``; pausing holds the bag time still
 (the anchor moves on resume); looping restarts at the offset after the last message.
 The bag is read lazily (rosbags' reader) so long bags do not fill memory.
+:class:`ClockSchedule` says when a ``/clock`` message is due: on a fixed grid of wall
+time; :func:`publish_due` checks it between batches of a tick's messages, so ``/clock``
+comes out at the asked rate even when a tick has a long backlog to publish (a separate
+ROS timer fired at most once per executor round, and those rounds were as long as the
+backlogs of a loaded machine: 19-24 Hz when 50 Hz was asked).
 """
 
 from __future__ import annotations
@@ -209,3 +214,81 @@ class ReplayCore:
                 self.loops += 1
         self.published += len(out)
         return out
+
+
+class ClockSchedule:
+    """When ``/clock`` messages are due: every ``1/rate_hz`` s of wall time on a fixed grid.
+
+    :meth:`due` is polled from the publishing tick (faster than the clock). A message is
+    due once per grid point passed, at most one per poll; polls that come late catch up
+    on the following polls, so the count over any stretch of wall time is ``rate_hz``
+    times its length (within one), without drift. After a stall of more than
+    ``max_lag`` the missed grid points are dropped (no burst) and the grid restarts.
+
+    Args:
+        rate_hz: messages per second of wall time (> 0) [Hz].
+        start: wall time of the first message (s, monotonic).
+        max_lag: longest backlog caught up [s]; default max(0.25 s, 2 periods).
+
+    Raises:
+        ReplayError: rate not > 0.
+    """
+
+    def __init__(self, rate_hz: float, start: float, max_lag: float | None = None) -> None:
+        if not rate_hz > 0:
+            raise ReplayError(f"clock rate must be > 0 Hz, got {rate_hz}")
+        self.period = 1.0 / float(rate_hz)
+        self.max_lag = max(0.25, 2.0 * self.period) if max_lag is None else float(max_lag)
+        self._next = float(start)
+        self.sent = 0
+        self.dropped = 0
+
+    def due(self, now: float) -> bool:
+        """True if a message is due at wall time ``now`` (s); advances the grid by one point."""
+        if now < self._next:
+            return False
+        self._next += self.period
+        lag = now - self._next
+        if lag > self.max_lag:
+            missed = int(lag / self.period) + 1
+            self.dropped += missed
+            self._next += missed * self.period
+        self.sent += 1
+        return True
+
+
+def publish_due(
+    core: ReplayCore,
+    clock: ClockSchedule | None,
+    now: Callable[[], float],
+    publish: Callable[[Due], None],
+    publish_clock: Callable[[float], None],
+    *,
+    batch: int = 32,
+    budget: float = 0.05,
+) -> int:
+    """One publishing tick: the messages due, in batches, with ``/clock`` checked before
+    each batch; returns how many messages were published.
+
+    Args:
+        core: the schedule of the bag's messages.
+        clock: the ``/clock`` schedule, or None (off).
+        now: the wall clock (s, monotonic).
+        publish: publishes one message.
+        publish_clock: publishes ``/clock`` for wall time ``t`` (s).
+        batch: messages between two clock checks.
+        budget: longest tick (s): the rest waits for the next tick, so that the
+            executor serves the services in between.
+    """
+    start = now()
+    count = 0
+    while True:
+        t = now()
+        if clock is not None and clock.due(t):
+            publish_clock(t)
+        due = core.due(t, limit=batch)
+        for msg in due:
+            publish(msg)
+        count += len(due)
+        if len(due) < batch or now() - start >= budget:
+            return count

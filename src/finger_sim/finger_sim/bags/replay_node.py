@@ -8,7 +8,8 @@ Node name ``replay``; parameters in ``config/recorder.yaml`` (section ``replay``
 * ``remap`` (string[]): ``/from:=/to`` pairs (recorded name to published name).
 * ``start_offset`` [s]: skip this much of the bag's beginning.
 * ``clock`` [Hz]: publish ``/clock`` (rosgraph_msgs/Clock, the playback bag time) at
-  this rate; 0 = off.
+  this rate of wall time, on a fixed grid checked between batches of the publishing
+  tick (:func:`finger_sim.bags.replay.publish_due`); 0 = off.
 * ``delay`` [s]: wait this long before the first message, so subscribers are matched
   (discovery takes a few hundred ms).
 * ``start_paused`` (bool); ``tick_period`` [s]: publishing timer period;
@@ -42,7 +43,17 @@ from std_srvs.srv import Trigger
 from finger_control.ros_env import ensure_local_ros_env
 from finger_control.ros_spin import shutdown, spin_until_shutdown
 from finger_sim.bags.msgtypes import publisher_qos
-from finger_sim.bags.replay import NS, BagSource, ReplayCore, ReplayError, parse_remaps, select_topics
+from finger_sim.bags.replay import (
+    NS,
+    BagSource,
+    ClockSchedule,
+    Due,
+    ReplayCore,
+    ReplayError,
+    parse_remaps,
+    publish_due,
+    select_topics,
+)
 from finger_sim.bags.ros import message_class, profile_from_choice
 from finger_sim.errors import BagError
 
@@ -124,12 +135,13 @@ class ReplayNode(Node):  # type: ignore[misc]  # rclpy is untyped
         )
         self.exit_at_end = bool(p("exit_at_end").value)
         self._clock_pub = None
+        self.clock: ClockSchedule | None = None
         clock_hz = float(p("clock").value)
         if clock_hz > 0:
             self._clock_pub = self.create_publisher(
                 Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
             )
-            self.create_timer(1.0 / clock_hz, self._publish_clock)
+            self.clock = ClockSchedule(clock_hz, time.monotonic())
         self.create_service(Trigger, "~/pause", self._on_pause)
         self.create_service(Trigger, "~/resume", self._on_resume)
         self._timer = self.create_timer(float(p("tick_period").value), self.tick)
@@ -162,18 +174,25 @@ class ReplayNode(Node):  # type: ignore[misc]  # rclpy is untyped
         return self.core.finished
 
     def tick(self) -> int:
-        """Publish the messages now due; returns how many."""
-        due = self.core.due(time.monotonic())
-        for msg in due:
-            self._bag_publishers[msg.topic].publish(msg.data)
-        return len(due)
+        """Publish the messages now due, and ``/clock`` when due; returns how many messages."""
+        return publish_due(self.core, self.clock, time.monotonic, self._publish, self._publish_clock)
 
-    def _publish_clock(self) -> None:
+    def _publish(self, msg: Due) -> None:
+        self._bag_publishers[msg.topic].publish(msg.data)
+
+    def _publish_clock(self, now: float) -> None:
         assert self._clock_pub is not None
-        ns = self.core.bag_time_ns(time.monotonic())
+        ns = self.core.bag_time_ns(now)
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = divmod(ns, NS)
         self._clock_pub.publish(msg)
+
+    def summary(self) -> str:
+        """``published N messages`` (and the ``/clock`` count when it is on)."""
+        text = f"published {self.core.published} messages"
+        if self.clock is not None:
+            text += f", {self.clock.sent} /clock"
+        return text
 
     def _on_pause(self, _req: Any, res: Any) -> Any:
         self.core.pause(time.monotonic())
@@ -192,7 +211,8 @@ class ReplayNode(Node):  # type: ignore[misc]  # rclpy is untyped
 
 
 def main(args: list[str] | None = None) -> int:
-    """Replay until the bag ends (``exit_at_end``) or SIGINT/SIGTERM."""
+    """Replay until the bag ends (``exit_at_end``) or SIGINT/SIGTERM; prints how many
+    messages were published in every case (also after a signal)."""
     ensure_local_ros_env()
     rclpy.init(args=args)
     node: ReplayNode | None = None
@@ -211,7 +231,6 @@ def main(args: list[str] | None = None) -> int:
             return time.monotonic() - ended[0] > LINGER  # let the last messages go out
 
         spin_until_shutdown(executor, done)
-        print(f"finger-replay: published {node.core.published} messages", flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BagError as err:
@@ -219,6 +238,7 @@ def main(args: list[str] | None = None) -> int:
         status = 1
     finally:
         if node is not None:
+            print(f"finger-replay: {node.summary()}", flush=True)
             node.destroy_node()
         shutdown()
     return status
