@@ -5,12 +5,15 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from finger_sim.bags.cli import bag_info, main
-from finger_sim.bags.series import read_series
-from finger_sim.bags.synth import STACK_TOPICS, write_synthetic_bag
+from finger_sim.bags.plot import plot_bag, stiffness_figure
+from finger_sim.bags.series import layout_labels, read_series
+from finger_sim.bags.synth import STACK_TOPICS, STIFFNESS_LABELS, write_synthetic_bag
 from finger_sim.bags.writer import StorageId
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -77,9 +80,84 @@ def test_plot_skips_figures_without_data(tmp_path: Path, capsys: pytest.CaptureF
 def test_series_values_and_labels(stack_bag: Path) -> None:
     s = read_series(stack_bag)
     assert s.torques.v.shape == (100, 4) and s.torques.labels == ("tau_1", "tau_3", "tau_4", "tau_5")
-    assert s.stiffness.labels == ("K_xx", "K_xy", "K_yy")
+    assert s.stiffness.labels == STIFFNESS_LABELS and s.stiffness.v.shape == (100, 12)
+    assert s.stiffness.units == ("N/m",) * 8 + ("N*m/rad",) * 4
     assert s.force.v[-1, 1] == pytest.approx(3.0 * (1 - math.exp(-0.495 / 0.3)))
     assert s.tip.t[0] > 0.0 and s.tip.v[0, 0] == pytest.approx(0.02)
+
+
+def test_layout_labels_and_units() -> None:
+    assert layout_labels(["a", "b [N]"], 2) == (("a", "b"), ("", "N"))
+    assert layout_labels(["joint1,joint3,joint4,joint5 [N*m]"], 4) == (
+        ("joint1", "joint3", "joint4", "joint5"),
+        ("N*m",) * 4,
+    )
+    assert layout_labels(["K_xx [N/m],k_joint1 [N*m/rad]"], 2) == (("K_xx", "k_joint1"), ("N/m", "N*m/rad"))
+    assert layout_labels(["a,b"], 3) == ((), ())
+    assert layout_labels([], 3) == ((), ())
+    assert layout_labels(["a,,c"], 3) == ((), ())
+
+
+def _axes_content(fig: Any) -> list[tuple[str, list[str]]]:
+    return [(ax.get_ylabel(), [line.get_label() for line in ax.get_lines()]) for ax in fig.axes]
+
+
+def test_stiffness_figure_names_the_series_from_the_layout_one_axis_per_unit(stack_bag: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = stiffness_figure(read_series(stack_bag).stiffness)
+    try:
+        assert _axes_content(fig) == [
+            ("stiffness [N/m]", list(STIFFNESS_LABELS[:8])),
+            ("stiffness [N*m/rad]", list(STIFFNESS_LABELS[8:])),
+        ]
+        styles = {line.get_label(): line.get_linestyle() for line in fig.axes[0].get_lines()}
+        assert styles["K_desired_yy"] == "--" and styles["K_realised_yy"] == "-"
+    finally:
+        plt.close(fig)
+
+
+def test_stiffness_series_names_come_from_the_message(tmp_path: Path) -> None:
+    """Labels the plot code has never seen: they must be read from the bag's messages."""
+    import matplotlib.pyplot as plt
+
+    from finger_sim.bags.msgtypes import TypeResolver, make_qos
+    from finger_sim.bags.writer import BagWriter, TopicSpec
+
+    resolver = TypeResolver()
+    ts = resolver.typestore
+    Dim, Layout = ts.types["std_msgs/msg/MultiArrayDimension"], ts.types["std_msgs/msg/MultiArrayLayout"]
+    Array = ts.types["std_msgs/msg/Float64MultiArray"]
+    path = tmp_path / "odd_labels"
+    with BagWriter(path) as bag:
+        tid = bag.add_topic(
+            TopicSpec(
+                "/compliance_controller/stiffness",
+                resolver.resolve("std_msgs/msg/Float64MultiArray"),
+                (make_qos(reliable=False),),
+            )
+        )
+        for i in range(5):
+            layout = Layout([Dim("alpha [N/m],beta [N/m],gamma [N*m/rad]", 3, 3)], 0)
+            msg = Array(layout, np.array([1.0 + i, 2.0, 0.5]))
+            bag.write(tid, 1_000_000_000 + i * 1_000_000, bytes(ts.serialize_cdr(msg, Array.__msgtype__)))
+    fig = stiffness_figure(read_series(path).stiffness)
+    try:
+        assert _axes_content(fig) == [
+            ("stiffness [N/m]", ["alpha", "beta"]),
+            ("stiffness [N*m/rad]", ["gamma"]),
+        ]
+    finally:
+        plt.close(fig)
+    result = plot_bag(path, tmp_path / "plots")
+    assert [p.name for p in result.written] == ["stiffness.png"]
+
+
+def test_synthetic_stiffness_labels_are_the_controllers() -> None:
+    pytest.importorskip("rclpy")
+    from finger_control.compliance_controller_node import STIFFNESS_LABELS as CONTROLLER_LABELS
+
+    assert tuple(CONTROLLER_LABELS) == STIFFNESS_LABELS
 
 
 def _controller_bag(path: Path, perturb: float) -> None:

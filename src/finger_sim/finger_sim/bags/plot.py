@@ -5,7 +5,9 @@
   6 mm commanded penetration with K_yy = 500 N/m).
 * ``tip_path.png``: the fingertip path y(x) [m] in the base frame, measured and true.
 * ``torques.png``: the four actuator torque commands [N*m] (joints 1, 3, 4, 5).
-* ``stiffness.png``: the realised stiffness entries [N/m] the controller reports.
+* ``stiffness.png``: the stiffness the controller reports, each series named by the
+  message's own layout labels, one axis per unit: the realised (solid) and desired
+  (dashed) Cartesian stiffness K [N/m] (eq 34), the joint stiffnesses [N*m/rad].
 
 Matplotlib with the Agg backend (no display). A figure whose topics are not in the bag
 is skipped and named in :attr:`PlotResult.skipped`.
@@ -111,6 +113,40 @@ def _plot_columns(s: Series, path: Path, ylabel: str, title: str) -> Path:
     return _save(fig, path)
 
 
+def stiffness_figure(s: Series) -> Any:
+    """The stiffness figure: one axis per unit (in the order the units first appear), each
+    column a line named by its layout label; desired values dashed, in the colour of the
+    realised entry they belong to. Returns the Figure."""
+    plt = _pyplot()
+    colours: dict[str, str] = {}
+    units: list[str] = []
+    for i in range(s.v.shape[1]):
+        if s.unit(i) not in units:
+            units.append(s.unit(i))
+    fig, axes = plt.subplots(len(units), 1, figsize=(7, 2.2 + 2.3 * len(units)), sharex=True, squeeze=False)
+    for ax, unit in zip(axes[:, 0], units, strict=True):
+        for i in range(s.v.shape[1]):
+            if s.unit(i) != unit:
+                continue
+            label = s.labels[i] if i < len(s.labels) else f"[{i}]"
+            key = label.replace("desired", "realised")
+            colour = colours.setdefault(key, f"C{len(colours) % 10}")
+            ax.plot(s.t, s.v[:, i], lw=0.8, ls="--" if "desired" in label else "-", label=label, color=colour)
+        ax.set_ylabel(f"stiffness [{unit}]" if unit else "stiffness")
+        ax.legend(loc="best", fontsize=7, ncol=2)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title("Stiffness reported by the controller")
+    axes[-1, 0].set_xlabel("time [s]")
+    return fig
+
+
+def plot_stiffness(series: BagSeries, path: Path) -> Path | None:
+    """:func:`stiffness_figure` saved to ``path``; None if no stiffness topic was recorded."""
+    if series.stiffness.empty:
+        return None
+    return _save(stiffness_figure(series.stiffness), path)
+
+
 def plot_bag(bag: Path, out_dir: Path, *, target_force: float = 3.0, band: float = 0.3) -> PlotResult:
     """Write the figures of ``bag`` into ``out_dir`` (created).
 
@@ -160,12 +196,6 @@ def plot_bag(bag: Path, out_dir: Path, *, target_force: float = 3.0, band: float
         "no /finger/effort_command",
     )
     keep(
-        "stiffness",
-        None
-        if series.stiffness.empty
-        else _plot_columns(
-            series.stiffness, out_dir / "stiffness.png", "stiffness [N/m]", "Realised stiffness"
-        ),
-        "no /compliance_controller/stiffness",
+        "stiffness", plot_stiffness(series, out_dir / "stiffness.png"), "no /compliance_controller/stiffness"
     )
     return PlotResult(written, skipped)

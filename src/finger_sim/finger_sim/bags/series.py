@@ -7,6 +7,7 @@ times, in s since the bag's first message.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -81,11 +82,17 @@ def iter_decoded(
 
 
 class Series(NamedTuple):
-    """A sampled signal: times ``t`` [s since the bag start], values ``v`` (n x m)."""
+    """A sampled signal: times ``t`` [s since the bag start], values ``v`` (n x m), a label
+    per column and its unit (``""`` where unknown)."""
 
     t: FloatArray
     v: FloatArray
     labels: tuple[str, ...]
+    units: tuple[str, ...] = ()
+
+    def unit(self, i: int) -> str:
+        """The unit of column ``i`` (``""`` if unknown)."""
+        return self.units[i] if i < len(self.units) else ""
 
     @property
     def empty(self) -> bool:
@@ -95,6 +102,50 @@ class Series(NamedTuple):
 
 def _empty(m: int, labels: tuple[str, ...]) -> Series:
     return Series(np.zeros(0), np.zeros((0, m)), labels)
+
+
+_UNIT = re.compile(r"^(?P<name>.*?)\s*\[(?P<unit>[^\]]*)\]\s*$")
+
+
+def _split_unit(text: str) -> tuple[str, str]:
+    """``'name [unit]'`` as (name, unit); (text, '') without a bracketed unit."""
+    match = _UNIT.match(text.strip())
+    return (match.group("name"), match.group("unit")) if match else (text.strip(), "")
+
+
+def layout_labels(labels: Sequence[str], n: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Column labels and units of an n-element ``MultiArrayLayout`` from its dimension labels.
+
+    Accepts one label per element (``dim[i].label``), or one dimension whose label lists
+    the n names separated by commas (how the controller node labels its arrays); a
+    trailing ``[unit]`` on a name, or on the whole list, gives the unit.
+
+    Returns:
+        (labels, units), or ((), ()) if the layout does not name n columns.
+    """
+    if len(labels) == n and n > 1:
+        pairs = [_split_unit(lbl) for lbl in labels]
+    elif len(labels) >= 1:
+        whole, common = _split_unit(labels[0])
+        names = whole.split(",")
+        if len(names) != n:
+            return (), ()
+        pairs = [(nm, unit or common) for nm, unit in (_split_unit(x) for x in names)]
+    else:
+        return (), ()
+    if not all(name for name, _ in pairs):
+        return (), ()
+    return tuple(p[0] for p in pairs), tuple(p[1] for p in pairs)
+
+
+def stiffness_unit(label: str) -> str:
+    """The unit of a stiffness column by its name: ``K_*`` Cartesian [N/m], ``k_joint*``
+    joint [N*m/rad]; ``""`` otherwise."""
+    if label.startswith("k_joint"):
+        return "N*m/rad"
+    if label.startswith("K_"):
+        return "N/m"
+    return ""
 
 
 class BagSeries(NamedTuple):
@@ -107,7 +158,8 @@ class BagSeries(NamedTuple):
         tip: fingertip position (x, y) [m] from ``/compliance_controller/tip``.
         sim_tip: true fingertip position (x, y) [m] from ``/sim/tip``.
         torques: actuator torque commands [N*m], actuator order (joints 1, 3, 4, 5).
-        stiffness: ``/compliance_controller/stiffness`` entries (labels from the layout).
+        stiffness: ``/compliance_controller/stiffness`` entries, labels and units from the
+            message's layout (:func:`layout_labels`; Cartesian [N/m], joint [N*m/rad]).
     """
 
     force: Series
@@ -130,21 +182,25 @@ SERIES_TOPICS = {
 }
 
 
-def _row(kind: str, msg: Any) -> tuple[list[float], tuple[str, ...]]:
+Labels = tuple[tuple[str, ...], tuple[str, ...]]
+
+
+def _row(kind: str, msg: Any) -> tuple[list[float], Labels]:
     if kind in {"force", "sim_force", "tip_force"}:
-        return [float(msg.wrench.force.x), float(msg.wrench.force.y)], ("F_x", "F_y")
+        return [float(msg.wrench.force.x), float(msg.wrench.force.y)], (("F_x", "F_y"), ("N", "N"))
     if kind in {"tip", "sim_tip"}:
-        return [float(msg.point.x), float(msg.point.y)], ("x", "y")
+        return [float(msg.point.x), float(msg.point.y)], (("x", "y"), ("m", "m"))
     data = [float(x) for x in msg.data]
     if kind == "torques":
-        return data, tuple(f"tau_{j}" for j in (1, 3, 4, 5))[: len(data)] or ()
+        names = tuple(f"tau_{j}" for j in (1, 3, 4, 5))[: len(data)]
+        return data, (names, ("N*m",) * len(names))
     dims = list(getattr(msg.layout, "dim", []) or [])
-    labels = tuple(str(d.label) for d in dims) if dims and len(dims) == len(data) else ()
+    labels, units = layout_labels([str(d.label) for d in dims], len(data))
     if not labels:
-        labels = {3: ("K_xx", "K_xy", "K_yy"), 4: ("K_xx", "K_xy", "K_yx", "K_yy")}.get(
-            len(data), tuple(f"k[{i}]" for i in range(len(data)))
-        )
-    return data, labels
+        labels = tuple(f"k[{i}]" for i in range(len(data)))
+    units = units or ("",) * len(labels)
+    units = tuple(u or stiffness_unit(lbl) for lbl, u in zip(labels, units, strict=True))
+    return data, (labels, units)
 
 
 def read_series(path: Path) -> BagSeries:
@@ -155,16 +211,16 @@ def read_series(path: Path) -> BagSeries:
     """
     by_topic = {v: k for k, v in SERIES_TOPICS.items()}
     rows: dict[str, list[tuple[float, list[float]]]] = {k: [] for k in SERIES_TOPICS}
-    labels: dict[str, tuple[str, ...]] = {}
+    labels: dict[str, Labels] = {}
     t0: int | None = None
     for item in iter_decoded(path, list(by_topic)):
         t0 = item.t_ns if t0 is None else t0
         kind = by_topic[item.topic]
-        values, names = _row(kind, item.msg)
+        values, named = _row(kind, item.msg)
         if rows[kind] and len(values) != len(rows[kind][-1][1]):
             continue  # a malformed sample: keep the series rectangular
         rows[kind].append(((item.t_ns - t0) / NS, values))
-        labels.setdefault(kind, names)
+        labels.setdefault(kind, named)
     out: dict[str, Series] = {}
     for kind, samples in rows.items():
         if not samples:
@@ -172,5 +228,6 @@ def read_series(path: Path) -> BagSeries:
             continue
         t = np.array([s[0] for s in samples], dtype=float)
         v = np.array([s[1] for s in samples], dtype=float).reshape(len(samples), -1)
-        out[kind] = Series(t, v, labels.get(kind, ()))
+        columns, units = labels.get(kind, ((), ()))
+        out[kind] = Series(t, v, columns, units)
     return BagSeries(**out)

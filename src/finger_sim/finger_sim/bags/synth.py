@@ -75,9 +75,21 @@ class _Builder:
     def point(self, t_ns: int, x: float, y: float) -> bytes:
         return self.ser(self.PointStamped(self.header(t_ns, "base"), self.Point(x, y, 0.0)))
 
-    def array(self, values: list[float], labels: list[str] | None = None) -> bytes:
-        dims = [self.Dim(lbl, 1, 1) for lbl in labels] if labels else []
+    def array(self, values: list[float], label: str = "") -> bytes:
+        """A Float64MultiArray with one dimension labelled ``label`` (as the controller does)."""
+        dims = [self.Dim(label, len(values), len(values))] if label else []
         return self.ser(self.Array(self.Layout(dims, 0), np.array(values, dtype=float)))
+
+
+STIFFNESS_LABELS = (
+    *(f"K_realised_{c}" for c in ("xx", "xy", "yx", "yy")),
+    *(f"K_desired_{c}" for c in ("xx", "xy", "yx", "yy")),
+    *(f"k_joint{j}" for j in (1, 3, 4, 5)),
+)
+"""The layout labels of ``/compliance_controller/stiffness``, as the controller node
+publishes them (one dimension, comma-joined): realised and desired Cartesian stiffness
+[N/m], then the joint stiffnesses [N*m/rad]."""
+TORQUE_LABEL = "joint1,joint3,joint4,joint5 [N*m]"
 
 
 def stack_messages(
@@ -113,13 +125,20 @@ def stack_messages(
         yield Sample("/sim/tip", t_ns + 6_000, b.point(t_ns, x, y + 0.0002))
         yield Sample("/sim/contact_wrench", t_ns + 7_000, b.wrench(t_ns, 0.1 * s, fy * 1.01, "base"))
         yield Sample("/ft_sensor/wrench", t_ns + 10_000, b.wrench(t_ns, 0.1 * s, fy, "ft_sensor"))
-        yield Sample("/finger/effort_command", t_ns + 200_000, b.array(tau))
+        yield Sample("/finger/effort_command", t_ns + 200_000, b.array(tau, TORQUE_LABEL))
         yield Sample("/compliance_controller/tip", t_ns + 210_000, b.point(t_ns, x, y))
         yield Sample("/compliance_controller/tip_force", t_ns + 220_000, b.wrench(t_ns, 0.0, fy, "base"))
         yield Sample(
             "/compliance_controller/stiffness",
             t_ns + 230_000,
-            b.array([200.0, 0.0, 500.0 * (0.9 + 0.1 * s)], ["K_xx", "K_xy", "K_yy"]),
+            b.array(
+                [
+                    *(190.0 + 10.0 * s, 2.0 * s, 2.0 * s, 500.0 * (0.9 + 0.1 * s)),
+                    *(200.0, 0.0, 0.0, 500.0),
+                    *(0.8 + 0.1 * s, 0.5, 0.6, 0.7 - 0.05 * s),
+                ],
+                ",".join(STIFFNESS_LABELS),
+            ),
         )
 
 
