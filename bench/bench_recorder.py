@@ -1,14 +1,15 @@
 """Does the recorder keep up with the stack's topics at 1 kHz, with zero loss?
 
 Run: .venv/bin/python bench/bench_recorder.py [--duration 60] [--rate 1000] [--storage mcap]
-     (the issue's figure: --duration 600)
+     [--compression none|zstd|lz4] [--sigkill]   (the issue's figure: --duration 600)
 
 A publisher in this process emulates the running stack: the nine 1 kHz topics
 (joint states, commands, wrench, controller tip/force/stiffness, simulator ground truth;
 CDR bytes from finger_sim.bags.synth, published serialized with the stack's QoS:
 sensor-data for the state, reliable depth 10 for the command) at ``--rate`` Hz each.
 The recorder runs as its own process (``python -m finger_sim.bags.recorder_node``) with its
-defaults (MCAP, 256 KiB chunks, 0.5 s flush). At the end the publisher waits for the
+defaults (MCAP through the official mcap Writer, 256 KiB chunks, 0.5 s flush) but for
+``--storage`` and ``--compression``. At the end the publisher waits for the
 recorder's /diagnostics to report every message received (or 10 s), stops it with SIGINT
 and reads its close report. Printed: messages sent and received, written and dropped
 per topic, messages/s, the recorder's CPU use (share of one core, from /proc), the
@@ -55,7 +56,9 @@ def _diag(msg: Any, into: dict[str, dict[str, int]]) -> None:
                     into[kv.key] = {k: int(v) for k, v in (p.split("=") for p in kv.value.split())}
 
 
-def run(duration: float, rate: float, storage: str, out: Path, sigkill: bool = False) -> int:
+def run(
+    duration: float, rate: float, storage: str, out: Path, *, sigkill: bool = False, compression: str = "none"
+) -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -80,7 +83,8 @@ def run(duration: float, rate: float, storage: str, out: Path, sigkill: bool = F
     cycle = [(pubs[s.topic], s.data) for s in stack_messages(0.001, 1000.0)]  # one cycle: 9 messages
     bag = out / "bench_bag"
     rec = RecorderProcess(
-        {"output": str(bag), "storage": storage, "discovery_period": 0.2}, out / "recorder.log"
+        {"output": str(bag), "storage": storage, "compression": compression, "discovery_period": 0.2},
+        out / "recorder.log",
     )
     rec.start()
     sent = dict.fromkeys(pubs, 0)
@@ -110,7 +114,8 @@ def run(duration: float, rate: float, storage: str, out: Path, sigkill: bool = F
             sent[topic] = n_cycles
         cpu_pub = time.process_time() - pub0
         if sigkill:
-            return _killed(rec, bag, sent, seen, t_pub=t_pub, storage=storage, rate=rate, duration=duration)
+            label = storage if compression == "none" else f"{storage} ({compression})"
+            return _killed(rec, bag, sent, seen, t_pub=t_pub, storage=label, rate=rate, duration=duration)
         wait_until = time.monotonic() + 10.0
         while time.monotonic() < wait_until:
             executor.spin_once(timeout_sec=0.05)
@@ -132,8 +137,9 @@ def run(duration: float, rate: float, storage: str, out: Path, sigkill: bool = F
     print(f"machine: {describe_machine(platform.system())}; load average {load[0]:.2f} {load[1]:.2f}")
     print(f"command: {' '.join(sys.argv)}")
     print(
-        f"storage {storage}, {len(sent)} topics at {rate:g} Hz for {duration:g} s "
-        f"(publisher took {t_pub:.2f} s, {late} late cycles); recorder exit status {status}"
+        f"storage {storage} (compression {compression}), {len(sent)} topics at {rate:g} Hz "
+        f"for {duration:g} s (publisher took {t_pub:.2f} s, {late} late cycles); "
+        f"recorder exit status {status}"
     )
     print(f"{'topic':34} {'sent':>9} {'received':>9} {'written':>9} {'dropped':>8}")
     for topic in sent:
@@ -204,6 +210,7 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="recording length [s] (issue: 600)")
     parser.add_argument("--rate", type=float, default=1000.0, help="rate of each topic [Hz]")
     parser.add_argument("--storage", default="mcap", choices=["mcap", "sqlite3"])
+    parser.add_argument("--compression", default="none", choices=["none", "zstd", "lz4"], help="MCAP only")
     parser.add_argument(
         "--sigkill", action="store_true", help="SIGKILL the recorder at the end, then reindex"
     )
@@ -212,7 +219,9 @@ def main() -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_recorder_"))
     out.mkdir(parents=True, exist_ok=True)
     try:
-        return run(args.duration, args.rate, args.storage, out, args.sigkill)
+        return run(
+            args.duration, args.rate, args.storage, out, sigkill=args.sigkill, compression=args.compression
+        )
     finally:
         if args.out is None:
             shutil.rmtree(out, ignore_errors=True)
