@@ -200,3 +200,21 @@ def test_sqlite_file_is_self_contained_after_close(tmp_path: Path) -> None:
     bag = tmp_path / "s"
     write_synthetic_bag(bag, storage=StorageId.SQLITE3, duration=0.02, rate=500.0)
     assert sorted(os.listdir(bag)) == ["metadata.yaml", "s_0.db3"]  # no -wal/-shm left
+
+
+def test_fsync_option_fsyncs_every_mcap_write_out(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from finger_sim.bags import mcap_file
+
+    calls: list[int] = []
+    monkeypatch.setattr(mcap_file.os, "fsync", calls.append)
+    resolver = TypeResolver()
+    for fsync in (False, True):
+        calls.clear()
+        settings = WriterSettings(fsync=fsync, chunk_size=10**9, flush_interval=60.0)
+        with BagWriter(tmp_path / f"f{int(fsync)}", settings) as bag:
+            tid = bag.add_topic(TopicSpec("/x", resolver.resolve("std_msgs/msg/Float64MultiArray")))
+            data = next(s.data for s in stack_messages(0.001) if s.topic == "/finger/effort_command")
+            for _ in range(3):
+                bag.write(tid, 1, data)
+                bag.flush()
+        assert len(calls) == (3 + 1 if fsync else 0)  # three chunks and the close

@@ -519,8 +519,19 @@ def is_unstarted(path: Path) -> bool:
         if not MAGIC.startswith(data[: len(MAGIC)]):
             raise McapFormatError(f"{path} is not an MCAP file (bad magic)")
         return True
-    scan = scan_mcap(data)
-    return not scan.complete and scan.problem is None and scan.contents.messages == 0
+    buf = memoryview(data)
+    for _pos, _end, op, body in _records(buf, _header_end(buf)):
+        if op == OP_MESSAGE:
+            return False
+        if op == OP_CHUNK:
+            try:
+                if any(iop == OP_MESSAGE for iop, _ in _inner_records(chunk_records(body)[1])):
+                    return False
+            except (struct.error, McapFormatError):
+                return False  # not empty: recover_mcap reports what is wrong with it
+        if op == OP_DATA_END:
+            return False  # a complete file, even without messages, is kept
+    return True
 
 
 def _header_length(data: bytes) -> int:
