@@ -255,3 +255,20 @@ def test_an_empty_only_file_is_not_removed(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="only file"):
         reindex(bag)
     assert (bag / "lonely_0.db3").exists()
+
+
+def test_a_copy_with_fewer_messages_does_not_replace_the_original(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from finger_sim.bags import mcap_recovery
+
+    bag = tmp_path / "short"
+    path = _official_bag(bag, CompressionType.LZ4, 1000)
+    torn = path.read_bytes()[: _chunk_offsets(path)[6][0] + 7]
+    path.write_bytes(torn)
+    real = mcap_recovery.count_messages
+    monkeypatch.setattr(mcap_recovery, "count_messages", lambda p: real(p) - 1)  # a copy that lost one
+    with pytest.raises(BagError, match="the repaired copy holds 599 messages, the original 600"):
+        reindex(bag)
+    assert path.read_bytes() == torn
+    assert sorted(p.name for p in bag.iterdir()) == ["short_0.mcap"]
