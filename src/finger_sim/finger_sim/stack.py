@@ -193,7 +193,7 @@ def process_specs(options: StackOptions, params: Sequence[Path]) -> list[Process
     """The processes of the run, in start order."""
     specs = []
     if options.record:
-        specs.append(ProcessSpec("record", _argv("finger_sim.recorder_node", params)))
+        specs.append(ProcessSpec("record", _argv("finger_sim.bags.recorder_node", params)))
     specs.append(ProcessSpec("sim", _argv("finger_sim.sim_node", params)))
     if options.layout == "one_process":
         priority = ("--realtime-priority", str(options.realtime_priority))
@@ -320,7 +320,7 @@ def _watch(group: ProcessGroup, monitor: Any, options: StackOptions) -> list[str
 
 def judge_bag(bag: Path, check: RunCheckConfig) -> RunVerdict:
     """The run's verdict from its bag (ground-truth force, joint efforts, driver faults)."""
-    from finger_sim.bag_series import iter_decoded
+    from finger_sim.bags.series import iter_decoded
 
     force: list[tuple[float, float]] = []
     efforts: list[tuple[float, tuple[float, ...]]] = []
@@ -344,7 +344,7 @@ def judge_bag(bag: Path, check: RunCheckConfig) -> RunVerdict:
 
 def report(options: StackOptions) -> RunVerdict | None:
     """Print the run's verdict and force figures from its bag; write the figures."""
-    from finger_sim.bag_plot import plot_bag
+    from finger_sim.bags.plot import plot_bag
 
     bag = options.output / "bag"
     try:

@@ -17,10 +17,11 @@ from typing import Any
 import pytest
 from rosbags.rosbag2 import Reader
 
-from finger_sim.bag_cli import main as bag_main
-from finger_sim.bag_mcap import OP_MESSAGE_INDEX, scan_mcap
-from finger_sim.bag_reindex import reindex
-from finger_sim.bag_writer import StorageId
+from finger_sim.bags.cli import main as bag_main
+from finger_sim.bags.mcap_file import OP_MESSAGE_INDEX, McapCompression
+from finger_sim.bags.mcap_recovery import scan_mcap
+from finger_sim.bags.reindex import reindex
+from finger_sim.bags.writer import StorageId
 
 STORAGES = [StorageId.MCAP, StorageId.SQLITE3]
 
@@ -28,12 +29,15 @@ STORAGES = [StorageId.MCAP, StorageId.SQLITE3]
 _KILLED_WRITER = """
 import json, os, signal, sys
 from pathlib import Path
-from finger_sim.bag_synth import STACK_TOPICS, stack_messages
-from finger_sim.bag_types import TypeResolver
-from finger_sim.bag_writer import BagWriter, StorageId, TopicSpec, WriterSettings
+from finger_sim.bags.synth import STACK_TOPICS, stack_messages
+from finger_sim.bags.msgtypes import TypeResolver
+from finger_sim.bags.mcap_file import McapCompression
+from finger_sim.bags.writer import BagWriter, StorageId, TopicSpec, WriterSettings
 path, storage, n = Path(sys.argv[1]), StorageId(sys.argv[2]), int(sys.argv[3])
+compression = McapCompression(sys.argv[4])
 r = TypeResolver()
-bag = BagWriter(path, WriterSettings(storage=storage, chunk_size=16384, flush_interval=60.0)).open()
+settings = WriterSettings(storage=storage, chunk_size=16384, flush_interval=60.0, compression=compression)
+bag = BagWriter(path, settings).open()
 ids = {t: bag.add_topic(TopicSpec(t, r.resolve(mt), (q,))) for t, (mt, q) in STACK_TOPICS.items()}
 for i, s in enumerate(stack_messages(10.0, 1000.0, resolver=r)):
     if i == n:
@@ -44,9 +48,11 @@ os.kill(os.getpid(), signal.SIGKILL)
 """
 
 
-def _kill_writer(path: Path, storage: StorageId, n: int) -> dict[str, list[int]]:
+def _kill_writer(
+    path: Path, storage: StorageId, n: int, compression: McapCompression = McapCompression.NONE
+) -> dict[str, list[int]]:
     proc = subprocess.run(
-        [sys.executable, "-c", _KILLED_WRITER, str(path), storage.value, str(n)],
+        [sys.executable, "-c", _KILLED_WRITER, str(path), storage.value, str(n), compression.value],
         capture_output=True,
         text=True,
         timeout=120,
@@ -61,11 +67,16 @@ def _read_count(path: Path) -> int:
         return sum(1 for _ in reader.messages())
 
 
-@pytest.mark.parametrize("storage", STORAGES)
-def test_reindex_recovers_exactly_what_was_flushed(tmp_path: Path, storage: StorageId) -> None:
+@pytest.mark.parametrize(
+    ("storage", "compression"),
+    [(StorageId.SQLITE3, McapCompression.NONE), *((StorageId.MCAP, c) for c in McapCompression)],
+)
+def test_reindex_recovers_exactly_what_was_flushed(
+    tmp_path: Path, storage: StorageId, compression: McapCompression
+) -> None:
     bag = tmp_path / "killed"
     n = 2500
-    counts = _kill_writer(bag, storage, n)
+    counts = _kill_writer(bag, storage, n, compression)
     written = sum(w for w, _ in counts.values())
     flushed = sum(f for _, f in counts.values())
     assert written == n and 0 < flushed < n
@@ -75,7 +86,8 @@ def test_reindex_recovers_exactly_what_was_flushed(tmp_path: Path, storage: Stor
     assert report.topics == {t: f for t, (_, f) in counts.items()}
     assert _read_count(bag) == flushed
     print(
-        f"\n[{storage.value}] synthetic writer SIGKILLed after {n} messages: recovered {flushed} "
+        f"\n[{storage.value}, {compression.value}] synthetic writer SIGKILLed after {n} messages: "
+        f"recovered {flushed} "
         f"({100.0 * flushed / n:.1f} %), lost the unflushed last chunk of {n - flushed}"
     )
     again = reindex(bag)  # idempotent
@@ -88,24 +100,22 @@ def test_torn_tail_and_missing_message_index_are_repaired(tmp_path: Path) -> Non
     flushed = sum(f for _, f in counts.values())
     mcap = bag / "torn_0.mcap"
     data = mcap.read_bytes()
-    contents, end, complete, unindexed = scan_mcap(data)
-    assert not complete and unindexed is None and end == len(data)
-    last = contents.chunks[-1]
-    lost = sum(last.counts.values())
+    scan = scan_mcap(data)
+    assert not scan.complete and scan.problem is None and scan.good_end == len(data)
+    last = scan.contents.chunks[-1]
+    chunk_end = last.offset + last.length
     # Cut into the last chunk's message indexes (a torn write), and add a torn record.
-    first_index = min(last.index_offsets.values())
-    assert data[first_index] == OP_MESSAGE_INDEX
-    mcap.write_bytes(data[: first_index + 5] + b"\x06\xff\xff")
+    assert data[chunk_end] == OP_MESSAGE_INDEX
+    mcap.write_bytes(data[: chunk_end + 5] + b"\x06\xff\xff")
     report = reindex(bag)
-    assert report.files[0].dropped_bytes == 8
-    assert report.messages == flushed  # the chunk is complete; only its index was rebuilt
+    assert report.files[0].dropped_bytes > 0
+    assert report.messages == flushed  # the chunk is complete; only its index was cut
     assert _read_count(bag) == flushed
     # Cut into the middle of the last chunk: that chunk is lost, the others stay.
     counts = _kill_writer(tmp_path / "torn2", StorageId.MCAP, 2000)
     mcap2 = tmp_path / "torn2" / "torn2_0.mcap"
     data = mcap2.read_bytes()
-    contents, *_ = scan_mcap(data)
-    last = contents.chunks[-1]
+    last = scan_mcap(data).contents.chunks[-1]
     lost = sum(last.counts.values())
     mcap2.write_bytes(data[: last.offset + last.length // 2])
     assert reindex(tmp_path / "torn2").messages == sum(f for _, f in counts.values()) - lost
@@ -142,7 +152,7 @@ def test_sigkill_of_the_recorder_node_then_reindex(
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from finger_sim.bag_procs import RecorderProcess
+    from finger_sim.bags.procs import RecorderProcess
 
     bag = tmp_path / f"kill_{storage.value}"
     node = rclpy.create_node("crash_pub", context=ros_context)

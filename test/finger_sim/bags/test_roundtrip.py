@@ -1,4 +1,4 @@
-"""Write-read round trips of finger_sim.bag_writer for both storages (rosbags' reader)."""
+"""Write-read round trips of finger_sim.bags.writer for both storages (rosbags' reader)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import pytest
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 
-from finger_sim.bag_mcap import MAGIC, McapFormatError, scan_mcap
-from finger_sim.bag_synth import STACK_TOPICS, stack_messages, write_synthetic_bag
-from finger_sim.bag_types import (
+from finger_sim.bags.mcap_file import MAGIC, McapCompression, McapFormatError
+from finger_sim.bags.mcap_recovery import scan_mcap
+from finger_sim.bags.msgtypes import (
     BagTypeError,
     TypeResolver,
     make_qos,
@@ -24,7 +24,8 @@ from finger_sim.bag_types import (
     qos_to_yaml,
     subscription_qos,
 )
-from finger_sim.bag_writer import BagWriter, StorageId, TopicSpec, WriterSettings
+from finger_sim.bags.synth import STACK_TOPICS, stack_messages, write_synthetic_bag
+from finger_sim.bags.writer import BagWriter, StorageId, TopicSpec, WriterSettings
 from finger_sim.errors import BagError
 
 STORAGES = [StorageId.MCAP, StorageId.SQLITE3]
@@ -57,14 +58,33 @@ def test_roundtrip_keeps_every_message_byte_for_byte(tmp_path: Path, storage: St
 @pytest.mark.parametrize("storage", STORAGES)
 def test_split_by_size_makes_several_files_read_as_one_bag(tmp_path: Path, storage: StorageId) -> None:
     bag = tmp_path / "split"
-    settings = WriterSettings(storage=storage, max_bagfile_size=60_000, chunk_size=20_000)
-    write_synthetic_bag(bag, settings=settings, duration=0.4, rate=500.0)
+    settings = WriterSettings(storage=storage, max_bagfile_size=storage.min_split_size, chunk_size=20_000)
+    write_synthetic_bag(bag, settings=settings, duration=1.0, rate=500.0)
     files = sorted(bag.glob(f"*{storage.extension}"))
     assert len(files) >= 3
     assert [f.name for f in files][:2] == [f"split_0{storage.extension}", f"split_1{storage.extension}"]
     got = _read_all(bag)
-    assert len(got) == 9 * 200
+    assert len(got) == 9 * 500
     assert [t for _, t, _ in got] == sorted(t for _, t, _ in got)
+
+
+@pytest.mark.parametrize(("storage", "minimum"), [(StorageId.SQLITE3, 86_016), (StorageId.MCAP, 65_536)])
+def test_a_split_size_below_what_one_file_needs_is_refused(storage: StorageId, minimum: int) -> None:
+    with pytest.raises(BagError, match=f"below what one {storage.value} file needs.*at least {minimum} B"):
+        WriterSettings(storage=storage, max_bagfile_size=2000)
+    with pytest.raises(BagError, match=str(minimum)):
+        WriterSettings(storage=storage, max_bagfile_size=minimum - 1)
+    assert WriterSettings(storage=storage, max_bagfile_size=minimum).max_bagfile_size == minimum
+    assert WriterSettings(storage=storage, max_bagfile_size=0).max_bagfile_size == 0
+
+
+def test_compression_is_for_mcap_only() -> None:
+    with pytest.raises(BagError, match="MCAP only"):
+        WriterSettings(storage=StorageId.SQLITE3, compression=McapCompression.ZSTD)
+    assert McapCompression.parse("ZSTD") is McapCompression.ZSTD
+    assert McapCompression.parse("") is McapCompression.NONE
+    with pytest.raises(BagError, match="unknown compression"):
+        McapCompression.parse("brotli")
 
 
 def test_split_by_duration(tmp_path: Path) -> None:
@@ -116,9 +136,9 @@ def test_mcap_layout_follows_the_spec(tmp_path: Path) -> None:
     assert data[:8] == MAGIC and data[-8:] == MAGIC
     summary_start, offsets_start, _crc = struct.unpack_from("<QQI", data, len(data) - 8 - 20)
     assert 0 < summary_start < offsets_start < len(data)
-    contents, _end, complete, unindexed = scan_mcap(data)
-    assert complete and unindexed is None
-    assert sum(contents.channel_counts().values()) == 9 * 10
+    scan = scan_mcap(data)
+    assert scan.complete and scan.problem is None and not scan.torn
+    assert sum(scan.contents.channel_counts().values()) == 9 * 10
     with pytest.raises(McapFormatError):
         scan_mcap(b"not an mcap file at all")
 
@@ -180,3 +200,21 @@ def test_sqlite_file_is_self_contained_after_close(tmp_path: Path) -> None:
     bag = tmp_path / "s"
     write_synthetic_bag(bag, storage=StorageId.SQLITE3, duration=0.02, rate=500.0)
     assert sorted(os.listdir(bag)) == ["metadata.yaml", "s_0.db3"]  # no -wal/-shm left
+
+
+def test_fsync_option_fsyncs_every_mcap_write_out(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from finger_sim.bags import mcap_file
+
+    calls: list[int] = []
+    monkeypatch.setattr(mcap_file.os, "fsync", calls.append)
+    resolver = TypeResolver()
+    for fsync in (False, True):
+        calls.clear()
+        settings = WriterSettings(fsync=fsync, chunk_size=10**9, flush_interval=60.0)
+        with BagWriter(tmp_path / f"f{int(fsync)}", settings) as bag:
+            tid = bag.add_topic(TopicSpec("/x", resolver.resolve("std_msgs/msg/Float64MultiArray")))
+            data = next(s.data for s in stack_messages(0.001) if s.topic == "/finger/effort_command")
+            for _ in range(3):
+                bag.write(tid, 1, data)
+                bag.flush()
+        assert len(calls) == (3 + 1 if fsync else 0)  # three chunks and the close
