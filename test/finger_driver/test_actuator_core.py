@@ -19,6 +19,7 @@ from finger_driver.actuator_core import (
     CycleOutput,
     DriverConfigError,
     DriverMode,
+    JointSample,
     SystemFault,
     passive_theta2,
 )
@@ -327,20 +328,127 @@ def test_reenabling_forgets_the_old_command_and_ramps_in(bridge: Bridge) -> None
     assert torques[-1] == 0.8
 
 
-def test_late_feedback_resends_then_goes_to_zero_torque(bridge: Bridge) -> None:
-    """With the feedback late the driver keeps commanding from its timer: the stored
-    torque while the feedback is younger than missed_cycle_limit cycles, zero torque
-    (flags still set) beyond, before the feedback fault latches."""
+def test_late_feedback_sends_nothing_from_the_timer(bridge: Bridge) -> None:
+    """With the feedback late the timer checks send no frame: no torque computed on
+    stale joints, no zero-torque step while the drives are on; the bridge holds the
+    last command until the feedback faults latch."""
     enabled_bridge(bridge)
     bridge.core.set_command([0.4, 0.4, 0.4, 0.4], bridge.now)
     bridge.cycle()
     limit = bridge.core.config.missed_cycle_limit
-    bridge.now += 2.0 * DT  # 2 cycles without feedback
-    early = bridge.core.on_tick(bridge.now)
-    assert early is not None and early.torques == (0.4,) * 4 and all(early.enabled)
-    bridge.now += (limit + 1) * DT  # now older than the limit
-    late = bridge.core.on_tick(bridge.now)
-    assert late is not None and late.torques == (0.0,) * 4 and all(late.enabled)
+    for late in (2.0, limit + 1.0):
+        assert bridge.core.on_tick(bridge.now + late * DT) is None  # type: ignore[func-returns-value]
+    assert bridge.core.mode is DriverMode.ENABLED
+    assert bridge.core.snapshot(bridge.now).applied == (0.4,) * 4
+
+
+class Law:
+    """An in-cycle law that answers each sample with a torque made from its cycle."""
+
+    def __init__(self) -> None:
+        self.samples: list[JointSample] = []
+        self.offs: list[str] = []
+        self.published = 0
+
+    def on_cycle(self, sample: JointSample) -> list[float]:
+        self.samples.append(sample)
+        return [0.001 * (sample.cycle % 100)] * 4
+
+    def on_drives_off(self, reason: str) -> None:
+        self.offs.append(reason)
+
+    def publish(self) -> None:
+        self.published += 1
+
+
+def test_in_cycle_law_answers_the_cycle_it_was_given(config: ActuatorDriverConfig) -> None:
+    """The command that closes a cycle carries the law's answer to that very sample (no
+    cycle of delay through a stored command); the law runs only with the drives on."""
+    law = Law()
+    bridge = Bridge(ActuatorDriverCore(config, controller=law))
+    bridge.heartbeat(BridgeState.READY)
+    bridge.run(3)
+    assert law.samples == []  # drives off: the law is not asked
+    enabled_bridge(bridge)
+    bridge.run(5)
+    for out in bridge.outputs[-5:]:
+        assert out.command is not None and out.sample is not None
+        expected = 0.001 * (out.sample.cycle % 100)
+        assert out.command.torques[0] == pytest.approx(expected, abs=1e-3)
+        assert out.sample.effort[0] == out.command.torques[0]  # effort: what this cycle applies
+    assert law.samples[-1].cycle == bridge.outputs[-1].sample.cycle  # type: ignore[union-attr]
+
+
+def test_in_cycle_law_is_told_when_the_drives_go_off(config: ActuatorDriverConfig) -> None:
+    law = Law()
+    bridge = Bridge(ActuatorDriverCore(config, controller=law))
+    bridge.heartbeat(BridgeState.READY)
+    bridge.run(3)
+    enabled_bridge(bridge)
+    bridge.core.estop()
+    bridge.run(2)
+    assert len(law.offs) == 1 and "estop" in law.offs[0]
+    asked = len(law.samples)
+    bridge.run(3)
+    assert len(law.samples) == asked  # not asked again while off
+
+
+def test_sample_clock_counts_bridge_cycles_with_lost_frames(bridge: Bridge) -> None:
+    """The sample time is the bridge's: counter steps of 0x180 times the period, lost
+    frames included, whatever the host's receive times."""
+    first = bridge.cycle()
+    assert first is not None and first.sample is not None
+    bridge.counters = [(c + 2) % 256 for c in bridge.counters]  # two cycles lost on the wire
+    bridge.now += 0.5  # the host was late, too: no effect on the bridge's clock
+    out = bridge.cycle()
+    assert out is not None and out.sample is not None
+    assert out.sample.cycle - first.sample.cycle == 3
+    assert out.sample.time == pytest.approx(out.sample.cycle / bridge.core.config.cycle_rate)
+
+
+def test_deferred_answer_skips_stale_cycles(config: ActuatorDriverConfig) -> None:
+    """A host that reads every waiting frame first answers only the newest cycle, once."""
+    law = Law()
+    core = ActuatorDriverCore(config, controller=law)
+    bridge = Bridge(core)
+    bridge.heartbeat(BridgeState.READY)
+    bridge.run(3)
+    enabled_bridge(bridge)
+    asked = len(law.samples)
+    samples = []
+    for _ in range(3):  # three cycles waiting in the socket
+        bridge.now += DT
+        for pair in (0, 1):
+            out = core.on_frame(*bridge.feedback(pair), bridge.now, defer=True)
+            bridge.counters[pair] = (bridge.counters[pair] + 1) % 256
+            assert out is None or out.command is None
+            if out is not None and out.sample is not None:
+                samples.append(out.sample)
+    command = core.answer(bridge.now)
+    assert command is not None and len(samples) == 3
+    assert len(law.samples) == asked + 1 and law.samples[-1].cycle == samples[-1].cycle
+    assert core.answer(bridge.now) is None  # answered once
+    assert core.snapshot(bridge.now).superseded_cycles == 2
+
+
+def test_soft_start_counts_cycles_not_host_time(config: ActuatorDriverConfig) -> None:
+    """The same cycles give the same soft-start torques however late the host ran."""
+    def ramp(host_step: float) -> list[float]:
+        bridge = Bridge(ActuatorDriverCore(config))
+        bridge.heartbeat(BridgeState.READY)
+        bridge.run(3)
+        assert bridge.core.enable().ok
+        torques = []
+        for _ in range(8):
+            bridge.core.set_command([0.8] * 4, bridge.now)
+            bridge.now += host_step - DT  # cycle() adds DT
+            out = bridge.cycle()
+            assert out is not None and out.command is not None
+            torques.append(out.command.torques[0])
+        return torques
+
+    assert ramp(DT) == ramp(3.7 * DT)
+    assert 0.0 < ramp(DT)[2] < 0.8
 
 
 def test_safe_command_is_all_clear(bridge: Bridge) -> None:
@@ -467,13 +575,12 @@ def test_counter_gap_of_one_is_counted_only(bridge: Bridge) -> None:
 
 def test_silence_times_out_into_fault(bridge: Bridge, config: ActuatorDriverConfig) -> None:
     enabled_bridge(bridge)
-    assert bridge.core.on_tick(bridge.now + 0.5 / config.cycle_rate) is None  # not overdue yet
-    overdue = bridge.core.on_tick(bridge.now + 0.5 * config.feedback_timeout)
-    assert overdue is not None and all(overdue.enabled)  # feedback late: the host still commands
-    assert bridge.core.mode is DriverMode.ENABLED
-    command = bridge.core.on_tick(bridge.now + 1.1 * config.feedback_timeout)
+    bridge.core.on_tick(bridge.now + 0.5 * config.feedback_timeout)
+    assert bridge.core.mode is DriverMode.ENABLED  # late, not yet silent
+    bridge.core.on_tick(bridge.now + 1.1 * config.feedback_timeout)
     assert bridge.core.mode is DriverMode.FAULT
-    assert command is not None and not any(command.enabled)  # the host keeps talking, drives off
+    command = bridge.core.safe_command()  # what the node sends at once on the fault
+    assert not any(command.enabled) and command.torques == (0.0,) * 4
     assert all(a.faults & ActuatorFault.NO_FEEDBACK for a in bridge.core.snapshot(bridge.now).actuators)
 
 

@@ -531,11 +531,11 @@ def test_receive_thread_survives_a_handler_exception(rig: Rig, monkeypatch: pyte
     original = core.on_frame
     calls = {"n": 0}
 
-    def flaky(can_id: int, data: bytes, now: float) -> Any:
+    def flaky(can_id: int, data: bytes, now: float, defer: bool = False) -> Any:
         calls["n"] += 1
         if calls["n"] <= 3:
             raise RuntimeError("listener blew up")
-        return original(can_id, data, now)
+        return original(can_id, data, now, defer)
 
     monkeypatch.setattr(core, "on_frame", flaky)
     count = len(rig.joints)

@@ -90,3 +90,24 @@ def test_idle_runs_while_frames_keep_coming() -> None:
         pump.shutdown()
         pump.shutdown()  # idempotent
         feeder.join()
+
+
+def test_batch_end_comes_after_every_waiting_message() -> None:
+    """Frames that are already waiting are all handled before ``on_batch_end``: the host
+    answers the newest state, once, not each stale frame in turn."""
+    bus = FakeBus()
+    events: list[str] = []
+    for item in ("a", "b", "c"):
+        bus.items.put(item)  # waiting before the pump starts
+    with FramePump(
+        bus,
+        on_message=lambda m, n: events.append(m),
+        on_idle=lambda n: None,
+        on_error=lambda e, w: None,
+        on_batch_end=lambda n: events.append("end"),
+        idle_period=0.002,
+    ):
+        assert wait_for(lambda: "end" in events)
+        bus.items.put("d")
+        assert wait_for(lambda: events.count("end") == 2)
+    assert events == ["a", "b", "c", "end", "d", "end"]

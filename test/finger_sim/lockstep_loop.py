@@ -28,7 +28,6 @@ from finger_driver.protocol import encode
 from finger_sim.sim_runner import CONFIG_FILES, GroundTruth, Lockstep, SimBridgeRunner
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
-DRIVES: list = []
 
 
 class CoreLaw:
@@ -55,6 +54,7 @@ class CoreLaw:
 
 def run_lockstep(
     cycles: int,
+    *,
     overrides: dict[str, Any] | None = None,
     pause_every: int = 0,
     pause: float = 0.0,
@@ -73,7 +73,8 @@ def run_lockstep(
     overrides = dict(overrides or {})
     params = load_params([CONFIG / name for name in CONFIG_FILES], node_name="sim")
     params.update(overrides)
-    driver_params = load_params([CONFIG / "hardware.yaml", CONFIG / "driver.yaml"], node_name="actuator_driver")
+    driver_files = [CONFIG / "hardware.yaml", CONFIG / "driver.yaml"]
+    driver_params = load_params(driver_files, node_name="actuator_driver")
     driver_params.update(overrides)
     shared = load_params(CONFIG / "finger.yaml")
     settings = ControllerSettings.from_params(
@@ -108,7 +109,6 @@ def run_lockstep(
         def record(r: SimBridgeRunner) -> None:
             if not r.frozen and not done.is_set():
                 truth.append(r.ground_truth())
-                DRIVES.append((r.bridge.drives, r.bridge.accepted_commands))
                 if len(truth) >= cycles:
                     done.set()
 

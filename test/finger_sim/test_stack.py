@@ -1,26 +1,35 @@
-"""finger-stack: the whole stack on the simulator, as separate processes.
+"""finger-stack: the main job, the whole stack on the simulator.
 
-The run test starts the real executables for a few seconds and checks that
-every one of them came up, exchanged data over the CAN hub and ROS, and
-stopped cleanly on SIGINT, and that the bag holds the loop's traffic. It says
-nothing about timing or force tracking (that is the benchmark's job).
+Option and parameter tests are pure. The end-to-end tests start the real executables in
+the deterministic lock-step mode (so that they do not depend on the machine's load) and
+judge the run as a user would, from its bag and its exit status.
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import pytest
 import yaml
 
-from finger_sim.bags.series import read_series
-from finger_sim.stack import StackOptions, free_port, main, stack_params
+from finger_sim.stack import (
+    StackConfigError,
+    StackOptions,
+    build_options,
+    free_port,
+    judge_bag,
+    main,
+    process_specs,
+    stack_params,
+)
 
 
 def _options(tmp_path: Path, config_dir: Path, **changes: object) -> StackOptions:
     base = {
-        "duration": 6.0, "output": tmp_path / "run", "config_dir": config_dir, "cycle_rate": 500.0,
-        "scheme": "joint_based", "preload_correction": True, "record": True, "domain_id": 0,
+        "duration": 6.0, "output": tmp_path / "run", "config_dir": config_dir, "cycle_rate": 1000.0,
+        "ft_rate": 500.0, "scheme": "joint_based", "preload_correction": True, "record": True,
+        "domain_id": 0,
     }
     base.update(changes)
     return StackOptions(**base)  # type: ignore[arg-type]
@@ -33,26 +42,122 @@ def test_stack_params_point_every_node_at_one_hub(tmp_path: Path, config_dir: Pa
     assert sim["transport"] == "hub" and sim["hub"] == {"host": "127.0.0.1", "port": port}
     for node in ("actuator_driver", "ft_sensor"):
         kwargs = yaml.safe_load(params[node]["ros__parameters"]["bus_kwargs"])  # type: ignore[index]
-        assert kwargs == {"host": "127.0.0.1", "port": port}
+        assert kwargs == {"host": "127.0.0.1", "port": port, "tcp_tune": True}
     assert params["actuator_driver"]["ros__parameters"]["autostart"] is True  # type: ignore[index]
     ctl = params["compliance_controller"]["ros__parameters"]  # type: ignore[index]
     assert ctl["scheme"] == "operational" and ctl["preload_correction"] is True
     assert params["record"]["ros__parameters"]["output"] == str(tmp_path / "run" / "bag")  # type: ignore[index]
+    assert "/**" not in params and "lockstep" not in sim  # real time: wall clock
+
+
+def test_lockstep_params_use_sim_time_and_outlast_the_simulators_pauses(
+    tmp_path: Path, config_dir: Path
+) -> None:
+    options = _options(tmp_path, config_dir, lockstep=True, lockstep_timeout=0.5, lockstep_host_timeout=1.0)
+    params = stack_params(options, 1234)
+    assert params["/**"] == {"ros__parameters": {"use_sim_time": True}}
+    sim = params["sim"]["ros__parameters"]  # type: ignore[index]
+    assert sim["lockstep"] == {"enabled": True, "timeout": 0.5}
+    assert params["actuator_driver"]["ros__parameters"]["feedback_timeout"] == 1.0  # type: ignore[index]
+    assert params["ft_sensor"]["ros__parameters"]["stale_timeout"] == 1.0  # type: ignore[index]
+
+
+def test_one_process_layout_starts_the_control_stack(tmp_path: Path, config_dir: Path) -> None:
+    one = [s.name for s in process_specs(_options(tmp_path, config_dir), [])]
+    assert one == ["record", "sim", "control_stack"]
+    separate = [s.name for s in process_specs(_options(tmp_path, config_dir, layout="separate"), [])]
+    assert separate == ["record", "sim", "actuator_driver", "ft_sensor", "compliance_controller"]
+
+
+@pytest.mark.parametrize(
+    ("changes", "words"),
+    [
+        ({"lockstep": True, "layout": "separate"}, "one-process"),
+        ({"cycle_rate": 250.0}, "can.ft_rate"),
+        ({"hub_port": 70000}, "--hub-port"),
+        ({"realtime_priority": 120}, r"0\.\.99"),
+        ({"sim_faults": ("locked_actuator actuator=9",)}, "--sim-fault"),
+        ({"lockstep": True, "lockstep_timeout": 2.0, "lockstep_host_timeout": 1.0}, "lockstep_host_timeout"),
+    ],
+)
+def test_bad_options_are_refused_with_the_reason(
+    tmp_path: Path, config_dir: Path, changes: dict[str, object], words: str
+) -> None:
+    with pytest.raises(StackConfigError, match=words):
+        _options(tmp_path, config_dir, **changes)
+
+
+def test_refused_before_anything_starts(
+    tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    code = main(["--cycle-rate", "250", "--output", str(out), "--config-dir", str(config_dir)])
+    assert code == 2
+    assert "can.ft_rate" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_print_commands_give_the_same_graph(
+    tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    code = main(
+        ["--print-commands", "--hub-port", "29777", "--output", str(out), "--config-dir", str(config_dir)]
+    )
+    printed = capsys.readouterr().out
+    assert code == 0 and not out.exists()
+    assert "finger_driver.control_stack" in printed and "finger_sim.sim_node" in printed
+    assert '"port": 29777' in printed and "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in printed
+    for name in ("finger.yaml", "hardware.yaml", "driver.yaml", "controller.yaml"):
+        assert str(config_dir / name) in printed
+
+
+def test_build_options_reads_stack_yaml(config_dir: Path, tmp_path: Path) -> None:
+    args = argparse.Namespace(
+        config_dir=config_dir, duration=None, cycle_rate=None, output=tmp_path / "o", scheme="joint_based",
+        no_preload_correction=False, no_record=False, separate_processes=False, lockstep=False,
+        hub_port=0, realtime_priority=None, sim_fault=[],
+    )
+    options = build_options(args)
+    assert options.layout == "one_process" and options.cycle_rate == 1000.0
+    assert options.check.target == 3.0 and options.check.force_band == 1.5
+
+
+def _run(tmp_path: Path, config_dir: Path, *extra: str) -> tuple[int, str, Path]:
+    out = tmp_path / "run"
+    argv = ["--lockstep", "--duration", "9", "--output", str(out), "--config-dir", str(config_dir), *extra]
+    code = main(argv)
+    return code, (out / "verdict.txt").read_text(encoding="utf-8"), out
 
 
 @pytest.mark.slow
 @pytest.mark.ros
-def test_the_stack_runs_and_stops_cleanly(
+def test_lockstep_slide_passes_its_check_from_the_bag(
     tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    out = tmp_path / "run"
-    code = main(["--duration", "6", "--output", str(out), "--config-dir", str(config_dir)])
+    code, verdict, out = _run(tmp_path, config_dir)
     printed = capsys.readouterr().out
     assert code == 0, printed
-    for name in ("sim", "actuator_driver", "ft_sensor", "compliance_controller", "record"):
+    assert verdict.strip() == "ok"
+    for name in ("sim", "control_stack", "record"):
         assert f"{name} exited with 0" in printed
-    series = read_series(out / "bag")
-    assert not series.torques.empty, "the controller commanded the driver"
-    assert not series.force.empty, "the F/T reader published"
-    assert not series.sim_tip.empty, "the simulator published ground truth"
+    check = judge_bag(out / "bag", build_options(argparse.Namespace(
+        config_dir=config_dir, duration=None, cycle_rate=None, output=None, scheme="joint_based",
+        no_preload_correction=False, no_record=False, separate_processes=False, lockstep=True,
+        hub_port=0, realtime_priority=None, sim_fault=[],
+    )).check)
+    assert check.pressed and check.ok and not check.faults
+    assert check.fy_max_error < 1.5 and check.window is not None
     assert (out / "figures" / "contact_force.png").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_a_locked_actuator_fails_the_run_with_the_reason(
+    tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, verdict, _ = _run(tmp_path, config_dir, "--sim-fault", "locked_actuator actuator=1")
+    printed = capsys.readouterr().out
+    assert code == 1, printed
+    assert verdict.startswith("FAILED")
+    assert "never pressed" in verdict or "driver fault" in verdict

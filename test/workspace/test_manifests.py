@@ -63,7 +63,13 @@ IMPORT_PROVIDERS: dict[str, str] = {
     "matplotlib": "python3-matplotlib",
     "can": "python3-can",
     "rosbags": "python3-rosbags-pip",
+    # No rosdep key anywhere (rosdistro rosdep/*.yaml has none for them): pip-installed,
+    # documented in the README's colcon section instead of an invented key.
+    "mcap": "",
+    "lz4": "",
+    "zstandard": "",
 }
+PIP_ONLY = frozenset(name for name, key in IMPORT_PROVIDERS.items() if not key)
 
 
 def _parse(pkg: str) -> tuple[Package, list[str]]:
@@ -121,5 +127,13 @@ def test_every_import_is_declared_as_exec_depend(pkg: str) -> None:
     imports = _third_party_imports(pkg)
     unmapped = sorted(imports - set(IMPORT_PROVIDERS))
     assert not unmapped, f"{pkg} imports {unmapped}: add its provider to IMPORT_PROVIDERS and package.xml"
-    missing = sorted({IMPORT_PROVIDERS[name] for name in imports} - declared)
+    missing = sorted({IMPORT_PROVIDERS[name] for name in imports if name not in PIP_ONLY} - declared)
     assert not missing, f"{pkg}/package.xml lacks exec_depend {missing}"
+
+
+def test_pip_only_dependencies_are_in_the_readme_colcon_section() -> None:
+    """A dependency without a rosdep key is installed by hand: the README says how."""
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    section = readme.split("### On a real Jazzy install (colcon)", 1)[1].split("\n### ", 1)[0]
+    for name in PIP_ONLY:
+        assert name in section, f"README's colcon section does not say how to install {name}"

@@ -100,7 +100,8 @@ def test_every_ros_main_keeps_discovery_on_localhost() -> None:
             if "run_node" in calls:  # finger_control.ros_spin.run_node does it (checked below)
                 continue
             assert "ensure_local_ros_env" in calls, f"{target} does not call ensure_local_ros_env()"
-            assert calls.index("ensure_local_ros_env") < calls.index("init"), target
+            if "init" in calls:  # else rclpy.init runs later, in a function main() calls
+                assert calls.index("ensure_local_ros_env") < calls.index("init"), target
 
 
 def test_run_node_keeps_discovery_on_localhost_before_init() -> None:

@@ -50,13 +50,13 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.time import Time as RosTime
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -164,7 +164,7 @@ NODE_PARAMETERS: tuple[tuple[ParamSpec, Any], ...] = (
     ),
 )
 _NODE_NAMES = frozenset(spec.name for spec, _ in NODE_PARAMETERS)
-_ZERO_STAMP = Time()
+_ZERO_STAMP = RosTime().to_msg()
 
 
 class _Sample(NamedTuple):

@@ -78,6 +78,8 @@ class StackOptions:
         realtime_priority: SCHED_FIFO priority of the inner loop and the simulator (0: off).
         progress_period: [s] between progress lines (0: none).
         check: the bounds of a good run.
+        sim_faults: faults the simulator injects from the start (``finger_sim.faults``
+            specs, e.g. ``locked_actuator actuator=1``).
     """
 
     duration: float
@@ -97,6 +99,7 @@ class StackOptions:
     realtime_priority: int = 50
     progress_period: float = 1.0
     check: RunCheckConfig = field(default_factory=RunCheckConfig)
+    sim_faults: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not (self.duration > 0.0):
@@ -118,6 +121,13 @@ class StackOptions:
                 f"lockstep_host_timeout ({self.lockstep_host_timeout:g} s) must exceed lockstep_timeout "
                 f"({self.lockstep_timeout:g} s): the host would fault on the simulator's own pauses"
             )
+        if self.sim_faults:
+            from finger_sim.faults import FaultSpecError, parse_faults
+
+            try:
+                parse_faults(list(self.sim_faults))
+            except FaultSpecError as err:
+                raise StackConfigError(f"--sim-fault: {err}") from err
         if not 0 <= self.hub_port <= 65535:
             raise StackConfigError(f"--hub-port must be in 0..65535 (0 = a free one), got {self.hub_port}")
         if not 0 <= self.realtime_priority <= 99:
@@ -156,6 +166,8 @@ def stack_params(options: StackOptions, port: int) -> dict[str, object]:
     }
     if options.lockstep:
         sim["lockstep"] = {"enabled": True, "timeout": options.lockstep_timeout}
+    if options.sim_faults:
+        sim["faults"] = list(options.sim_faults)
     params: dict[str, object] = {
         "sim": {"ros__parameters": sim},
         "actuator_driver": {
@@ -408,6 +420,7 @@ def build_options(args: argparse.Namespace) -> StackOptions:
         ),
         progress_period=float(stack.get("progress_period", 1.0)),
         check=check,
+        sim_faults=tuple(args.sim_fault),
     )
     return options
 
@@ -432,6 +445,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--realtime-priority", type=int, default=None,
                         help="SCHED_FIFO priority of the inner loop and the simulator, 0 = off "
                         "(stack.yaml: 50)")
+    parser.add_argument("--sim-fault", action="append", default=[], metavar="SPEC",
+                        help="a fault the simulator injects from the start, e.g. 'locked_actuator "
+                        "actuator=1' (repeatable; README: fault injection)")
     parser.add_argument("--print-commands", action="store_true",
                         help="print the commands that start the same graph by hand, and exit")
     args = parser.parse_args(argv)

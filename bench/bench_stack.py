@@ -1,0 +1,242 @@
+"""Benchmark of the main job's control loop: does the command answer its feedback cycle?
+
+Run: ``.venv/bin/python bench/bench_stack.py [--duration 30] [--layouts one_process,separate]
+[--rates 500,1000] [--loads quiet,busy]`` from the checkout (after ``make install``).
+
+For every case it runs ``finger-stack`` (real time, not lock step) for ``--duration``
+seconds and, next to it, a sniffer on the simulator's CAN hub: a stock python-can
+``socketcand`` client that sees every frame with the hub's own time stamps. From the
+wire it counts:
+
+* ``cycles``: feedback cycles the bridge sent (frames 0x181);
+* ``missed``: cycles whose command did not reach the hub before the next cycle's
+  feedback (the plant then steps on an older command);
+* latency p50 / p99 / max: hub time from a cycle's 0x181 to the first command after it
+  (for the cycles that were answered in time);
+* ``zero-torque``: command frames with every drive enabled and every torque 0 once the
+  soft start is over (dropped torque);
+* bus load: the worst-case bits of every frame (docs/can_protocol.md) per second at 1 Mbit/s.
+
+From the run: the driver faults (``/diagnostics``), the CPU of each process (% of one
+core, from ``/proc``), and the wall experiment's ground-truth force error (the run's own
+verdict, ``finger_sim.run_check``). ``busy`` keeps one core busy with another program
+(``python3 -c 'while True: pass'``) for the whole run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "bench"))
+from machine import describe_machine  # noqa: E402
+
+FEEDBACK_LAST = 0x181
+COMMAND = 0x100
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def frame_bits(dlc: int) -> int:
+    """Worst-case bits of a classic 11-bit frame with ``dlc`` bytes (bit stuffing included)."""
+    return 8 * dlc + 47 + (34 + 8 * dlc - 1) // 4
+
+
+@dataclass
+class Wire:
+    """What the sniffer saw."""
+
+    feedback: list[float] = field(default_factory=list)
+    commands: list[tuple[float, bool, bool]] = field(default_factory=list)  # stamp, all enabled, all zero
+    bits: int = 0
+    first: float = 0.0
+    last: float = 0.0
+
+
+def sniff(port: int, stop: threading.Event, wire: Wire) -> None:
+    """Collect the hub's frames until ``stop``."""
+    import can
+
+    from finger_driver.protocol import TorqueCommand, decode
+
+    bus = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=port, tcp_tune=True)
+    try:
+        while not stop.is_set():
+            message = bus.recv(0.1)
+            if message is None or message.is_error_frame:
+                continue
+            stamp = float(message.timestamp)
+            wire.first = wire.first or stamp
+            wire.last = stamp
+            wire.bits += frame_bits(message.dlc)
+            if message.arbitration_id == FEEDBACK_LAST:
+                wire.feedback.append(stamp)
+            elif message.arbitration_id == COMMAND:
+                try:
+                    command = decode(COMMAND, bytes(message.data))
+                except ValueError:
+                    continue
+                assert isinstance(command, TorqueCommand)
+                wire.commands.append((stamp, all(command.enabled), all(t == 0.0 for t in command.torques)))
+    finally:
+        bus.shutdown()
+
+
+def analyse(wire: Wire, soft_start: float) -> dict[str, float]:
+    """Cycles, missed cycles, latencies and dropped-torque frames from the wire."""
+    fb = np.array(wire.feedback)
+    cmd = np.array([c[0] for c in wire.commands])
+    if fb.size < 3 or cmd.size == 0:
+        return {"cycles": float(fb.size)}
+    enabled = [c for c in wire.commands if c[1]]
+    start = enabled[0][0] if enabled else cmd[0]
+    fb = fb[fb >= start]  # from the first enabled command on: the loop is closed
+    nxt = np.searchsorted(cmd, fb, side="right")  # first command after each feedback
+    have = nxt < cmd.size
+    latency = np.where(have, cmd[np.minimum(nxt, cmd.size - 1)] - fb, np.inf)
+    period = np.append(np.diff(fb), np.inf)
+    in_time = latency < period
+    lat = latency[in_time]
+    zero = sum(1 for c in enabled if c[2] and c[0] > start + soft_start)
+    span = wire.last - wire.first
+    return {
+        "cycles": float(fb.size),
+        "missed": float((~in_time[:-1]).sum()),
+        "p50": float(np.percentile(lat, 50)) * 1e3 if lat.size else float("nan"),
+        "p99": float(np.percentile(lat, 99)) * 1e3 if lat.size else float("nan"),
+        "max": float(lat.max()) * 1e3 if lat.size else float("nan"),
+        "zero": float(zero),
+        "load": 100.0 * wire.bits / max(span, 1e-9) / 1e6,
+    }
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process [s] (0 when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def children(pid: int) -> dict[str, int]:
+    """The stack's processes by their module name."""
+    argv = ["ps", "-o", "pid=,args=", "--ppid", str(pid)]
+    out = subprocess.run(argv, capture_output=True, text=True, check=False).stdout
+    found = {}
+    for line in out.splitlines():
+        child, _, args = line.strip().partition(" ")
+        match = re.search(r"-m (\S+)", args)
+        if match:
+            found[match.group(1).rsplit(".", 1)[-1]] = int(child)
+    return found
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def run_case(layout: str, rate: float, load: str, duration: float, keep: Path) -> dict[str, object]:
+    """One run of the stack with the sniffer; returns the figures."""
+    port = free_port()
+    out = keep / f"{layout}_{int(rate)}_{load}"
+    argv = [str(REPO / ".venv" / "bin" / "finger-stack"), "--duration", str(duration), "--output", str(out),
+            "--cycle-rate", str(rate), "--hub-port", str(port)]
+    if layout == "separate":
+        argv.append("--separate-processes")
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if load == "busy" else None
+    wire, stop = Wire(), threading.Event()
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    stack = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    sniffer: threading.Thread | None = None
+    cpu0: dict[str, float] = {}
+    t0 = time.monotonic()
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.05)
+        sniffer = threading.Thread(target=sniff, args=(port, stop, wire), daemon=True)
+        sniffer.start()
+        time.sleep(3.0)  # every process up
+        procs = children(stack.pid)
+        cpu0 = {name: cpu_seconds(pid) for name, pid in procs.items()}
+        t0 = time.monotonic()
+        time.sleep(max(0.0, duration - 4.0))
+        cpu = {name: 100.0 * (cpu_seconds(pid) - cpu0[name]) / (time.monotonic() - t0)
+               for name, pid in procs.items()}
+        printed, _ = stack.communicate(timeout=duration + 120.0)
+    finally:
+        stop.set()
+        if sniffer is not None:
+            sniffer.join(2.0)
+        if hog is not None:
+            hog.send_signal(signal.SIGKILL)
+            hog.wait()
+        if stack.poll() is None:
+            stack.kill()
+    figures: dict[str, object] = dict(analyse(wire, soft_start=0.1))
+    figures["cpu"] = ", ".join(f"{k} {v:.0f}%" for k, v in sorted(cpu.items()))
+    check = re.search(r"max error ([0-9.]+) N", printed)
+    rms = re.search(r"RMS error ([0-9.]+) N", printed)
+    figures["fmax"] = float(check.group(1)) if check else float("nan")
+    figures["frms"] = float(rms.group(1)) if rms else float("nan")
+    figures["faults"] = len(set(re.findall(r"driver fault: ([^;\n]+)", printed)))
+    figures["exit"] = stack.returncode
+    return figures
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=30.0, help="[s] per case (default 30)")
+    parser.add_argument("--layouts", default="one_process,separate")
+    parser.add_argument("--rates", default="500,1000", help="[Hz] CAN cycle rates")
+    parser.add_argument("--loads", default="quiet,busy")
+    parser.add_argument("--keep", type=Path, default=None,
+                        help="folder for the runs (default: a temporary one)")
+    args = parser.parse_args()
+    print(f"machine: {describe_machine()}; load average before: {os.getloadavg()[0]:.2f}")
+    print(f"command: {' '.join(sys.argv)}")
+    keep = args.keep or Path(tempfile.mkdtemp(prefix="bench_stack_"))
+    print(f"runs kept in {keep}")
+    header = (f"{'layout':12s} {'rate':>5s} {'load':5s} {'cycles':>7s} {'missed':>7s} {'in time':>8s} "
+              f"{'p50 ms':>7s} {'p99 ms':>7s} {'max ms':>7s} {'zeroT':>5s} {'faults':>6s} {'bus %':>6s} "
+              f"{'Fmax N':>6s} {'Frms N':>6s} {'exit':>4s}  cpu (% of a core)")
+    print(header)
+    for layout in args.layouts.split(","):
+        for rate in (float(r) for r in args.rates.split(",")):
+            for load in args.loads.split(","):
+                f = run_case(layout, rate, load, args.duration, keep)
+                cycles = float(f.get("cycles", 0.0))  # type: ignore[arg-type]
+                missed = float(f.get("missed", float("nan")))  # type: ignore[arg-type]
+                share = 100.0 * (1.0 - missed / cycles) if cycles else float("nan")
+                print(f"{layout:12s} {rate:5.0f} {load:5s} {cycles:7.0f} {missed:7.0f} {share:7.2f}% "
+                      f"{f.get('p50', float('nan')):7.3f} {f.get('p99', float('nan')):7.3f} "
+                      f"{f.get('max', float('nan')):7.2f} {f.get('zero', float('nan')):5.0f} "
+                      f"{f['faults']!s:>6s} {f.get('load', float('nan')):6.1f} {f['fmax']:6.2f} "
+                      f"{f['frms']:6.3f} {f['exit']!s:>4s}  {f['cpu']}", flush=True)
+    print("missed: command reached the hub after the next cycle's feedback; in time = 1 - missed / cycles;")
+    print("latency: hub time from a cycle's 0x181 to its command, answered cycles only; "
+          "Fmax/Frms: ground-truth |Fy - 3 N| while pressing")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
