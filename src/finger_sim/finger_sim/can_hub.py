@@ -6,8 +6,8 @@ Clients connect with python-can's stock ``socketcand`` interface
 or :func:`finger_driver.can_bus.open_bus`). In-process users (the simulator's
 bridge, tests) attach with :meth:`CanHub.local_bus`, a :class:`can.BusABC` that
 skips TCP. Bus semantics per channel name: every frame one client sends reaches
-every other client of that channel, in the order the hub received it; a sender
-does not receive its own frames (unless a local bus asks for them).
+every other client of that channel; a sender does not receive its own frames
+(unless a local bus asks for them).
 
 The socketcand exchange the hub implements (what python-can's client sends and
 expects, one message per TCP write)::
@@ -19,16 +19,42 @@ expects, one message per TCP write)::
     hub -> client   < frame 180 1765620000.123456 0A10... >   (id, sec.usec, data as one hex string)
     hub -> client   < error 00000040 1765620000.123456 >     (a CAN error frame, class bits as id)
     client -> hub   < echo >               hub -> client   < echo >
+    client -> hub   < send -1 0 >          hub -> client   < error malformed send: ... >
 
 Standard identifiers are written with three hex digits, extended ones with
-eight (python-can tells them apart by that width).
+eight (python-can tells them apart by that width). ``send`` lines are parsed
+strictly (:mod:`finger_sim.socketcand_text`): a malformed one is answered with
+``< error REASON >`` and not forwarded, never guessed into a frame.
 
-Nothing is dropped: a client's outgoing text is buffered without loss until its
-socket takes it; a client whose backlog passes ``max_backlog`` bytes (it stopped
-reading) is disconnected and counted, never silently thinned. Frames reaching a
-client in its first ``rawmode_grace`` seconds after ``< ok >`` to ``< rawmode >``
-are held, then delivered: python-can's client reads that ``< ok >`` with a single
-``recv`` and compares it exactly, so it must arrive alone.
+**Order.** Frames from one sender reach every receiver in the order sent. Frames of
+in-process buses (the bridge) go first: when a receiver's socket is backed up they
+overtake TCP clients' frames still queued for it (as the bridge's frames would win
+arbitration against a flood on a real bus). Between TCP clients the hub is fair: in
+each turn it handles at most ``_TURN_MESSAGES`` messages of each client.
+
+**Rate.** Each TCP client is served at most ``max_client_rate`` messages per second
+(valid or not; a token bucket of ``client_burst`` messages). Beyond it the hub stops
+reading that client's socket until the bucket refills: TCP flow control then slows
+the sender, as a real bus slows a node that has more to send than the bus carries.
+Nothing is lost. The default, 8000/s, is about what a 1 Mbit/s classic CAN bus
+carries in 8-byte frames (7.4k/s); the protocol needs 3.5k/s.
+
+**Garbage.** A client whose last ``max_malformed_run`` messages were all malformed
+(nothing valid in between) is disconnected and counted. Malformed messages are
+logged rate-limited (:class:`~finger_sim.log_throttle.ThrottledLog`: one line per
+kind per ``log_interval`` with the count), never one line each.
+
+**Backlog.** Nothing is dropped: a client's outgoing text (frames and replies,
+error replies included) is buffered without loss until its socket takes it; a
+client whose backlog passes ``max_backlog`` bytes (it stopped reading) is
+disconnected and counted, never silently thinned. Frames reaching a client in its
+first ``rawmode_grace`` seconds after ``< ok >`` to ``< rawmode >`` are held, then
+delivered: python-can's client reads that ``< ok >`` with a single ``recv`` and
+compares it exactly, so it must arrive alone.
+
+**Close.** A client that closes (or whose socket fails on writing: a peer that
+closed with unread input resets the connection) is no longer written to, but what
+it sent before is read and delivered before its socket is closed.
 """
 
 from __future__ import annotations
@@ -41,18 +67,28 @@ import selectors
 import socket
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import can
 
 from finger_sim.errors import FingerSimError
+from finger_sim.log_throttle import ThrottledLog
+from finger_sim.socketcand_text import SocketcandSyntaxError, parse_send_line
 
 LOG = logging.getLogger(__name__)
 
 _MAX_LINE = 4096
 """[bytes] a client message longer than this without a closing '>' is garbage."""
+_READ_CHUNK = 16384
+"""[bytes] read from a client's socket at most per turn, and only while its unparsed
+input is shorter than this (the rest waits in the kernel: TCP flow control)."""
+_TURN_MESSAGES = 64
+"""[messages] handled per client per turn of the hub thread (fairness between clients)."""
+_WRITE_CHUNK = 65536
+"""[bytes] joined into one ``send`` at most."""
 
 
 def _is_loopback(host: str) -> bool:
@@ -65,7 +101,7 @@ def _is_loopback(host: str) -> bool:
 
 
 class CanHubConfigError(FingerSimError, ValueError):
-    """The hub was asked to bind an address it must not."""
+    """The hub was asked to bind an address it must not, or given a bad limit."""
 
 
 class CanHubError(FingerSimError, OSError):
@@ -77,12 +113,16 @@ class HubStats:
     """Counters of a running hub.
 
     Attributes:
-        clients: TCP clients connected now.
+        clients: TCP clients connected now (not closing).
         local_buses: in-process buses attached now.
         frames_in: frames (data and error) received from all clients.
         deliveries: frames handed to a receiver (one frame to three receivers counts 3).
-        malformed: client messages that did not parse (dropped and logged).
+        malformed: client messages that did not parse (answered, dropped, logged rate-limited).
         dropped_clients: clients disconnected because their backlog passed ``max_backlog``.
+        error_replies: ``< error ... >`` replies queued to clients (inside their backlog).
+        garbage_clients: clients disconnected for ``max_malformed_run`` malformed messages in a row.
+        throttled: turns in which a client had input but had used up its rate.
+        backlog: [bytes] text queued for TCP clients now, over all clients.
     """
 
     clients: int
@@ -91,6 +131,10 @@ class HubStats:
     deliveries: int
     malformed: int
     dropped_clients: int
+    error_replies: int = 0
+    garbage_clients: int = 0
+    throttled: int = 0
+    backlog: int = 0
 
 
 def frame_text(message: can.Message, timestamp: float | None = None) -> bytes:
@@ -116,57 +160,119 @@ def frame_text(message: can.Message, timestamp: float | None = None) -> bytes:
 
 
 def parse_send(body: str) -> can.Message:
-    """Parse the inside of a ``< send ID DLC B0 B1 ... >`` message.
+    """Parse the inside of a ``< send ID DLC B0 B1 ... >`` message, strictly
+    (:func:`finger_sim.socketcand_text.parse_send_line`).
 
     Args:
-        body: the text between ``<`` and ``>``, stripped.
+        body: the text between ``<`` and ``>``.
 
     Returns:
         The frame (classic CAN, up to 8 bytes).
 
     Raises:
-        ValueError: not a well-formed send command.
+        SocketcandSyntaxError: (a ``ValueError``) not a well-formed send command.
     """
-    tokens = body.split()
-    if len(tokens) < 3 or tokens[0] != "send":
-        raise ValueError(f"not a send command: {body!r}")
-    ident_text = tokens[1]
-    can_id = int(ident_text, 16)
-    extended = len(ident_text) > 3
-    if can_id > (0x1FFFFFFF if extended else 0x7FF):
-        raise ValueError(f"identifier {ident_text} out of range")
-    dlc = int(tokens[2], 16)
-    data_tokens = tokens[3:]
-    if not 0 <= dlc <= 8 or len(data_tokens) != dlc:
-        raise ValueError(f"dlc {dlc} does not match {len(data_tokens)} data bytes (classic CAN)")
-    data = bytes(int(token, 16) for token in data_tokens)
-    return can.Message(arbitration_id=can_id, is_extended_id=extended, data=data, dlc=dlc)
+    line = parse_send_line(body)
+    return can.Message(
+        arbitration_id=line.can_id, is_extended_id=line.extended, data=line.data, dlc=len(line.data)
+    )
+
+
+class _Outbox:
+    """A client's unsent text: the rest of a partly sent chunk first, then the urgent
+    lane (frames of in-process buses), then the normal lane (frames of TCP clients,
+    replies). Chunks are whole messages, so a lane switch never splits one."""
+
+    __slots__ = ("head", "normal", "size", "urgent")
+
+    def __init__(self) -> None:
+        self.head = memoryview(b"")
+        self.urgent: deque[bytes] = deque()
+        self.normal: deque[bytes] = deque()
+        self.size = 0
+        """[bytes] queued in all."""
+
+    def __bool__(self) -> bool:
+        return self.size > 0
+
+    def put(self, text: bytes, urgent: bool) -> None:
+        (self.urgent if urgent else self.normal).append(text)
+        self.size += len(text)
+
+    def put_head(self, text: bytes) -> None:
+        """The unsent rest of a message whose start is on the wire (outbox was empty)."""
+        self.head = memoryview(text)
+        self.size += len(text)
+
+    def take(self) -> memoryview:
+        """The next bytes to write (up to ``_WRITE_CHUNK`` joined from one lane)."""
+        if not self.head:
+            lane = self.urgent if self.urgent else self.normal
+            parts = [lane.popleft()]
+            length = len(parts[0])
+            while lane and length + len(lane[0]) <= _WRITE_CHUNK:
+                length += len(lane[0])
+                parts.append(lane.popleft())
+            self.head = memoryview(b"".join(parts))
+        return self.head
+
+    def sent(self, count: int) -> None:
+        self.head = self.head[count:]
+        self.size -= count
+
+    def clear(self) -> None:
+        self.head = memoryview(b"")
+        self.urgent.clear()
+        self.normal.clear()
+        self.size = 0
 
 
 class _TcpClient:
-    """One socketcand connection, owned by the hub thread (its buffers under the hub lock)."""
+    """One socketcand connection. Its input (``inbox``, ``readable``, ``work``, the rate
+    bucket) belongs to the hub thread; its output and flags are guarded by the hub lock."""
 
     HELLO, OPEN, RAW = range(3)
 
-    def __init__(self, sock: socket.socket, address: Any) -> None:
+    def __init__(self, sock: socket.socket, address: Any, tokens: float, now: float) -> None:
         self.sock = sock
         self.address = address
         self.state = self.HELLO
         self.channel = ""
         self.inbox = bytearray()
-        self.outbox = bytearray()
+        self.outbox = _Outbox()
         self.ready_at = 0.0
         self.writing = False
-        self.closed = False
+        """The outbox is not empty and the hub thread watches the socket for writing."""
+        self.events = 0
+        """The selector events the socket is registered for (0: not registered)."""
+        self.readable = False
+        """The selector reported input not read yet."""
+        self.work = False
+        """Complete messages (or the end of input) wait in ``inbox``."""
+        self.eof = False
+        """The input ended (peer closed, or reading failed)."""
+        self.out_dead = False
+        """Writing failed (the peer is gone): nothing more is sent to it."""
+        self.drop_reason: str | None = None
+        """Disconnect now, without draining its input (backlog, garbage)."""
+        self.tokens = tokens
+        self.refilled = now
+        self.malformed_run = 0
+
+    @property
+    def closing(self) -> bool:
+        return self.eof or self.out_dead or self.drop_reason is not None
 
 
 class HubBus(can.BusABC):  # type: ignore[misc]  # python-can is untyped here
     """An in-process client of a :class:`CanHub`: a python-can bus whose frames go to
     every other client of its channel and which receives theirs.
 
-    Error frames (``is_error_frame=True``) travel too: TCP clients get them as
-    socketcand ``< error ... >`` messages, so a bridge on a local bus can show a
-    bus-off on the wire.
+    Its frames go first: they overtake TCP clients' frames still queued for a
+    receiver (see the :mod:`finger_sim.can_hub` docstring). Error frames
+    (``is_error_frame=True``) travel too: TCP clients get them as socketcand
+    ``< error ... >`` messages, so a bridge on a local bus can show a bus-off on the
+    wire.
 
     Created by :meth:`CanHub.local_bus`; ``shutdown()`` detaches it (idempotent).
     """
@@ -247,28 +353,53 @@ class CanHub:
             ``localhost``). The hub carries unauthenticated torque commands, so
             any other address is refused.
         port: TCP port; 0 lets the OS choose (read :attr:`port` after :meth:`start`).
-        max_backlog: [bytes] per-client unsent text beyond which the client is
-            disconnected (it stopped reading).
+        max_backlog: [bytes] per-client unsent text (frames and replies) beyond which
+            the client is disconnected (it stopped reading).
         rawmode_grace: [s] delay before frames go to a client that just entered raw
             mode (see the module docstring).
+        max_client_rate: [messages/s] most messages the hub handles per second from
+            one TCP client (see *Rate* in the module docstring).
+        client_burst: [messages] size of that rate's bucket.
+        max_malformed_run: [messages] malformed messages in a row (nothing valid in
+            between) after which a client is disconnected.
+        log_interval: [s] shortest time between two log lines of one kind of client
+            misbehaviour (the lines carry counts).
+
+    Raises:
+        CanHubConfigError: a non-loopback ``host`` or a limit out of range.
     """
 
     def __init__(
         self,
         host: str = "127.0.0.1",
         port: int = 0,
+        *,
         max_backlog: int = 16 * 1024 * 1024,
         rawmode_grace: float = 0.05,
+        max_client_rate: float = 8000.0,
+        client_burst: int = 256,
+        max_malformed_run: int = 64,
+        log_interval: float = 5.0,
     ) -> None:
         if not _is_loopback(host):
             raise CanHubConfigError(
                 f"the CAN hub binds only a loopback address (127.0.0.1), not {host!r}: "
                 "it carries unauthenticated torque commands"
             )
+        if not max_client_rate > 0.0 or client_burst < 1 or max_malformed_run < 1 or max_backlog < 1:
+            raise CanHubConfigError(
+                "CAN hub limits must be positive: "
+                f"max_client_rate={max_client_rate}, client_burst={client_burst}, "
+                f"max_malformed_run={max_malformed_run}, max_backlog={max_backlog}"
+            )
         self._host = host
         self._requested_port = port
         self._max_backlog = max_backlog
         self._grace = rawmode_grace
+        self._rate = float(max_client_rate)
+        self._burst = float(client_burst)
+        self._max_malformed_run = max_malformed_run
+        self._log = ThrottledLog(LOG, log_interval)
         self._lock = threading.Lock()
         self._clients: dict[int, _TcpClient] = {}
         self._locals: list[HubBus] = []
@@ -285,6 +416,9 @@ class CanHub:
         self._deliveries = 0
         self._malformed = 0
         self._dropped = 0
+        self._error_replies = 0
+        self._garbage_clients = 0
+        self._throttled = 0
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -350,6 +484,7 @@ class CanHub:
                 sock.close()
         if self._selector is not None:
             self._selector.close()
+        self._log.flush()
 
     def __enter__(self) -> CanHub:
         return self.start()
@@ -391,12 +526,16 @@ class CanHub:
         """A snapshot of the hub's counters."""
         with self._lock:
             return HubStats(
-                clients=sum(1 for c in self._clients.values() if not c.closed),
+                clients=sum(1 for c in self._clients.values() if not c.closing),
                 local_buses=len(self._locals),
                 frames_in=self._frames_in,
                 deliveries=self._deliveries,
                 malformed=self._malformed,
                 dropped_clients=self._dropped,
+                error_replies=self._error_replies,
+                garbage_clients=self._garbage_clients,
+                throttled=self._throttled,
+                backlog=sum(c.outbox.size for c in self._clients.values()),
             )
 
     def wait_for_clients(self, count: int, timeout: float) -> bool:
@@ -417,7 +556,7 @@ class CanHub:
                 ready = sum(
                     1
                     for c in self._clients.values()
-                    if c.state == c.RAW and c.ready_at <= now and not c.closed
+                    if c.state == c.RAW and c.ready_at <= now and not c.closing
                 )
             if ready >= count:
                 return True
@@ -431,11 +570,12 @@ class CanHub:
         self, messages: Sequence[can.Message], channel: str, source: HubBus | _TcpClient | None
     ) -> None:
         """Deliver frames, in order, to every client of ``channel`` but their source (a
-        TCP client gets them in one write)."""
+        TCP client gets them in one write; frames of a local bus in the urgent lane)."""
         stamp = time.time()
         text: bytes | None = None
         need_wake = False
         count = len(messages)
+        urgent = not isinstance(source, _TcpClient)
         with self._lock:
             if self._closed:
                 raise can.CanOperationError("the CAN hub is shut down")
@@ -449,43 +589,62 @@ class CanHub:
             for client in self._clients.values():
                 if (
                     client is source
-                    or client.closed
+                    or client.closing
                     or client.state != client.RAW
                     or client.channel != channel
                 ):
                     continue
                 if text is None:
                     text = b"".join(frame_text(message, stamp) for message in messages)
-                need_wake |= self._queue_text(client, text, now)
+                need_wake |= self._enqueue(client, text, now, urgent=urgent, hold=True)
                 self._deliveries += count
-        if need_wake:
+        if need_wake and threading.current_thread() is not self._thread:
             self._wake()
 
-    def _queue_text(self, client: _TcpClient, text: bytes, now: float) -> bool:
-        """Under the lock: send now if the client is idle, else buffer. Returns whether
-        the hub thread must start watching the client's socket for writing."""
-        if not client.outbox and not client.writing and now >= client.ready_at:
+    def _enqueue(self, client: _TcpClient, text: bytes, now: float, urgent: bool, hold: bool) -> bool:
+        """Under the lock: send now if the client is idle, else buffer (counted in its
+        backlog). ``hold``: frames, held during the rawmode grace. Returns whether the
+        hub thread must start watching the client's socket for writing."""
+        if client.out_dead or client.drop_reason is not None:
+            return False
+        if not client.outbox and not (hold and now < client.ready_at):
             try:
                 sent = client.sock.send(text)
             except BlockingIOError:
                 sent = 0
             except OSError:
-                client.closed = True
+                self._writing_failed(client)
                 return True
             if sent == len(text):
                 return False
-            client.outbox += text[sent:]
+            client.outbox.put_head(text[sent:])
         else:
-            client.outbox += text
-        if len(client.outbox) > self._max_backlog:
-            LOG.error(
-                "CAN hub: client %s stopped reading (%d bytes queued); disconnecting it",
-                client.address,
-                len(client.outbox),
-            )
-            client.closed = True
+            client.outbox.put(text, urgent)
+        if client.outbox.size > self._max_backlog:
+            client.drop_reason = f"stopped reading ({client.outbox.size} bytes queued)"
             self._dropped += 1
+            self._log.event(
+                "backlog",
+                logging.ERROR,
+                f"CAN hub: client {client.address} stopped reading "
+                f"({client.outbox.size} bytes queued); disconnecting it",
+            )
+            client.outbox.clear()
+            return True
         return not client.writing
+
+    @staticmethod
+    def _writing_failed(client: _TcpClient) -> None:
+        """Under the lock: the peer is gone; stop writing, keep draining its input."""
+        client.out_dead = True
+        client.writing = False
+        client.outbox.clear()
+
+    def _reply(self, client: _TcpClient, text: bytes) -> None:
+        """Under the lock: a protocol reply, in one write if the client is idle (never
+        coalesced with frames: frames are only queued to clients in raw mode, after
+        their grace period)."""
+        self._enqueue(client, text, time.monotonic(), urgent=False, hold=False)
 
     def _detach(self, bus: HubBus) -> None:
         with self._lock:
@@ -513,44 +672,71 @@ class CanHub:
                     else:
                         client: _TcpClient = key.data
                         if events & selectors.EVENT_READ:
-                            self._read(client)
+                            client.readable = True
                         if events & selectors.EVENT_WRITE:
                             self._flush(client)
+                self._serve()
         except Exception:  # pragma: no cover - a bug in the hub must be loud
             LOG.exception("CAN hub thread failed")
             raise
 
+    def _refill(self, client: _TcpClient, now: float) -> float:
+        """The client's rate bucket [messages] at ``now``, refilled."""
+        client.tokens = min(self._burst, client.tokens + (now - client.refilled) * self._rate)
+        client.refilled = now
+        return client.tokens
+
     def _housekeeping(self) -> float | None:
-        """Close dead clients, start flushing held or buffered text; the select timeout."""
+        """Close finished clients, set what the selector watches; the select timeout [s]."""
         assert self._selector is not None
         now = time.monotonic()
         timeout: float | None = None
+        closed: list[_TcpClient] = []
         with self._lock:
             for fd, client in list(self._clients.items()):
-                if client.closed:
+                if client.drop_reason is not None or (client.eof and not client.work):
                     del self._clients[fd]
-                    self._unregister(client)
+                    self._set_events(client, 0)
                     self._close_socket(client)
+                    closed.append(client)
                     continue
-                if client.outbox and not client.writing:
+                events = 0
+                tokens = self._refill(client, now)
+                if tokens < 1.0:
+                    wait = (1.0 - tokens) / self._rate
+                    timeout = wait if timeout is None else min(timeout, wait)
+                elif client.work or client.readable:
+                    timeout = 0.0
+                elif not client.eof and len(client.inbox) < _READ_CHUNK:
+                    events |= selectors.EVENT_READ
+                if client.outbox and not client.out_dead:
                     if now >= client.ready_at:
                         client.writing = True
-                        self._selector.modify(
-                            client.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, client
-                        )
+                        events |= selectors.EVENT_WRITE
                     else:
                         wait = client.ready_at - now
                         timeout = wait if timeout is None else min(timeout, wait)
+                self._set_events(client, events)
+        for client in closed:
+            LOG.debug("CAN hub: client %s disconnected", client.address)
         return timeout
 
-    def _unregister(self, client: _TcpClient) -> None:
+    def _set_events(self, client: _TcpClient, events: int) -> None:
         assert self._selector is not None
-        with contextlib.suppress(KeyError, ValueError):
-            self._selector.unregister(client.sock)
+        if events == client.events:
+            return
+        with contextlib.suppress(KeyError, ValueError, OSError):
+            if not events:
+                self._selector.unregister(client.sock)
+            elif not client.events:
+                self._selector.register(client.sock, events, client)
+            else:
+                self._selector.modify(client.sock, events, client)
+        client.events = events
 
     @staticmethod
     def _close_socket(client: _TcpClient) -> None:
-        client.closed = True
+        client.eof = True
         with contextlib.suppress(OSError):
             client.sock.close()
 
@@ -563,121 +749,164 @@ class CanHub:
             pass
 
     def _accept(self) -> None:
-        assert self._server is not None and self._selector is not None
+        assert self._server is not None
         try:
             sock, address = self._server.accept()
         except (BlockingIOError, OSError):
             return
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)
-        client = _TcpClient(sock, address)
+        client = _TcpClient(sock, address, self._burst, time.monotonic())
         with self._lock:
             self._clients[sock.fileno()] = client
-            self._selector.register(sock, selectors.EVENT_READ, client)
+            self._set_events(client, selectors.EVENT_READ)
             self._reply(client, b"< hi >")
         LOG.debug("CAN hub: client %s connected", address)
 
-    def _reply(self, client: _TcpClient, text: bytes) -> None:
-        """Under the lock: a protocol reply, sent in one write (never coalesced with frames:
-        frames are only queued to clients in raw mode, after their grace period)."""
-        if client.outbox or client.writing:
-            client.outbox += text
-            return
-        try:
-            sent = client.sock.send(text)
-        except BlockingIOError:
-            sent = 0
-        except OSError:
-            client.closed = True
-            return
-        client.outbox += text[sent:]
+    def _serve(self) -> None:
+        """One turn for every client with input: bounded work each (fairness)."""
+        now = time.monotonic()
+        for client in list(self._clients.values()):
+            if client.drop_reason is None and (client.readable or client.work):
+                self._turn(client, now)
 
-    def _read(self, client: _TcpClient) -> None:
-        try:
-            chunk = client.sock.recv(65536)
-        except BlockingIOError:
-            return
-        except OSError:
-            chunk = b""
-        if not chunk:
+    def _turn(self, client: _TcpClient, now: float) -> None:
+        if self._refill(client, now) < 1.0:
             with self._lock:
-                client.closed = True
-            LOG.debug("CAN hub: client %s disconnected", client.address)
+                self._throttled += 1
             return
-        client.inbox += chunk
-        for body in self._messages(client):
-            self._handle(client, body)
+        if client.readable and not client.eof and len(client.inbox) < _READ_CHUNK:
+            client.readable = False
+            try:
+                chunk = client.sock.recv(_READ_CHUNK)
+            except BlockingIOError:
+                chunk = None
+            except OSError:
+                chunk = b""  # reset: what arrived before was read by earlier turns
+            if chunk is None:
+                pass
+            elif chunk:
+                client.inbox += chunk
+            else:
+                client.eof = True
+        budget = min(_TURN_MESSAGES, int(client.tokens))
+        client.tokens -= self._process(client, budget)
+        inbox = client.inbox
+        client.work = client.drop_reason is None and (
+            inbox.find(b">") >= 0 or len(inbox) > _MAX_LINE or (client.eof and bool(inbox))
+        )
 
-    def _messages(self, client: _TcpClient) -> Iterator[str]:
-        while True:
-            end = client.inbox.find(b">")
+    def _process(self, client: _TcpClient, budget: int) -> int:
+        """Handle up to ``budget`` complete messages of the client's input; publish its
+        frames as one delivery. Returns the messages handled."""
+        inbox = client.inbox
+        pos = 0
+        used = 0
+        batch: list[can.Message] = []
+        while used < budget and client.drop_reason is None:
+            end = inbox.find(b">", pos)
             if end < 0:
-                if len(client.inbox) > _MAX_LINE:
-                    with self._lock:
-                        self._malformed += 1
-                    LOG.warning(
-                        "CAN hub: client %s sent %d bytes without '>'; discarded",
-                        client.address,
-                        len(client.inbox),
-                    )
-                    client.inbox.clear()
-                return
-            start = client.inbox.find(b"<", 0, end)
-            raw = bytes(client.inbox[start + 1 : end]) if start >= 0 else None
-            del client.inbox[: end + 1]
-            if raw is None:
-                with self._lock:
-                    self._malformed += 1
+                rest = len(inbox) - pos
+                if rest > _MAX_LINE:
+                    self._bad(client, f"{rest} bytes without '>'")
+                    used += 1
+                    pos = len(inbox)
+                elif client.eof and rest:
+                    self._bad(client, f"{rest} bytes cut off by the end of input", reply=False)
+                    used += 1
+                    pos = len(inbox)
+                break
+            used += 1
+            start = inbox.find(b"<", pos, end)
+            if start < 0:
+                self._bad(client, "text without '<' before '>'")
+                pos = end + 1
                 continue
-            yield raw.decode("ascii", errors="replace").strip()
+            if inbox[pos:start].strip():
+                self._bad(client, "text outside '< >'")
+            body = bytes(inbox[start + 1 : end]).decode("ascii", errors="replace")
+            pos = end + 1
+            self._message(client, body, batch)
+        del inbox[:pos]
+        if batch:
+            with contextlib.suppress(can.CanOperationError):  # shutting down
+                self._publish(batch, client.channel, source=client)
+        return used
 
-    def _handle(self, client: _TcpClient, body: str) -> None:
-        command = body.split(" ", 1)[0]
-        if client.state == client.RAW and command == "send":
+    def _message(self, client: _TcpClient, body: str, batch: list[can.Message]) -> None:
+        tokens = body.split()
+        command = tokens[0] if tokens else ""
+        if command == "send" and client.state == client.RAW:
             try:
-                message = parse_send(body)
-            except ValueError as err:
-                with self._lock:
-                    self._malformed += 1
-                LOG.warning("CAN hub: malformed frame from %s: %s", client.address, err)
+                batch.append(parse_send(body))
+            except SocketcandSyntaxError as err:
+                self._bad(client, f"malformed send: {err}")
                 return
-            try:
-                self._publish((message,), client.channel, source=client)
-            except can.CanOperationError:
-                return
+            client.malformed_run = 0
             return
         with self._lock:
-            if command == "open" and client.state == client.HELLO and len(body.split()) == 2:
-                client.channel = body.split()[1]
+            if command == "open" and client.state == client.HELLO and len(tokens) == 2:
+                client.channel = tokens[1]
                 client.state = client.OPEN
                 self._reply(client, b"< ok >")
-            elif command == "rawmode" and client.state == client.OPEN:
+                client.malformed_run = 0
+                return
+            if command == "rawmode" and client.state == client.OPEN and len(tokens) == 1:
                 client.state = client.RAW
                 client.ready_at = time.monotonic() + self._grace
                 self._reply(client, b"< ok >")
-            elif command == "echo":
+                client.malformed_run = 0
+                return
+            if command == "echo" and len(tokens) == 1:
                 self._reply(client, b"< echo >")
-            else:
-                self._malformed += 1
-                LOG.warning("CAN hub: unsupported command %r from %s", body, client.address)
-                self._reply(client, b"< error unsupported command >")
+                client.malformed_run = 0
+                return
+        self._bad(client, "unsupported command", shown=body)
+
+    def _bad(self, client: _TcpClient, reason: str, reply: bool = True, shown: str | None = None) -> None:
+        """A malformed message: count it, answer ``< error REASON >`` (inside the
+        client's backlog), log rate-limited, disconnect a client sending only garbage."""
+        with self._lock:
+            self._malformed += 1
+            client.malformed_run += 1
+            run = client.malformed_run
+            if reply and not client.closing:
+                self._error_replies += 1
+                self._reply(client, f"< error {reason} >".encode("ascii", errors="replace"))
+            garbage = run >= self._max_malformed_run and client.drop_reason is None
+            if garbage:
+                client.drop_reason = "garbage"
+                self._garbage_clients += 1
+        detail = reason if shown is None else f"{reason} {shown.strip()[:40]!r}"
+        self._log.event(
+            "malformed", logging.WARNING, f"CAN hub: malformed message from {client.address}: {detail}"
+        )
+        if garbage:
+            self._log.event(
+                "garbage",
+                logging.WARNING,
+                f"CAN hub: client {client.address} sent {run} malformed messages in a row "
+                "and nothing valid; disconnecting it",
+            )
 
     def _flush(self, client: _TcpClient) -> None:
-        assert self._selector is not None
         with self._lock:
-            if client.closed:
+            if client.out_dead or client.drop_reason is not None:
                 return
-            try:
-                sent = client.sock.send(client.outbox)
-            except BlockingIOError:
-                return
-            except OSError:
-                client.closed = True
-                return
-            del client.outbox[:sent]
-            if not client.outbox:
-                client.writing = False
-                self._selector.modify(client.sock, selectors.EVENT_READ, client)
+            outbox = client.outbox
+            while outbox:
+                chunk = outbox.take()
+                try:
+                    sent = client.sock.send(chunk)
+                except BlockingIOError:
+                    return
+                except OSError:
+                    self._writing_failed(client)
+                    return
+                outbox.sent(sent)
+                if sent < len(chunk):
+                    return
+            client.writing = False
 
 
 def _received(message: can.Message, timestamp: float, channel: str) -> can.Message:
