@@ -638,3 +638,57 @@ def test_diagnostic_reports() -> None:
         slow, bridge, state=BridgeState.ACTIVE, boot_count=1, faults=(), transport="t"
     )
     assert lagging[0].level == WARN and dict(lagging[0].values)["overruns"] == "40"
+
+
+# ------------------------------------------------------------------------- command counter
+
+
+def test_only_the_next_command_counter_is_accepted(client: Client) -> None:
+    _booted(client)
+    client.step(3, lambda: client.command((0.04, 0.0, 0.0, 0.0), (True,) * 4))
+    last = (client.counter - 1) % 16
+    errors0 = client.runner.bridge_stats().counter_errors
+    for step in (0, 3, 8, 15):  # a repeat, a jump of 3 and of 8, one behind
+        client.send_raw(*encode(TorqueCommand((0.9, 0.0, 0.0, 0.0), (True,) * 4, (last + step) % 16)))
+    client.step(1)
+    assert client.runner.bridge.drives[0][0] == pytest.approx(0.04), "a stale or far counter got through"
+    assert client.runner.bridge_stats().counter_errors - errors0 == 4
+    gaps0 = client.runner.bridge_stats().command_gaps
+    client.counter = (last + 2) % 16  # one command lost on the way: still taken
+    client.step(1, lambda: client.command((0.05, 0.0, 0.0, 0.0), (True,) * 4))
+    assert client.runner.bridge.drives[0][0] == pytest.approx(0.05)
+    assert client.runner.bridge_stats().command_gaps - gaps0 == 1
+    heard = client.step(100, lambda: client.command((0.05, 0.0, 0.0, 0.0), (True,) * 4))
+    assert heard.last_heartbeat.counter_errors == 4
+
+
+def test_every_replayed_command_leaves_a_counter_error(client: Client) -> None:
+    """50 replays of one sniffed command, each after a genuine one: a replay is either
+    rejected or, when its counter happens to be next, displaces the genuine command,
+    which is then rejected. Either way one counter error (at least) per replay."""
+    _booted(client)
+    sniffed = encode(TorqueCommand((0.3, 0.0, 0.0, 0.0), (True,) * 4, client.counter))
+    client.step(1, lambda: client.send_raw(*sniffed))
+    client.counter = (client.counter + 1) % 16
+    errors0 = client.runner.bridge_stats().counter_errors
+
+    def genuine_then_replay() -> None:
+        client.command((0.02, 0.0, 0.0, 0.0), (True,) * 4)
+        client.send_raw(*sniffed)
+
+    client.step(50, genuine_then_replay)
+    assert client.runner.bridge_stats().counter_errors - errors0 >= 50
+
+
+def test_the_watchdog_state_takes_any_counter_for_the_all_clear(client: Client) -> None:
+    _booted(client)
+    client.step(3, lambda: client.command((0.04, 0.0, 0.0, 0.0), (True,) * 4))
+    heard = client.step(30)
+    assert heard.last_heartbeat.state is BridgeState.WATCHDOG
+    errors0 = client.runner.bridge_stats().counter_errors
+    client.counter = (client.counter + 7) % 16  # a restarted host: its own sequence
+    heard = client.step(1, client.command)
+    assert heard.last_heartbeat.state is BridgeState.READY
+    client.step(5, lambda: client.command((0.04, 0.0, 0.0, 0.0), (True,) * 4))
+    assert client.runner.bridge.drives[0][0] == pytest.approx(0.04)
+    assert client.runner.bridge_stats().counter_errors == errors0

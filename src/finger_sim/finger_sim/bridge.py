@@ -13,9 +13,11 @@ it on a python-can bus. Behaviour is the one ``docs/can_protocol.md`` specifies:
   ``1 / ft_rate`` the F/T pair (force then torque, one sequence number), every
   ``1 / heartbeat_rate`` a heartbeat, and one more at once whenever the state
   changes. Cyclic: it does not wait for commands.
-* **Commands.** Bad CRC or length: dropped, counted in heartbeat byte 1. Repeated
-  alive counter: dropped, counted in byte 2. A valid command's torques are
-  saturated at ``torque_limit`` (``CLAMPED`` bit) and go to the hardware at once.
+* **Commands.** Bad CRC or length: dropped, counted in heartbeat byte 1. An alive
+  counter that is not the next one (or the one after it, see
+  :data:`COMMAND_COUNTER_WINDOW`): dropped, counted in byte 2. A valid command's
+  torques are saturated at ``torque_limit`` (``CLAMPED`` bit) and go to the hardware
+  at once.
 * **Watchdog.** ``ACTIVE`` and no valid command for ``watchdog_timeout``: every
   drive off, state ``WATCHDOG``. Only a command with every enable flag clear
   leaves it (to ``READY``); the next command may enable. Commands that merely
@@ -36,6 +38,7 @@ import numpy as np
 
 from finger_driver.errors import CanFrameError
 from finger_driver.protocol import (
+    COUNTER_MODULI,
     FEEDBACK_IDS,
     FT_FORCE_ID,
     FT_TORQUE_ID,
@@ -71,6 +74,14 @@ CAN_ERR_CRTL_TX_WARNING = 0x08
 """Data byte 1 of a ``CAN_ERR_CRTL`` frame: transmit error counter reached the warning level."""
 CAN_ERR_CRTL_TX_PASSIVE = 0x20
 """Data byte 1 of a ``CAN_ERR_CRTL`` frame: transmit error counter reached error passive."""
+
+
+COMMAND_COUNTER_WINDOW = 2
+"""How far the command counter may step (mod 16) past the last accepted command:
++1 (the next value) or +2 (one command lost on the way). Any other counter, a repeat
+or a replay included, is rejected and counted in heartbeat byte 2. In ``WATCHDOG``
+(every drive off, only an all-clear command leads out) any counter is taken and
+restarts the sequence, so a restarted host is not locked out."""
 
 
 class WireFrame(NamedTuple):
@@ -213,7 +224,8 @@ class BridgeStats:
         commands_accepted: valid torque commands applied or considered.
         crc_errors: commands with bad CRC or length since the last boot (heartbeat byte 1,
             before saturation).
-        counter_errors: commands with a repeated counter since the last boot (byte 2).
+        counter_errors: commands rejected for their counter (not the next value, see
+            :data:`COMMAND_COUNTER_WINDOW`) since the last boot (byte 2).
         command_gaps: forward jumps of the command counter since the last boot.
         unknown_ids: received frames with an identifier outside the protocol.
         ignored_commands: valid commands whose enable flags the re-enable rule ignored.
@@ -407,7 +419,7 @@ class Bridge:
             self._crc_errors += 1
             return
         assert isinstance(command, TorqueCommand)
-        if self._rx.check(can_id, command.counter) is CounterVerdict.REPEATED:
+        if not self._command_counter_ok(command.counter):
             self._counter_errors += 1
             return
         self._accepted += 1
@@ -425,6 +437,20 @@ class Bridge:
             return
         self._state = BridgeState.ACTIVE
         self._apply(command)
+
+    def _command_counter_ok(self, counter: int) -> bool:
+        """The command counter rule (``docs/can_protocol.md``, *Command counter*): the
+        first command after boot takes any counter; after that only a step of 1 ..
+        :data:`COMMAND_COUNTER_WINDOW` (mod 16) past the last accepted one. In
+        ``WATCHDOG`` every counter is taken and restarts the sequence. Accepted
+        counters update the statistics (a step of 2 counts as a gap)."""
+        if self._state is BridgeState.WATCHDOG:
+            self._rx.reset(TORQUE_COMMAND_ID)
+        last = self._rx.stats(TORQUE_COMMAND_ID).last
+        modulus = COUNTER_MODULI[TORQUE_COMMAND_ID]
+        if last is not None and not 1 <= (counter - last) % modulus <= COMMAND_COUNTER_WINDOW:
+            return False
+        return self._rx.check(TORQUE_COMMAND_ID, counter) is not CounterVerdict.REPEATED
 
     # ------------------------------------------------------------------ faults
 
