@@ -3,11 +3,12 @@ transport helper finger_driver.can_bus."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import can
 import pytest
@@ -376,3 +377,249 @@ def test_hub_refuses_a_non_loopback_address(host: str) -> None:
 
     with pytest.raises(CanHubConfigError, match="loopback"):
         CanHub(host=host)
+
+
+# ---------------------------------------------------------------------------- hostile clients
+
+
+def _raw_session(hub: CanHub, rcvbuf: int | None = None) -> socket.socket:
+    """A raw socketcand client in raw mode (``rcvbuf``: its receive buffer, set before
+    connecting so the window stays small)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    if rcvbuf is not None:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+    sock.settimeout(WAIT)
+    sock.connect(("127.0.0.1", hub.port))
+    assert sock.recv(64) == b"< hi >"
+    sock.sendall(b"< open can0 >")
+    assert sock.recv(64) == b"< ok >"
+    sock.sendall(b"< rawmode >")
+    assert sock.recv(64) == b"< ok >"
+    return sock
+
+
+def _read_until_closed(sock: socket.socket, timeout: float = WAIT) -> tuple[bytes, bool]:
+    """Everything the peer sends until it closes (or ``timeout`` [s]); and whether it closed."""
+    data = bytearray()
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            chunk = sock.recv(65536)
+        except TimeoutError:
+            continue
+        except OSError:  # reset by the hub (or closed by the test)
+            return bytes(data), True
+        if not chunk:
+            return bytes(data), True
+        data += chunk
+    return bytes(data), False
+
+
+def _wait(condition: Callable[[], bool], timeout: float = WAIT) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        "send -1 0",
+        "send -100 0",
+        "send 0x100 0",
+        "send 12 0",
+        "send 800 0",
+        "send 20000000 0",
+        "send 100 9 0 0 0 0 0 0 0 0 0",
+        "send 100 2 1",
+        "send 100 1 1 2",
+        "send 100 1 zz",
+        "send 100 1 100",
+    ],
+)
+def test_a_malformed_send_gets_an_error_reply_and_is_not_forwarded(hub: CanHub, line: str) -> None:
+    local = hub.local_bus("can0")
+    sock = _raw_session(hub)
+    try:
+        sock.sendall(f"< {line} >< send 123 1 7 >".encode())
+        reply = b""
+        while not reply.endswith(b">"):
+            reply += sock.recv(4096)
+        assert reply.startswith(b"< error malformed send: ") and reply.count(b"<") == 1
+        got = _recv_all(local, 1)
+        assert [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in got] == [(0x123, False, b"\x07")]
+        assert local.recv(timeout=0.05) is None, "the malformed line was forwarded"
+        stats = hub.stats()
+        assert (stats.malformed, stats.error_replies, stats.frames_in) == (1, 1, 1)
+    finally:
+        sock.close()
+        local.shutdown()
+
+
+def test_a_client_sending_only_garbage_is_disconnected(hub: CanHub) -> None:
+    local = hub.local_bus("can0")
+    mixed = _raw_session(hub)
+    garbage = _raw_session(hub)
+    try:
+        with contextlib.suppress(OSError):  # the hub may reset it while we still write
+            garbage.sendall(b"< >" * 10_000)
+        replies, closed = _read_until_closed(garbage)
+        assert closed, "the garbage client was not disconnected"
+        assert 0 < replies.count(b"< error unsupported command >") <= 64
+        # 63 malformed messages between valid ones: never a run of 64, stays connected
+        mixed.sendall(b"".join(b"< nonsense >" * 63 + b"< send 181 1 %x >" % k for k in range(5)))
+        assert [m.data[0] for m in _recv_all(local, 5)] == list(range(5))
+        replies = b""
+        while not replies.endswith(b"< echo >"):
+            if not replies:
+                mixed.sendall(b"< echo >")
+            chunk = mixed.recv(65536)
+            assert chunk, "the mixed client was disconnected"
+            replies += chunk
+        stats = hub.stats()
+        assert stats.garbage_clients == 1 and stats.clients == 1
+        assert stats.malformed >= 64 + 5 * 63
+    finally:
+        for sock in (mixed, garbage):
+            sock.close()
+        local.shutdown()
+
+
+def test_malformed_messages_are_logged_in_bounded_lines_with_counts(caplog: pytest.LogCaptureFixture) -> None:
+    count = 20_000
+    with caplog.at_level(logging.WARNING, logger="finger_sim.can_hub"):
+        with CanHub(port=0, max_malformed_run=10**9, max_client_rate=1e6) as hub:
+            sock = _raw_session(hub)
+            reader = threading.Thread(target=_read_until_closed, args=(sock, 30.0), daemon=True)
+            reader.start()
+            sock.sendall(b"< >" * count)
+            assert _wait(lambda: hub.stats().malformed == count, timeout=30.0)
+            sock.shutdown(socket.SHUT_WR)
+            reader.join(timeout=WAIT)
+            sock.close()
+        stats = hub.stats()
+    lines = [r.getMessage() for r in caplog.records if r.name == "finger_sim.can_hub"]
+    malformed = [line for line in lines if "malformed message" in line]
+    assert 2 <= len(malformed) <= 4, lines  # the first, one per 5 s, the one at shutdown
+    assert malformed[-1].endswith(f"{count} in all)")
+    assert stats.malformed == stats.error_replies == count
+
+
+def test_error_replies_count_in_the_backlog_limit() -> None:
+    limit = 32 * 1024
+    with CanHub(port=0, max_backlog=limit, rawmode_grace=0.0, max_malformed_run=10**9) as hub:
+        sock = _raw_session(hub, rcvbuf=4096)  # and never read
+        local = hub.local_bus("can0")
+        try:
+            deadline = time.monotonic() + 30.0
+            while hub.stats().backlog == 0 and time.monotonic() < deadline:  # fill the kernel's buffers
+                local.send(can.Message(arbitration_id=0x180, data=bytes(8), is_extended_id=False))
+            stats = hub.stats()
+            assert stats.dropped_clients == 0 and 0 < stats.backlog < 1024
+            sock.sendall(b"< >" * 2000)  # 2000 replies of 29 bytes: 58 kB, beyond the limit
+            assert _wait(lambda: hub.stats().dropped_clients == 1, timeout=10.0), hub.stats()
+            assert hub.stats().error_replies >= limit // len(b"< error unsupported command >")
+        finally:
+            sock.close()
+            local.shutdown()
+
+
+def test_local_frames_overtake_tcp_frames_queued_for_a_slow_reader() -> None:
+    with CanHub(port=0, rawmode_grace=0.0, max_client_rate=1e6) as hub:
+        slow = _raw_session(hub, rcvbuf=4096)  # reads only at the end
+        flooder = _raw_session(hub)
+        local = hub.local_bus("can0")
+        try:
+            sent = 0
+            batch = b"< send 555 2 %x %x >"
+            while hub.stats().backlog < 8 * 1024 and sent < 500_000:
+                flooder.sendall(b"".join(batch % (k & 0xFF, k >> 8 & 0xFF) for k in range(sent, sent + 500)))
+                sent += 500
+                assert _wait(lambda total=sent: hub.stats().frames_in == total, timeout=10.0)
+            local.send(can.Message(arbitration_id=0x180, data=b"\x01", is_extended_id=False))
+            data = b""
+            deadline = time.monotonic() + 20.0
+            while data.count(b"< frame 555 ") < sent and time.monotonic() < deadline:
+                data += slow.recv(65536)
+            ids = [part.split()[1] for part in data.split(b"<")[1:]]
+            assert ids.count(b"555") == sent and ids.count(b"180") == 1
+            position = ids.index(b"180")
+            assert position < sent, "the bridge's frame waited behind every queued TCP frame"
+        finally:
+            for sock in (slow, flooder):
+                sock.close()
+            local.shutdown()
+
+
+def test_bridge_frames_reach_a_client_while_another_floods_valid_frames(hub: CanHub) -> None:
+    receiver = _client(hub)
+    flooder = _raw_session(hub)
+    local = hub.local_bus("can0")
+    flood_count, bridge_count = 20_000, 200
+    try:
+        assert hub.wait_for_clients(2, WAIT)
+        flood = threading.Thread(target=flooder.sendall, args=(b"< send 555 1 0 >" * flood_count,))
+
+        def bridge() -> None:
+            for k in range(bridge_count):  # a cycle's frames, paced at about 1 kHz
+                data = k.to_bytes(2, "little")
+                local.send(can.Message(arbitration_id=0x180, data=data, is_extended_id=False))
+                time.sleep(0.001)
+
+        bridging = threading.Thread(target=bridge)
+        flood.start()
+        assert _wait(lambda: hub.stats().frames_in > 100)
+        bridging.start()
+        order: list[int] = []
+        deadline = time.monotonic() + 60.0
+        while len(order) < flood_count + bridge_count and time.monotonic() < deadline:
+            message = receiver.recv(timeout=1.0)
+            if message is not None:
+                order.append(message.arbitration_id)
+        flood.join()
+        bridging.join()
+        assert order.count(0x555) == flood_count, "flood frames lost"
+        bridge_positions = [i for i, can_id in enumerate(order) if can_id == 0x180]
+        assert len(bridge_positions) == bridge_count
+        assert bridge_positions[-1] < len(order) - 1 - order[::-1].index(0x555), "the flood had ended"
+        assert hub.stats().throttled > 0, "the flooder was not held to its rate"
+    finally:
+        receiver.shutdown()
+        flooder.close()
+        local.shutdown()
+
+
+def test_frames_sent_just_before_closing_are_delivered(hub: CanHub) -> None:
+    """500 frames, then close at once with unread input (the hub's frames): the peer's
+    reset must not cost the frames that arrived before it; a second client keeps the hub
+    busy meanwhile."""
+    for _ in range(3):
+        local = hub.local_bus("can0")
+        busy = _raw_session(hub)
+        sender = _raw_session(hub)
+        try:
+            assert hub.wait_for_clients(2, WAIT)
+            local.send(can.Message(arbitration_id=0x180, data=b"\x00", is_extended_id=False))  # unread
+            flood = threading.Thread(target=busy.sendall, args=(b"< send 555 1 0 >" * 20_000,))
+            flood.start()
+            before = hub.stats().frames_in
+            assert _wait(lambda start=before: hub.stats().frames_in > start + 100)  # the hub is busy
+            sender.sendall(b"".join(b"< send 123 2 %x %x >" % (k & 0xFF, k >> 8) for k in range(500)))
+            sender.close()
+            got: list[int] = []
+            deadline = time.monotonic() + 30.0
+            while len(got) < 500 and time.monotonic() < deadline:
+                local.send(can.Message(arbitration_id=0x180, data=b"\x00", is_extended_id=False))
+                message = local.recv(timeout=0.001)
+                while message is not None:
+                    if message.arbitration_id == 0x123:
+                        got.append(message.data[0] | message.data[1] << 8)
+                    message = local.recv(timeout=0.0)
+            assert got == list(range(500))
+            flood.join()
+        finally:
+            busy.close()
+            local.shutdown()

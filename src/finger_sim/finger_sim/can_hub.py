@@ -121,7 +121,7 @@ class HubStats:
         dropped_clients: clients disconnected because their backlog passed ``max_backlog``.
         error_replies: ``< error ... >`` replies queued to clients (inside their backlog).
         garbage_clients: clients disconnected for ``max_malformed_run`` malformed messages in a row.
-        throttled: turns in which a client had input but had used up its rate.
+        throttled: times the hub paused reading a client that had used up its rate.
         backlog: [bytes] text queued for TCP clients now, over all clients.
     """
 
@@ -257,6 +257,8 @@ class _TcpClient:
         """Disconnect now, without draining its input (backlog, garbage)."""
         self.tokens = tokens
         self.refilled = now
+        self.paused = False
+        """Reading is paused: the client used up its rate."""
         self.malformed_run = 0
 
     @property
@@ -705,9 +707,14 @@ class CanHub:
                 if tokens < 1.0:
                     wait = (1.0 - tokens) / self._rate
                     timeout = wait if timeout is None else min(timeout, wait)
+                    if not client.paused:
+                        client.paused = True
+                        self._throttled += 1
                 elif client.work or client.readable:
+                    client.paused = False
                     timeout = 0.0
                 elif not client.eof and len(client.inbox) < _READ_CHUNK:
+                    client.paused = False
                     events |= selectors.EVENT_READ
                 if client.outbox and not client.out_dead:
                     if now >= client.ready_at:
@@ -772,8 +779,6 @@ class CanHub:
 
     def _turn(self, client: _TcpClient, now: float) -> None:
         if self._refill(client, now) < 1.0:
-            with self._lock:
-                self._throttled += 1
             return
         if client.readable and not client.eof and len(client.inbox) < _READ_CHUNK:
             client.readable = False
