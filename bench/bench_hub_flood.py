@@ -21,7 +21,7 @@ limit and the per-client turns alone are measured); the flooder then reads the h
 error replies.
 
 Printed per scenario: the largest gap between two 0x180 arrivals at the receiver
-(nominal 1 ms), the 99.9th percentile gap, the largest hub-to-receiver latency
+(nominal 1 ms), the 99.9th percentile gap, the number of gaps over 10 ms, the largest hub-to-receiver latency
 (receiver's clock minus the hub's reception stamp), frames the receiver heard, the
 simulator's real-time factor, largest cycle lateness and CPU use (process time of the
 simulator + hub process / wall time; 100 % = one core), the flooder's messages
@@ -68,7 +68,9 @@ while not stop.is_set():
 bus.shutdown()
 gaps = sorted(b - a for a, b in zip(arrivals, arrivals[1:]))
 p999 = gaps[int(0.999 * (len(gaps) - 1))] if gaps else float("nan")
-print(f"{{gaps[-1] if gaps else float('nan')}} {{p999}} {{latency}} {{heard}} {{len(arrivals)}}", flush=True)
+late = sum(1 for gap in gaps if gap > 0.010)
+largest = gaps[-1] if gaps else float("nan")
+print(f"{{largest}} {{p999}} {{latency}} {{heard}} {{len(arrivals)}} {{late}}", flush=True)
 """
 
 FLOODER_SCRIPT = """
@@ -182,14 +184,14 @@ def run(name: str, keep_garbage: bool, client_rate: float, limit: float) -> None
         out, _ = receiver.communicate("stop\n", timeout=60.0)
         runner.shutdown()
     fields = out.split()
-    gap, p999, latency, heard, feedback = (
-        (float(fields[0]), float(fields[1]), float(fields[2]), int(fields[3]), int(fields[4]))
-        if len(fields) == 5
-        else (float("nan"),) * 3 + (0, 0)
+    gap, p999, latency, heard, feedback, late = (
+        (float(fields[0]), float(fields[1]), float(fields[2]), int(fields[3]), int(fields[4]), int(fields[5]))
+        if len(fields) == 6
+        else (float("nan"),) * 3 + (0, 0, 0)
     )
     print(
         f"  {name:14s} | 0x180 max gap {gap * 1e3:7.2f} ms, p99.9 {p999 * 1e3:6.2f} ms, "
-        f"max latency {latency * 1e3:7.2f} ms ({feedback} frames, {heard} heard) "
+        f"{late} gaps > 10 ms, max latency {latency * 1e3:7.2f} ms ({feedback} frames, {heard} heard) "
         f"| sim RTF {sim.real_time_factor:5.3f}, max late {sim.max_lateness * 1e3:6.2f} ms, "
         f"CPU {cpu:5.1f} % "
         f"| flooder written/connections/s: {flood_out.strip() or '-'} "

@@ -469,6 +469,7 @@ def test_a_client_sending_only_garbage_is_disconnected(hub: CanHub) -> None:
         replies, closed = _read_until_closed(garbage)
         assert closed, "the garbage client was not disconnected"
         assert 0 < replies.count(b"< error unsupported command >") <= 64
+        assert replies.endswith(b"< error too many malformed messages; disconnecting >")
         # 63 malformed messages between valid ones: never a run of 64, stays connected
         mixed.sendall(b"".join(b"< nonsense >" * 63 + b"< send 181 1 %x >" % k for k in range(5)))
         assert [m.data[0] for m in _recv_all(local, 5)] == list(range(5))

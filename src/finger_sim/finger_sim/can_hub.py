@@ -40,7 +40,8 @@ Nothing is lost. The default, 8000/s, is about what a 1 Mbit/s classic CAN bus
 carries in 8-byte frames (7.4k/s); the protocol needs 3.5k/s.
 
 **Garbage.** A client whose last ``max_malformed_run`` messages were all malformed
-(nothing valid in between) is disconnected and counted. Malformed messages are
+(nothing valid in between) is told ``< error too many malformed messages;
+disconnecting >``, disconnected and counted. A turn's replies go out in one write. Malformed messages are
 logged rate-limited (:class:`~finger_sim.log_throttle.ThrottledLog`: one line per
 kind per ``log_interval`` with the count), never one line each.
 
@@ -260,6 +261,10 @@ class _TcpClient:
         self.paused = False
         """Reading is paused: the client used up its rate."""
         self.malformed_run = 0
+        self.garbage = False
+        """It sent ``max_malformed_run`` malformed messages in a row: disconnect after this turn."""
+        self.replies: list[bytes] = []
+        """Replies of the current turn, written together at its end."""
 
     @property
     def closing(self) -> bool:
@@ -788,12 +793,12 @@ class CanHub:
                 chunk = None
             except OSError:
                 chunk = b""  # reset: what arrived before was read by earlier turns
-            if chunk is None:
-                pass
-            elif chunk:
+            if chunk:
                 client.inbox += chunk
-            else:
+            elif chunk is not None:
                 client.eof = True
+        if client.eof:
+            client.readable = False
         budget = min(_TURN_MESSAGES, int(client.tokens))
         client.tokens -= self._process(client, budget)
         inbox = client.inbox
@@ -808,7 +813,7 @@ class CanHub:
         pos = 0
         used = 0
         batch: list[can.Message] = []
-        while used < budget and client.drop_reason is None:
+        while used < budget and client.drop_reason is None and not client.garbage:
             end = inbox.find(b">", pos)
             if end < 0:
                 rest = len(inbox) - pos
@@ -833,6 +838,15 @@ class CanHub:
             pos = end + 1
             self._message(client, body, batch)
         del inbox[:pos]
+        if client.garbage:
+            client.replies.append(b"< error too many malformed messages; disconnecting >")
+        if client.replies:  # one write for the turn's replies (counted in the backlog)
+            with self._lock:
+                self._reply(client, b"".join(client.replies))
+            client.replies.clear()
+        if client.garbage and client.drop_reason is None:
+            with self._lock:
+                client.drop_reason = "garbage"
         if batch:
             with contextlib.suppress(can.CanOperationError):  # shutting down
                 self._publish(batch, client.channel, source=client)
@@ -853,17 +867,17 @@ class CanHub:
             if command == "open" and client.state == client.HELLO and len(tokens) == 2:
                 client.channel = tokens[1]
                 client.state = client.OPEN
-                self._reply(client, b"< ok >")
+                client.replies.append(b"< ok >")
                 client.malformed_run = 0
                 return
             if command == "rawmode" and client.state == client.OPEN and len(tokens) == 1:
                 client.state = client.RAW
                 client.ready_at = time.monotonic() + self._grace
-                self._reply(client, b"< ok >")
+                client.replies.append(b"< ok >")
                 client.malformed_run = 0
                 return
             if command == "echo" and len(tokens) == 1:
-                self._reply(client, b"< echo >")
+                client.replies.append(b"< echo >")
                 client.malformed_run = 0
                 return
         self._bad(client, "unsupported command", shown=body)
@@ -877,10 +891,10 @@ class CanHub:
             run = client.malformed_run
             if reply and not client.closing:
                 self._error_replies += 1
-                self._reply(client, f"< error {reason} >".encode("ascii", errors="replace"))
-            garbage = run >= self._max_malformed_run and client.drop_reason is None
+                client.replies.append(f"< error {reason} >".encode("ascii", errors="replace"))
+            garbage = run >= self._max_malformed_run and not client.garbage
             if garbage:
-                client.drop_reason = "garbage"
+                client.garbage = True
                 self._garbage_clients += 1
         detail = reason if shown is None else f"{reason} {shown.strip()[:40]!r}"
         self._log.event(
