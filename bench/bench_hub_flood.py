@@ -11,7 +11,8 @@ bridge's 0x180 feedback frames. A flooder process (raw TCP) sends one of:
 * ``empty-N``: N ``< >`` messages (garbage);
 * ``badsend-N``: N ``< send -1 0 >`` lines (malformed sends);
 * ``valid-N``: N valid ``< send 555 8 ... >`` frames as fast as it can;
-* ``valid20k-S``: valid frames paced at 20 000/s for S seconds.
+* ``valid20k-S``: valid frames paced at 20 000/s for S seconds;
+* ``baseline`` or ``baseline-S``: no flood, for 3 (S) seconds.
 
 A flooder that is disconnected (garbage) connects again and goes on until it has
 written N messages; after the last one it waits until the hub has read everything and
@@ -132,9 +133,9 @@ MESSAGES = {"empty": "< >", "badsend": "< send -1 0 >", "valid": VALID, "valid20
 
 def _scenario(name: str) -> tuple[str, int, float, float]:
     """(message, count, rate [1/s], seconds cap) of a scenario name."""
-    if name == "baseline":
-        return "", 0, 0.0, 3.0
     kind, _, size = name.partition("-")
+    if kind == "baseline":
+        return "", 0, 0.0, float(size or 3.0)
     number = float(size.lower().replace("k", "e3").replace("m", "e6"))
     if kind == "valid20k":
         return VALID, int(20_000 * number), 20_000.0, number
