@@ -144,9 +144,7 @@ def _scenario(name: str) -> tuple[str, int, float, float]:
 
 def run(name: str, keep_garbage: bool, client_rate: float, limit: float) -> None:
     message, count, rate, seconds = _scenario(name)
-    with CanHub(
-        port=0, max_malformed_run=10**9 if keep_garbage else 64, max_client_rate=client_rate
-    ) as hub:
+    with CanHub(port=0, max_malformed_run=10**9 if keep_garbage else 64, max_client_rate=client_rate) as hub:
         runner = SimBridgeRunner.from_config_dir(REPO / "config", hub.local_bus("can0"), own_bus=True)
         receiver = subprocess.Popen(
             [sys.executable, "-c", RECEIVER_SCRIPT.format(paths=PATHS), str(hub.port)],

@@ -73,4 +73,3 @@ def test_reason_quotes_a_token_safely() -> None:
         parse_send_line("send <x>" + "z" * 100 + " 0")
     text = str(info.value)
     assert "<" not in text and ">" not in text and len(text) < 100
-
