@@ -75,6 +75,7 @@ from typing import Any
 
 import can
 
+from finger_control.realtime import boost_current_thread
 from finger_sim.errors import FingerSimError
 from finger_sim.log_throttle import ThrottledLog
 from finger_sim.socketcand_text import SocketcandSyntaxError, parse_send_line
@@ -668,6 +669,7 @@ class CanHub:
 
     def _run(self) -> None:
         assert self._selector is not None
+        boost_current_thread()  # it carries the host's commands to the bridge: loop thread
         try:
             while not self._stop.is_set():
                 timeout = self._housekeeping()
