@@ -129,8 +129,12 @@ def test_ground_truth_topics_and_diagnostics(sim: Any, spin_until: Any) -> None:
     assert simulation is not None
     assert float(simulation["real_time_factor"]) > 0.0  # a figure, not a timing goal
     assert int(simulation["cycles"]) > 0
+    # The bridge boots for 50 ms of simulated time, then waits for commands.
+    assert spin_until(
+        executor, lambda: (probe.status("bridge") or {}).get("state") == "READY", timeout=10.0
+    )
     bridge = probe.status("bridge")
-    assert bridge is not None and bridge["state"] == "READY" and bridge["boot_count"] == "1"
+    assert bridge is not None and bridge["boot_count"] == "1"
 
 
 def test_external_wrench_reaches_the_plant(sim: Any, spin_until: Any) -> None:

@@ -324,7 +324,6 @@ class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
         self._joint_msg.name = list(JOINT_NAMES)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
-        quiet_gc()  # the set-up is never walked again by a full collection
         self.runner.start()
         self.get_logger().info(
             f"simulated finger on {self._transport.description}, bridge at "
@@ -554,7 +553,13 @@ def main(args: list[str] | None = None) -> int:
     # it wakes (the default switch interval is 5 ms).
     sys.setswitchinterval(0.0002)
     errors = (FingerSimError, FingerDriverError, FingerControlError)
-    return run_node(SimNode, args, errors, "sim", error_code=2)
+
+    def make() -> SimNode:
+        node = SimNode()
+        quiet_gc()  # the set-up is never walked again by a full collection (this process only)
+        return node
+
+    return run_node(make, args, errors, "sim", error_code=2)
 
 
 if __name__ == "__main__":
