@@ -117,6 +117,7 @@ from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
 FloatArray = NDArray[np.float64]
 Quad = tuple[float, float, float, float]
 _ZERO4: Quad = (0.0, 0.0, 0.0, 0.0)
+_ZERO12: H12 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _rem = math.remainder
@@ -306,14 +307,16 @@ class JointBasedLaw:
         settings: the controller settings (for the synthesis helper).
     """
 
-    needs_hessian = True
-
     def __init__(self, config: LawConfig, settings: ControllerSettings) -> None:
         self.config = config
         self._settings = settings
         self._k: Quad | None = None
         self._prestress: PrestressTracker | None = None
+        #: H enters eq 34 only through tau . H: without the preload correction tau = 0.
+        self.needs_hessian = config.preload_correction
         self.needs_measured_jacobian = config.prestress > 0.0
+        #: the last synthesis' inputs (G8, H12, K, tau) and result: the same inputs give the same k.
+        self._memo: tuple[G8, H12 | None, Stiffness2, Quad, Quad] | None = None
 
     def compute(self, ctx: _Cycle) -> LawOutput:
         """Torques of the four springs at this cycle."""
@@ -335,13 +338,19 @@ class JointBasedLaw:
         else:
             tau_h = _ZERO4
         infeasible = False
-        hp = ctx.hp
-        assert hp is not None  # needs_hessian
-        try:
-            kq = synthesize_flat(ctx.gp, hp, ctx.K, tau_h, cfg.weights, cfg.k_min, cfg.k_max)
-        except StiffnessInfeasibleError:
-            infeasible = True
-            kq = self._fallback(ctx.gp, hp, ctx.K)
+        gp, hp, K = ctx.gp, ctx.hp, ctx.K
+        memo = self._memo
+        if memo is not None and memo[0] is gp and memo[1] is hp and memo[2] is K and memo[3] == tau_h:
+            kq = memo[4]  # a held plan at the fixed point (hold, dwell): nothing changed
+        else:
+            h = hp if hp is not None else _ZERO12  # tau_h = 0 without the preload correction
+            try:
+                kq = synthesize_flat(gp, h, K, tau_h, cfg.weights, cfg.k_min, cfg.k_max)
+                self._memo = (gp, hp, K, tau_h, kq)
+            except StiffnessInfeasibleError:
+                infeasible = True
+                kq = self._fallback(gp, h, K)
+                self._memo = None
         self._k = kq
         k0, k1, k2, k3 = kq
         v0, v1, v2, v3 = k0 * e0, k1 * e1, k2 * e2, k3 * e3
@@ -583,6 +592,8 @@ class ComplianceController:
         self._qa_rate: tuple[float, float] = (0.0, 0.0)
         self._qa_rate_prev: tuple[float, float, float] | None = None
         self._plan: _PlanT | None = None
+        #: the last reachable desired tip (x, y) [m], its inverse and joint targets.
+        self._target_memo: tuple[float, float, Q5, Quad] | None = None
         self._ctx = _Cycle()
 
     # ---------------------------------------------------------- properties
@@ -759,12 +770,18 @@ class ComplianceController:
         self._desired = (px, py)
         message = ""
         qd: Q5 | None = None
-        try:
-            qd = kin.inverse(px, py)
-            phi_d: Quad = (qd[0], qd[2], qd[3], qd[4])
-        except FingerKinematicsError as err:
-            message = f"desired tip unreachable, holding the last joint targets: {err}"
-            phi_d = self._phi_d if self._phi_d is not None else (q[0], q[2], q[3], q[4])
+        memo = self._target_memo
+        if memo is not None and memo[0] == px and memo[1] == py and self._phi_d is memo[3]:
+            qd, phi_d = memo[2], memo[3]  # the same desired tip (hold, dwell): the same targets
+        else:
+            try:
+                qd = kin.inverse(px, py)
+                phi_d = (qd[0], qd[2], qd[3], qd[4])
+                self._target_memo = (px, py, qd, phi_d)
+            except FingerKinematicsError as err:
+                message = f"desired tip unreachable, holding the last joint targets: {err}"
+                phi_d = self._phi_d if self._phi_d is not None else (q[0], q[2], q[3], q[4])
+                self._target_memo = None
         self._phi_d = phi_d
         err4 = _joint_errors(phi_d, q[0], q[2], q[3], q[4])
 

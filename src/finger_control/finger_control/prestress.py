@@ -181,15 +181,7 @@ class PrestressTracker:
             return None
         active = self._active
         if active:
-            i00, i01, i11 = s11 / det, -s01 / det, s00 / det
-            # u_k = (G^T G)^-1 g_k; P[k][i] = delta_ki - u_k . g_i (as null_projector).
-            u = (
-                (i00 * a0 + i01 * b0, i01 * a0 + i11 * b0),
-                (i00 * a1 + i01 * b1, i01 * a1 + i11 * b1),
-                (i00 * a2 + i01 * b2, i01 * a2 + i11 * b2),
-                (i00 * a3 + i01 * b3, i01 * a3 + i11 * b3),
-            )
-            cand = self._candidate(u, g, active)
+            cand = self._candidate(g, s11 / det, -s01 / det, s00 / det, active)
             if cand is not None:
                 return cand
         P = null_projector([[a0, b0], [a1, b1], [a2, b2], [a3, b3]])
@@ -200,20 +192,24 @@ class PrestressTracker:
 
     def _candidate(
         self,
-        u: tuple[tuple[float, float], ...],
         g: tuple[float, float, float, float, float, float, float, float],
+        i00: float,
+        i01: float,
+        i11: float,
         active: tuple[int, ...],
     ) -> Quad | None:
-        """The candidate of ``active`` if it passes the optimality test, else None."""
+        """The candidate of ``active`` if it passes the optimality test, else None.
+
+        ``(i00, i01, i11)`` is ``(G^T G)^-1``; column ``i`` of ``P`` is
+        ``e_i - G (G^T G)^-1 g_i``.
+        """
         signs, m = self.signs, self.magnitude
+        a0, b0, a1, b1, a2, b2, a3, b3 = g
         i = active[0]
-        gi0, gi1 = g[2 * i], g[2 * i + 1]
-        ci = (
-            (1.0 if i == 0 else 0.0) - (u[0][0] * gi0 + u[0][1] * gi1),
-            (1.0 if i == 1 else 0.0) - (u[1][0] * gi0 + u[1][1] * gi1),
-            (1.0 if i == 2 else 0.0) - (u[2][0] * gi0 + u[2][1] * gi1),
-            (1.0 if i == 3 else 0.0) - (u[3][0] * gi0 + u[3][1] * gi1),
-        )
+        gx, gy = g[2 * i], g[2 * i + 1]
+        vx, vy = i00 * gx + i01 * gy, i01 * gx + i11 * gy
+        ci = [-(a0 * vx + b0 * vy), -(a1 * vx + b1 * vy), -(a2 * vx + b2 * vy), -(a3 * vx + b3 * vy)]
+        ci[i] += 1.0
         if len(active) == 1:
             pii = ci[i]
             if pii <= 1e-12:
@@ -222,13 +218,10 @@ class PrestressTracker:
             cand = (c * ci[0], c * ci[1], c * ci[2], c * ci[3])
         else:
             j = active[1]
-            gj0, gj1 = g[2 * j], g[2 * j + 1]
-            cj = (
-                (1.0 if j == 0 else 0.0) - (u[0][0] * gj0 + u[0][1] * gj1),
-                (1.0 if j == 1 else 0.0) - (u[1][0] * gj0 + u[1][1] * gj1),
-                (1.0 if j == 2 else 0.0) - (u[2][0] * gj0 + u[2][1] * gj1),
-                (1.0 if j == 3 else 0.0) - (u[3][0] * gj0 + u[3][1] * gj1),
-            )
+            gx, gy = g[2 * j], g[2 * j + 1]
+            vx, vy = i00 * gx + i01 * gy, i01 * gx + i11 * gy
+            cj = [-(a0 * vx + b0 * vy), -(a1 * vx + b1 * vy), -(a2 * vx + b2 * vy), -(a3 * vx + b3 * vy)]
+            cj[j] += 1.0
             a, b, d = ci[i], cj[i], cj[j]
             det = a * d - b * b
             if det <= 1e-12:

@@ -1,0 +1,210 @@
+"""Cost of one ``ComplianceController.update()`` per scheme: p50 / p99 / max over 20000 cycles (no ROS).
+
+Run: ``nice -n 19 .venv/bin/python bench/bench_controller_cycle.py [--cycles 20000]`` from the checkout.
+
+The replay: the wall task of config/controller.yaml made the worst case for
+the cycle, sliding back and forth without dwell (``back_and_forth``,
+``dwell_time`` 0), so the desired tip and the planned pose move every cycle
+once the approach is over. The measured tip follows the desired one, stopped
+by the wall (``y <= wall_y``); the pots are read as the driver reads them:
+``counts = round(offset + gain * theta + N(0, noise))`` with the calibration
+of config/hardware.yaml and the ADC noise of config/sim.yaml, converted back
+to angles; the rates are their first differences (the driver's), the wrench
+the F/T's 3 N with 0.02 N noise while pressing. Inputs are tuples of floats,
+as the node passes them. Each cycle is timed alone (``time.perf_counter``
+around ``update``), the garbage collector left on; the first 10 cycles of a
+run are left out (imports, first-cycle set-up), the start-up cycle is shown
+separately. ``state`` (built lazily) is read every 10th cycle, as the node
+does, and timed on its own.
+
+Schemes: joint-based with and without the preload correction, operational,
+joint-based with the F/T force correction, each with ``stiffness_pose``
+planned and measured; then the transient paths, which are slower while they
+last: a stiffness ramp (K retargeted every 1.5 s, ``ramp_time`` 0.5 s) and a
+law blend (the preload switch toggled every 1.5 s), timed over the cycles
+inside a ramp or blend only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+for sub in ("src/finger_control", "test/finger_control", "bench"):
+    sys.path.insert(0, str(REPO / sub))
+
+from controller_harness import CASES, controller_settings, shared_params  # type: ignore[import-not-found]  # noqa: E402
+
+from finger_control.controller import ComplianceController  # noqa: E402
+from finger_control.controller_settings import ControllerSettings  # noqa: E402
+from finger_control.hybrid_task import HybridTask  # noqa: E402
+from finger_control.kinematics import ACTUATED_JOINTS, FiveBar, FiveBarGeometry  # noqa: E402
+from finger_control.params_file import load_params  # noqa: E402
+from finger_control.stiffness_ramp import Stiffness2  # noqa: E402
+from machine import describe_machine  # noqa: E402
+
+DT = 0.001  # [s] the 1 kHz cycle
+WARMUP = 10  # cycles left out of the statistics
+STATE_EVERY = 10  # the node reads ``state`` every 10th cycle
+
+Inputs = list[
+    tuple[tuple[float, float, float, float], tuple[float, float, float, float], tuple[float, float]]
+]
+
+
+def slide_settings(**changes: Any) -> ControllerSettings:
+    """config/controller.yaml with the task sliding back and forth without dwell."""
+    base: ControllerSettings = controller_settings(**changes)
+    return replace(base, task=replace(base.task, back_and_forth=True, dwell_time=0.0))
+
+
+def make_inputs(settings: ControllerSettings, cycles: int, seed: int = 1) -> Inputs:
+    """Pot angles, pot rates and wrench of every cycle [rad, rad/s, N] (see the module docstring)."""
+    shared = shared_params()
+    finger = FiveBar(FiveBarGeometry.from_params(shared))
+    hw = load_params(REPO / "config" / "hardware.yaml")
+    sim = load_params([REPO / "config" / "sim.yaml"], "sim")
+    offset = np.asarray(hw["pots.offset"], dtype=float)
+    gain = np.asarray(hw["pots.gain"], dtype=float)
+    noise = float(sim["pot_model.noise"])
+    rng = np.random.default_rng(seed)
+    wall_y = settings.task.wall_y
+    start = (settings.task.x_start, wall_y - 0.010)
+    task = HybridTask(settings.task, start, 0.0)
+    dy = settings.force.target / settings.stiffness.yy
+    out: Inputs = []
+    prev: np.ndarray | None = None
+    for i in range(cycles):
+        p = task.point(i * DT, dy)
+        q = finger.inverse((p.x, min(p.y, wall_y)))[list(ACTUATED_JOINTS)]
+        counts = np.round(offset + gain * q + rng.normal(0.0, noise, 4))
+        pots = (counts - offset) / gain
+        rates = np.zeros(4) if prev is None else (pots - prev) / DT
+        prev = pots
+        fy = settings.force.target + rng.normal(0.0, 0.02) if p.pressing else rng.normal(0.0, 0.02)
+        out.append(
+            (
+                (float(pots[0]), float(pots[1]), float(pots[2]), float(pots[3])),
+                (float(rates[0]), float(rates[1]), float(rates[2]), float(rates[3])),
+                (float(rng.normal(0.0, 0.02)), float(fy)),
+            )
+        )
+    return out
+
+
+def _stats(us: list[float]) -> str:
+    a = np.asarray(us)
+    return (
+        f"p50 {np.percentile(a, 50):6.1f}  p99 {np.percentile(a, 99):6.1f}  max {a.max():7.1f}  "
+        f"mean {statistics.fmean(us):6.1f} us  (n={len(us)})"
+    )
+
+
+def run(
+    settings: ControllerSettings, inputs: Inputs, events: list[tuple[int, ControllerSettings]] | None = None
+) -> tuple[list[float], list[float], list[float], float, str]:
+    """Replay ``inputs``.
+
+    Returns:
+        update() times [us] (all; inside transients), state read times [us], the first cycle [us], status.
+    """
+    geometry = FiveBarGeometry.from_params(shared_params())
+    ctl = ComplianceController(geometry, settings)
+    pending = dict(events or [])
+    transient_until = -1
+    times: list[float] = []
+    trans: list[float] = []
+    reads: list[float] = []
+    first = 0.0
+    pc = time.perf_counter
+    update = ctl.update
+    for i, (pots, rates, wrench) in enumerate(inputs):
+        t = i * DT
+        if i in pending:
+            ctl.apply_settings(pending[i], t)
+            transient_until = i + round(pending[i].ramp_time / DT)
+        t0 = pc()
+        update(pots, rates, wrench, t)
+        dt = pc() - t0
+        if i == 0:
+            first = 1e6 * dt
+        elif i >= WARMUP:
+            times.append(1e6 * dt)
+            if i <= transient_until:
+                trans.append(1e6 * dt)
+        if i % STATE_EVERY == 0:
+            t0 = pc()
+            st = ctl.state
+            reads.append(1e6 * (pc() - t0))
+            assert st is not None
+    status = ctl.status.value
+    return times, trans, reads, first, status
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cycles", type=int, default=20000, help="cycles per scheme (default 20000)")
+    args = parser.parse_args()
+    print(f"machine: {describe_machine(f'numpy {np.__version__}')}")
+    print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
+    print(f"nice {os.nice(0)}, load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    n = args.cycles
+    print(
+        f"\n== ComplianceController.update(), {n} cycles per scheme, wall task back and forth without dwell, "
+        "pots with ADC noise"
+    )
+    inputs = make_inputs(slide_settings(), n)
+    ft = {"force": replace(controller_settings().force, feedback_gain=0.002)}
+    schemes: list[tuple[str, dict[str, Any]]] = [
+        ("joint_based + preload correction", CASES["joint_based+correction"]),
+        ("joint_based, no preload correction", CASES["joint_based, no correction"]),
+        ("operational (former)", CASES["operational (former)"]),
+        ("joint_based + correction + F/T force", {**CASES["joint_based+correction"], **ft}),
+    ]
+    worst = (0.0, 0.0)
+    for label, changes in schemes:
+        for pose in ("planned", "measured"):
+            settings = slide_settings(**changes, stiffness_pose=pose)
+            times, _, reads, first, status = run(settings, inputs)
+            a = np.asarray(times)
+            worst = (max(worst[0], float(np.percentile(a, 50))), max(worst[1], float(np.percentile(a, 99))))
+            print(
+                f"  {label:38s} {pose:8s} {_stats(times)}; first cycle {first:6.0f} us; "
+                f"state read p50 {np.percentile(reads, 50):5.1f} us; {status}"
+            )
+    print(f"  worst p50 {worst[0]:.1f} us, worst p99 {worst[1]:.1f} us over the schemes above")
+
+    print("\n== transients (slower while they last): cycles inside a ramp or blend only")
+    base = slide_settings()
+    period = round(1.5 / DT)
+    k_other = Stiffness2(3000.0, 0.0, 800.0)
+    ramp_events = [
+        (i, replace(base, stiffness=k_other if (i // period) % 2 == 0 else base.stiffness))
+        for i in range(period, n, period)
+    ]
+    blend_events = [
+        (i, replace(base, preload_correction=(i // period) % 2 == 0)) for i in range(period, n, period)
+    ]
+    for label, events in (
+        ("stiffness ramp (K retargeted)", ramp_events),
+        ("law blend (preload switch)", blend_events),
+    ):
+        times, trans, _, _, status = run(base, inputs, events)
+        print(
+            f"  {label:38s} in transient: {_stats(trans)}; all cycles p50 {np.percentile(times, 50):5.1f} us"
+        )
+    print(f"\nload average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
