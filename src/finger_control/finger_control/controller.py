@@ -225,10 +225,14 @@ class _Cycle:
         gp: ``G8`` at the pose the stiffness is scheduled on [rad/m].
         hp: ``H12`` there [rad/m^2], or None when no active law needs it.
         errp: ``phi_d - phi`` there [rad].
-        g: ``G8`` at the measured pose, or None when no active law needs it.
+        c: the actuated rows of the closure Jacobian at the measured pose
+            (eqs 18, 21), flat like ``G8`` [rad/rad], or None when no active
+            law needs them. ``G = C J^-1`` (J = d(x, y)/d(theta1, theta3)),
+            so C spans the columns of G: the null space of ``G^T`` that the
+            prestress lives in is the null space of ``C^T``.
     """
 
-    __slots__ = ("K", "err", "errp", "g", "gp", "hp", "rates")
+    __slots__ = ("K", "c", "err", "errp", "gp", "hp", "rates")
 
     def __init__(self) -> None:
         self.err: Quad = _ZERO4
@@ -237,7 +241,7 @@ class _Cycle:
         self.gp: G8 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self.hp: H12 | None = None
         self.errp: Quad = _ZERO4
-        self.g: G8 | None = None
+        self.c: G8 | None = None
 
 
 #: The planned pose's (x, y_c, phi_d) key, its pose, G8, H12 (or None) and joint errors [rad].
@@ -285,8 +289,8 @@ class _Law(Protocol):
     config: LawConfig
     #: the law solves eq 34 (needs H at the scheduling pose).
     needs_hessian: bool
-    #: the law needs G at the measured pose (the prestress).
-    needs_measured_jacobian: bool
+    #: the law needs the closure rows at the measured pose (the prestress).
+    needs_closure_rows: bool
 
     def compute(self, ctx: _Cycle) -> LawOutput: ...
 
@@ -314,7 +318,7 @@ class JointBasedLaw:
         self._prestress: PrestressTracker | None = None
         #: H enters eq 34 only through tau . H: without the preload correction tau = 0.
         self.needs_hessian = config.preload_correction
-        self.needs_measured_jacobian = config.prestress > 0.0
+        self.needs_closure_rows = config.prestress > 0.0
         #: the last synthesis' inputs (G8, H12, K, tau) and result: the same inputs give the same k.
         self._memo: tuple[G8, H12 | None, Stiffness2, Quad, Quad] | None = None
 
@@ -359,16 +363,17 @@ class JointBasedLaw:
         s2 = l2 if v2 > l2 else (-l2 if v2 < -l2 else v2)
         s3 = l3 if v3 > l3 else (-l3 if v3 < -l3 else v3)
         q0 = q1 = q2 = q3 = 0.0
-        if self.needs_measured_jacobian:
-            g = ctx.g
-            assert g is not None
+        if self.needs_closure_rows:
+            # The prestress at the measured pose: G^T tau_0 = 0 <=> C^T tau_0 = 0 (see _Cycle).
+            c = ctx.c
+            assert c is not None
             tracker = self._prestress
             if tracker is None:
-                signs = choose_signs(jacobian_rows(g), cfg.prestress)
+                signs = choose_signs(jacobian_rows(c), cfg.prestress)
                 if signs is not None:
                     tracker = self._prestress = PrestressTracker(signs, cfg.prestress)
             if tracker is not None:
-                pre = tracker.solve(g)
+                pre = tracker.solve(c)
                 if pre is not None:
                     q0, q1, q2, q3 = pre
         d0, d1, d2, d3 = cfg.damping
@@ -418,7 +423,7 @@ class OperationalLaw:
     """
 
     needs_hessian = False
-    needs_measured_jacobian = False
+    needs_closure_rows = False
 
     def __init__(self, config: LawConfig) -> None:
         self.config = config
@@ -482,7 +487,7 @@ class BlendedLaw:
         self.new = new
         self.config = new.config
         self.needs_hessian = old.needs_hessian or new.needs_hessian
-        self.needs_measured_jacobian = old.needs_measured_jacobian or new.needs_measured_jacobian
+        self.needs_closure_rows = old.needs_closure_rows or new.needs_closure_rows
         self._ramp = ScalarRamp(0.0, duration)
         self._ramp.retarget(1.0, t0)
         self._s = 0.0
@@ -790,7 +795,6 @@ class ComplianceController:
         need_h = law.needs_hessian
         ctx = self._ctx
         ctx.err, ctx.rates, ctx.K = err4, rates, K
-        g_meas: G8 | None = None
         plan = None
         if settings.stiffness_pose != "measured":
             tset = settings.task
@@ -806,16 +810,15 @@ class ComplianceController:
                 plan = self._make_plan(px, ucy, qd if ucy == py else None, phi_d, need_h)
         if plan is not None:
             ctx.gp, ctx.hp, ctx.errp = plan[4], plan[5], plan[6]
-            if law.needs_measured_jacobian:
-                g_meas = kin.jacobian(q)
         else:  # measured (or the plan is unreachable)
             if need_h:
-                g_meas, ctx.hp = kin.derivatives(q)
+                ctx.gp, ctx.hp = kin.derivatives(q)
             else:
-                g_meas = kin.jacobian(q)
-                ctx.hp = None
-            ctx.gp, ctx.errp = g_meas, err4
-        ctx.g = g_meas
+                ctx.gp, ctx.hp = kin.jacobian(q), None
+            ctx.errp = err4
+        if law.needs_closure_rows:
+            dphi1, dphi3, dpsi1, dpsi3 = fused.rates
+            ctx.c = (1.0, 0.0, 0.0, 1.0, dpsi1, dpsi3 - 1.0, dphi1 - dpsi1, dphi3 - dpsi3)
 
         # 5. torques
         if isinstance(law, BlendedLaw):

@@ -169,20 +169,42 @@ def synthesize_flat(  # noqa: PLR0917 (closed-form scalar algebra, positional on
         return k0, k1, k2, k3
     # The admissible segment of the solution line k40 + t n (n normalised).
     t_lo, t_hi = -math.inf, math.inf
-    for ki, ni in ((k0, u0), (k1, u1), (k2, u2), (k3, u3)):
-        if abs(ni) < 1e-12:
-            if not k_min <= ki <= k_max:
-                return _reference_flat(g, h, K, tau, weights, k_min, k_max)
-            continue
-        lo_t = (k_min - ki) / ni
-        hi_t = (k_max - ki) / ni
+    if not abs(u0) < 1e-12:
+        lo_t, hi_t = (k_min - k0) / u0, (k_max - k0) / u0
         if lo_t > hi_t:
             lo_t, hi_t = hi_t, lo_t
-        t_lo = max(t_lo, lo_t)
-        t_hi = min(t_hi, hi_t)
+        t_lo = lo_t if lo_t > t_lo else t_lo
+        t_hi = hi_t if hi_t < t_hi else t_hi
+    elif not k_min <= k0 <= k_max:
+        return _reference_flat(g, h, K, tau, weights, k_min, k_max)
+    if not abs(u1) < 1e-12:
+        lo_t, hi_t = (k_min - k1) / u1, (k_max - k1) / u1
+        if lo_t > hi_t:
+            lo_t, hi_t = hi_t, lo_t
+        t_lo = lo_t if lo_t > t_lo else t_lo
+        t_hi = hi_t if hi_t < t_hi else t_hi
+    elif not k_min <= k1 <= k_max:
+        return _reference_flat(g, h, K, tau, weights, k_min, k_max)
+    if not abs(u2) < 1e-12:
+        lo_t, hi_t = (k_min - k2) / u2, (k_max - k2) / u2
+        if lo_t > hi_t:
+            lo_t, hi_t = hi_t, lo_t
+        t_lo = lo_t if lo_t > t_lo else t_lo
+        t_hi = hi_t if hi_t < t_hi else t_hi
+    elif not k_min <= k2 <= k_max:
+        return _reference_flat(g, h, K, tau, weights, k_min, k_max)
+    if not abs(u3) < 1e-12:
+        lo_t, hi_t = (k_min - k3) / u3, (k_max - k3) / u3
+        if lo_t > hi_t:
+            lo_t, hi_t = hi_t, lo_t
+        t_lo = lo_t if lo_t > t_lo else t_lo
+        t_hi = hi_t if hi_t < t_hi else t_hi
+    elif not k_min <= k3 <= k_max:
+        return _reference_flat(g, h, K, tau, weights, k_min, k_max)
     if not t_lo <= t_hi:
         return _reference_flat(g, h, K, tau, weights, k_min, k_max)
-    tt = min(max(0.0, t_lo), t_hi)
+    tt = t_lo if t_lo > 0.0 else 0.0
+    tt = t_hi if tt > t_hi else tt
     v0 = k0 + tt * n0 / n_norm
     v1 = k1 + tt * n1 / n_norm
     v2 = k2 + tt * n2 / n_norm

@@ -31,6 +31,12 @@ the null space, so such a point *is* the optimum the enumeration finds; only
 when the test fails (the active set changed) does the cycle enumerate the
 ten candidates, and remember the new active set.
 
+Everything here depends on ``G`` only through ``P``, i.e. through the
+column space of ``G``: any 4x2 matrix with the same columns gives the same
+prestress. The controller passes the actuated rows ``C`` of the closure
+Jacobian (``G = C J^-1`` with the invertible forward Jacobian ``J``, eqs
+18-30), which the pose estimate has already computed.
+
 Because ``G(u)^T tau_0(u) = 0`` at *every* pose, the prestress adds no tip
 force anywhere, hence no tip stiffness: eq 34 is applied to the spring
 torques only.
