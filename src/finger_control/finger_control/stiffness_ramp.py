@@ -15,7 +15,8 @@ box, hence convex too: when both ends are realisable there, so is every point
 between them.
 
 Everything here is scalar arithmetic on tuples (no per-call allocation of
-arrays), cheap enough for a 1 kHz loop.
+arrays), cheap enough for a 1 kHz loop; once a ramp is over, ``value`` is
+one comparison.
 """
 
 from __future__ import annotations
@@ -96,6 +97,10 @@ class ScalarRamp:
         self._end = float(value)
         self._t0 = -math.inf
         self._duration = float(duration)
+        #: from this time on the ramp is over and :meth:`value` is ``_final`` (the same number
+        #: the formula gives there: progress is non-decreasing in t).
+        self._t_final = math.inf
+        self._final = self._end
 
     @property
     def target(self) -> float:
@@ -118,6 +123,7 @@ class ScalarRamp:
         self._start = current
         self._end = float(value)
         self._t0 = t
+        self._t_final = math.inf
 
     def progress(self, t: float) -> float:
         """Smooth-step progress in [0, 1] at ``t`` [s]."""
@@ -127,8 +133,13 @@ class ScalarRamp:
 
     def value(self, t: float) -> float:
         """The ramped value at ``t`` [s]."""
+        if t >= self._t_final:
+            return self._final
         s = self.progress(t)
-        return self._start + s * (self._end - self._start)
+        v = self._start + s * (self._end - self._start)
+        if s >= 1.0:
+            self._t_final, self._final = t, v
+        return v
 
     def done(self, t: float) -> bool:
         """True once the ramp reached its target at ``t`` [s]."""
@@ -156,6 +167,8 @@ class StiffnessRamp:
         self._end = initial
         self._t0 = -math.inf
         self._duration = float(duration)
+        #: from this time on the ramp is over (progress is non-decreasing in t).
+        self._t_final = math.inf
 
     @property
     def target(self) -> Stiffness2:
@@ -187,6 +200,7 @@ class StiffnessRamp:
         self._start = current
         self._end = target
         self._t0 = t
+        self._t_final = math.inf
 
     def progress(self, t: float) -> float:
         """Smooth-step progress in [0, 1] at ``t`` [s]."""
@@ -196,8 +210,11 @@ class StiffnessRamp:
 
     def value(self, t: float) -> Stiffness2:
         """The stiffness at ``t`` [s] [N/m], on the segment from the start to the target."""
+        if t >= self._t_final:
+            return self._end
         s = self.progress(t)
         if s >= 1.0:
+            self._t_final = t
             return self._end
         return self._start.lerp(self._end, s)
 
