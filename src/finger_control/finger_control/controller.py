@@ -541,6 +541,25 @@ def _finite4(v: Quad) -> bool:
     return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2]) and math.isfinite(v[3])
 
 
+#: What a cycle keeps for its lazy state: t, status, message, estimate, task point, K, law output,
+#: law config, blending, tau, penetration, force correction, force target.
+_LastT = tuple[
+    float,
+    ControllerStatus,
+    str,
+    FusedPose,
+    TaskPoint,
+    Stiffness2,
+    LawOutput,
+    LawConfig,
+    bool,
+    Quad,
+    float,
+    float,
+    float,
+]
+
+
 class ComplianceController:
     """Joint-based (or operational) compliance control of the five-bar finger.
 
@@ -572,25 +591,10 @@ class ComplianceController:
         self._phi_d: Quad | None = None
         self._desired: tuple[float, float] | None = None
         self._state: ControllerState | None = None
-        #: the last cycle's values the lazy state is built from (None: the state is already built).
-        self._last: (
-            tuple[
-                float,
-                ControllerStatus,
-                str,
-                FusedPose,
-                TaskPoint,
-                Stiffness2,
-                LawOutput,
-                LawConfig,
-                bool,
-                Quad,
-                float,
-                float,
-                float,
-            ]
-            | None
-        ) = None
+        #: the last cycle's values the lazy state is built from (None after a fault: ``_state``).
+        self._last: _LastT | None = None
+        #: the state built from a ``_last`` tuple, with that tuple.
+        self._built: tuple[_LastT, ControllerState] | None = None
         self._pending_task = False
         #: width of the linear zone of the dead-zone compensation, as a fraction of the dead zone.
         self._db_eps = DEADBAND_LINEAR_FRACTION
@@ -609,11 +613,19 @@ class ComplianceController:
 
     @property
     def state(self) -> ControllerState | None:
-        """The state after the last update (None before the first); built when first read."""
-        st = self._state
-        if st is None and self._last is not None:
-            st = self._state = self._build_state()
-            self._last = None
+        """The state after the last update (None before the first); built when first read.
+
+        Safe to read from another thread: the cycle publishes its values as one
+        tuple, and a state is kept together with the tuple it was built from.
+        """
+        last = self._last
+        if last is None:
+            return self._state
+        built = self._built
+        if built is not None and built[0] is last:
+            return built[1]
+        st = self._build_state(last)
+        self._built = (last, st)
         return st
 
     @property
@@ -840,7 +852,6 @@ class ComplianceController:
                 message = f"pot of joint {(1, 3, 4, 5)[suspect]} does not fit the closure: left out"
         else:
             status = ControllerStatus.RUNNING
-        self._state = None
         self._last = (
             t,
             status,
@@ -963,10 +974,8 @@ class ComplianceController:
         lim = fs.correction_limit
         self._corr = lim if self._corr > lim else (-lim if self._corr < -lim else self._corr)
 
-    def _build_state(self) -> ControllerState:
-        """The :class:`ControllerState` of the last update, from the values it kept."""
-        last = self._last
-        assert last is not None
+    def _build_state(self, last: _LastT) -> ControllerState:
+        """The :class:`ControllerState` of an update, from the values it kept."""
         t, status, message, fused, point, K, out, cfg, blending, tau, penetration, corr, f_target = last
         q = fused.q
         g, h = self._kin.derivatives(q)
@@ -1013,10 +1022,9 @@ class ComplianceController:
         prev = self.state
         self._running = False
         self._task = None
-        self._last = None
         K = self._kramp.value(t)
         zero2 = (0.0, 0.0)
-        self._state = ControllerState(
+        state = ControllerState(
             t=t,
             status=ControllerStatus.FAULT,
             message=message,
@@ -1038,4 +1046,6 @@ class ComplianceController:
             force_target=self._force.value(t),
             estimate=est,
         )
+        self._state = state
+        self._last = None
         return np.zeros(4)
