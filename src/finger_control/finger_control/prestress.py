@@ -54,6 +54,9 @@ Signs = tuple[int, int, int, int]
 
 #: Relative slack on the bounds when testing a candidate.
 _SLACK = 1e-9
+#: The pairs of active bounds, and the sign patterns with a positive first entry.
+_PAIRS = tuple(itertools.combinations(range(4), 2))
+_PATTERNS: tuple[Signs, ...] = tuple((1, a, b, c) for a, b, c in itertools.product((1, -1), repeat=3))
 
 
 def null_projector(G: Sequence[Sequence[float]]) -> list[list[float]] | None:
@@ -80,17 +83,20 @@ def _enumerate(P: list[list[float]], signs: Signs, m: float) -> tuple[Quad | Non
     best: Quad | None = None
     best_norm = float("inf")
     active: tuple[int, ...] = ()
-    tol = _SLACK * m
+    lo = m - _SLACK * m
+    s0, s1, s2, s3 = signs
+    P0, P1, P2, P3 = P
     for i in range(4):
         pii = P[i][i]
         if pii <= 1e-12:
             continue
         c = signs[i] * m / pii
-        cand = (c * P[0][i], c * P[1][i], c * P[2][i], c * P[3][i])
-        kept, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
-        if kept is not best:
-            best, active = kept, (i,)
-    for i, j in itertools.combinations(range(4), 2):
+        c0, c1, c2, c3 = c * P0[i], c * P1[i], c * P2[i], c * P3[i]
+        if s0 * c0 >= lo and s1 * c1 >= lo and s2 * c2 >= lo and s3 * c3 >= lo:
+            norm = c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3
+            if norm < best_norm:
+                best, best_norm, active = (c0, c1, c2, c3), norm, (i,)
+    for i, j in _PAIRS:
         a, b, d = P[i][i], P[i][j], P[j][j]
         det = a * d - b * b
         if det <= 1e-12:
@@ -98,15 +104,14 @@ def _enumerate(P: list[list[float]], signs: Signs, m: float) -> tuple[Quad | Non
         ri, rj = signs[i] * m, signs[j] * m
         x = (d * ri - b * rj) / det
         y = (a * rj - b * ri) / det
-        cand = (
-            x * P[0][i] + y * P[0][j],
-            x * P[1][i] + y * P[1][j],
-            x * P[2][i] + y * P[2][j],
-            x * P[3][i] + y * P[3][j],
-        )
-        kept, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
-        if kept is not best:
-            best, active = kept, (i, j)
+        c0 = x * P0[i] + y * P0[j]
+        c1 = x * P1[i] + y * P1[j]
+        c2 = x * P2[i] + y * P2[j]
+        c3 = x * P3[i] + y * P3[j]
+        if s0 * c0 >= lo and s1 * c1 >= lo and s2 * c2 >= lo and s3 * c3 >= lo:
+            norm = c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3
+            if norm < best_norm:
+                best, best_norm, active = (c0, c1, c2, c3), norm, (i, j)
     return best, active
 
 
@@ -128,30 +133,22 @@ def prestress(G: Sequence[Sequence[float]], signs: Signs, magnitude: float) -> Q
     return _enumerate(P, signs, magnitude)[0]
 
 
-def _keep(
-    cand: Quad, signs: Signs, m: float, *, tol: float, best: Quad | None, best_norm: float
-) -> tuple[Quad | None, float]:
-    if all(signs[k] * cand[k] >= m - tol for k in range(4)):
-        norm = cand[0] ** 2 + cand[1] ** 2 + cand[2] ** 2 + cand[3] ** 2
-        if norm < best_norm:
-            return cand, norm
-    return best, best_norm
-
-
 def choose_signs(G: Sequence[Sequence[float]], magnitude: float) -> Signs | None:
     """The sign pattern whose prestress is smallest at this pose (None: none exists).
 
     Patterns and their negatives give the same norm; the one with a positive
     first entry is returned.
     """
+    P = null_projector(G)
+    if P is None:
+        return None
     best: Signs | None = None
     best_norm = float("inf")
-    for rest in itertools.product((1, -1), repeat=3):
-        signs: Signs = (1, rest[0], rest[1], rest[2])
-        tau = prestress(G, signs, magnitude)
+    for signs in _PATTERNS:
+        tau = _enumerate(P, signs, magnitude)[0]
         if tau is None:
             continue
-        norm = sum(v * v for v in tau)
+        norm = tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2] + tau[3] * tau[3]
         if norm < best_norm:
             best, best_norm = signs, norm
     return best
