@@ -68,12 +68,18 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   and closure Jacobian are kept, so a cycle costs one forward kinematics
   and two 2x2 solves; its closure rates also give the joint rates. The
   leave-one-out isolation runs only when the residual exceeds its threshold.
-* *Only what the law needs*: ``G`` at the measured pose only for the
-  prestress (or the ``measured`` schedule), ``H`` only where eq 34 is
-  solved (not for the operational scheme); the planned pose's inverse, ``G``
-  and ``H`` are kept while the planned point and joint targets stay the same
-  (hold, dwell), and the desired tip's inverse is reused when the planned
-  point is the desired one (hold mode, the approach in front of the wall).
+* *Only what the law needs*: no ``G`` at the measured pose at all (the
+  prestress needs only the null space of ``G^T``, which is that of the
+  closure rows the estimate already has: ``G = C J^-1``); ``G`` and ``H`` at
+  the measured pose only for the ``measured`` schedule; ``H`` only where
+  eq 34 has a ``tau . H`` term (the preload correction); the planned pose's
+  inverse, ``G`` and ``H`` kept while the planned point and joint targets
+  stay the same (hold, dwell), like the desired tip's inverse and, at the
+  fixed point, the synthesis itself; the desired tip's inverse reused when
+  the planned point is the desired one (hold mode, the approach in front of
+  the wall). While the task moves everything is recomputed every cycle
+  (nothing is extrapolated or spread over cycles), so the behaviour is that
+  of the array code.
 * *Stiffness synthesis* by :func:`finger_control.joint_synthesis.synthesize_flat`
   (eq 40 with the bounds, written out, ``k40`` returned at once when inside
   them); the *prestress* by its last active set, tested for optimality, with
@@ -85,10 +91,14 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   computed then); :attr:`ComplianceController.status` and ``message`` are
   free to read every cycle.
 
-Slower cycles, all bounded and rare: the first cycle after a (re)start (the
-task starts, the prestress sign pattern is chosen by enumeration), a blend
-of two laws (both are computed while it lasts), a pot that does not fit
-(leave-one-out), an infeasible stiffness (the numpy reference decides).
+Slower cycles, all bounded and rare: the first cycle after a (re)start
+(about 0.1 ms: the estimate starts from the pots, the task starts, the
+prestress sign pattern is chosen among the eight by enumeration), a blend of
+two laws (both are computed while it lasts, about 10 us more), a stiffness
+ramp (the synthesis memo misses), a pot that does not fit (leave-one-out),
+an infeasible stiffness (the numpy reference decides). Reading ``state``
+costs about 15 us (eq 34 at the measured pose): read it every few cycles,
+or read ``status`` / ``message``.
 
 Units: rad, rad/s, m, N, N*m, s; actuator order joints 1, 3, 4, 5.
 """
