@@ -241,3 +241,44 @@ def test_lazy_state_is_eq34_at_the_measured_pose(
     ctl.update(tuple(float(v) for v in bad), None, None, 0.3)
     assert ctl.status is ControllerStatus.DEGRADED and "joint 4" in ctl.message
     assert ctl.state is not None and ctl.state.message == ctl.message
+
+
+def test_moving_plan_lags_the_synthesis_by_at_most_two_cycles(
+    finger: FiveBar, geometry: FiveBarGeometry
+) -> None:
+    """While the planned pose moves, plan and synthesis cycles alternate: k is eq 40 at the plan of
+    this cycle or of one of the two before, and it stays within 0.2 % of this cycle's."""
+    task = TaskSettings(back_and_forth=True, dwell_time=0.0, approach_time=0.2, speed=0.02)
+    settings = ControllerSettings(preload_correction=False, prestress=0.0, velocity_cutoff=1000.0, task=task)
+    ctl = ComplianceController(geometry, settings)
+    wall_y = task.wall_y
+    Km = np.array(settings.stiffness.as_rows())
+    w = np.array(settings.weights)
+
+    def k_at(uc: tuple[float, float]) -> np.ndarray:
+        q = finger.inverse(uc)
+        G, H = finger.actuated_jacobian(q), finger.actuated_hessian(q)
+        return synthesize_joint_stiffness(G, H, Km, np.zeros(4), w, settings.k_min, settings.k_max)
+
+    history: list[np.ndarray] = []
+    worst = 0.0
+    lags = set()
+    q = finger.inverse((task.x_start, wall_y - 0.005))
+    for i in range(1500):
+        st = ctl.state
+        if st is not None and st.phase.value != "approach":
+            q = finger.inverse((st.tip_desired[0], wall_y))  # the tip rests on the wall
+        ctl.update(tuple(float(v) for v in q[ACT]), None, None, 0.001 * i)
+        st = ctl.state
+        assert st is not None
+        history.append(k_at((st.tip_desired[0], min(st.tip_desired[1], wall_y))))
+        if i < 300:  # past the approach and its first slide cycles only
+            continue
+        k = np.array(st.joint_stiffness)
+        errs = [float(np.max(np.abs(k - h))) for h in history[-3:]]
+        lag = int(np.argmin(errs[::-1]))
+        assert min(errs) < 1e-9 * float(np.max(np.abs(k))), f"cycle {i}: k is none of the last three plans'"
+        lags.add(lag)
+        worst = max(worst, errs[-1] / float(np.max(np.abs(k))))
+    assert lags <= {0, 1, 2} and len(lags) > 1
+    assert worst < 2e-3

@@ -24,8 +24,9 @@ Per cycle:
      :func:`finger_control.joint_synthesis.fast_synthesize`, equal to
      ``synthesize_joint_stiffness``), bounded to ``[k_min, k_max]``, at the
      current pose of the task: ``stiffness_pose`` ``planned`` (default) takes
-     the equilibrium the task plans (the desired tip, on the wall surface while
-     pressing), ``measured`` the estimated pose (whose pose dependence adds
+     the equilibrium the task plans (the desired tip, on the wall surface
+     while pressing; a cycle or two late while it moves, see below),
+     ``measured`` the estimated pose (whose pose dependence adds
      ``G^T diag(e) dk/du`` to the stiffness under load: 3.7 % at 3 N on the
      simulator against 0.1 % planned). With ``preload_correction`` the
      ``tau`` fed to eq 34 is the spring torque the actuators apply there
@@ -77,9 +78,20 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   stay the same (hold, dwell), like the desired tip's inverse and, at the
   fixed point, the synthesis itself; the desired tip's inverse reused when
   the planned point is the desired one (hold mode, the approach in front of
-  the wall). While the task moves everything is recomputed every cycle
-  (nothing is extrapolated or spread over cycles), so the behaviour is that
-  of the array code.
+  the wall).
+* *A moving plan is pipelined* (``planned``; computed in slices over two
+  cycles): while
+  the planned point moves (approach, slide), a *plan cycle* computes the
+  inverse kinematics, ``G`` and ``H`` at the new planned pose (with the
+  joint errors there for that cycle's targets) and keeps the previous joint
+  stiffness, and the next cycle, a *synthesis cycle*, solves eq 34/40 on
+  that plan; so a cycle carries one of the two, never both, and ``k`` is
+  eq 40 at the plan of this cycle or of one of the two before (at the
+  slide's peak speed, 37 mm/s, within 0.2 % of this cycle's;
+  ``test_fivebar_scalar.py`` checks both). Everything else (estimation,
+  joint targets, springs, prestress, limits) is computed every cycle, and a
+  still plan (hold, dwell) or the ``measured`` schedule is exactly the
+  array code's.
 * *Stiffness synthesis* by :func:`finger_control.joint_synthesis.synthesize_flat`
   (eq 40 with the bounds, written out, ``k40`` returned at once when inside
   them); the *prestress* by its last active set, tested for optimality, with
@@ -240,9 +252,11 @@ class _Cycle:
             law needs them. ``G = C J^-1`` (J = d(x, y)/d(theta1, theta3)),
             so C spans the columns of G: the null space of ``G^T`` that the
             prestress lives in is the null space of ``C^T``.
+        hold_k: keep the previous joint stiffness this cycle (a plan cycle of a
+            moving planned pose, see ``ComplianceController.update``).
     """
 
-    __slots__ = ("K", "c", "err", "errp", "gp", "hp", "rates")
+    __slots__ = ("K", "c", "err", "errp", "gp", "hold_k", "hp", "rates")
 
     def __init__(self) -> None:
         self.err: Quad = _ZERO4
@@ -252,6 +266,7 @@ class _Cycle:
         self.hp: H12 | None = None
         self.errp: Quad = _ZERO4
         self.c: G8 | None = None
+        self.hold_k = False
 
 
 #: The planned pose's (x, y_c, phi_d) key, its pose, G8, H12 (or None) and joint errors [rad].
@@ -331,6 +346,7 @@ class JointBasedLaw:
         self.needs_closure_rows = config.prestress > 0.0
         #: the last synthesis' inputs (G8, H12, K, tau) and result: the same inputs give the same k.
         self._memo: tuple[G8, H12 | None, Stiffness2, Quad, Quad] | None = None
+        self._infeasible = False
 
     def compute(self, ctx: _Cycle) -> LawOutput:
         """Torques of the four springs at this cycle."""
@@ -338,33 +354,37 @@ class JointBasedLaw:
         l0, l1, l2, l3 = cfg.torque_limit
         e0, e1, e2, e3 = ctx.err
         kp = self._k
-        if cfg.preload_correction and kp is not None:
-            # The torques the springs apply at the scheduling pose (eq 34's T_phi), as commanded
-            # (a fixed point over the cycles).
-            p0, p1, p2, p3 = ctx.errp
-            v0, v1, v2, v3 = kp[0] * p0, kp[1] * p1, kp[2] * p2, kp[3] * p3
-            tau_h: Quad = (
-                l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
-                l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
-                l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
-                l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
-            )
+        if ctx.hold_k and kp is not None:
+            kq, infeasible = kp, self._infeasible  # a plan cycle: the synthesis is the next cycle's
         else:
-            tau_h = _ZERO4
-        infeasible = False
-        gp, hp, K = ctx.gp, ctx.hp, ctx.K
-        memo = self._memo
-        if memo is not None and memo[0] is gp and memo[1] is hp and memo[2] is K and memo[3] == tau_h:
-            kq = memo[4]  # a held plan at the fixed point (hold, dwell): nothing changed
-        else:
-            h = hp if hp is not None else _ZERO12  # tau_h = 0 without the preload correction
-            try:
-                kq = synthesize_flat(gp, h, K, tau_h, cfg.weights, cfg.k_min, cfg.k_max)
-                self._memo = (gp, hp, K, tau_h, kq)
-            except StiffnessInfeasibleError:
-                infeasible = True
-                kq = self._fallback(gp, h, K)
-                self._memo = None
+            if cfg.preload_correction and kp is not None:
+                # The torques the springs apply at the scheduling pose (eq 34's T_phi), as commanded
+                # (a fixed point over the cycles).
+                p0, p1, p2, p3 = ctx.errp
+                v0, v1, v2, v3 = kp[0] * p0, kp[1] * p1, kp[2] * p2, kp[3] * p3
+                tau_h: Quad = (
+                    l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
+                    l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
+                    l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
+                    l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
+                )
+            else:
+                tau_h = _ZERO4
+            infeasible = False
+            gp, hp, K = ctx.gp, ctx.hp, ctx.K
+            memo = self._memo
+            if memo is not None and memo[0] is gp and memo[1] is hp and memo[2] is K and memo[3] == tau_h:
+                kq = memo[4]  # a held plan at the fixed point (hold, dwell): nothing changed
+            else:
+                h = hp if hp is not None else _ZERO12  # tau_h = 0 without the preload correction
+                try:
+                    kq = synthesize_flat(gp, h, K, tau_h, cfg.weights, cfg.k_min, cfg.k_max)
+                    self._memo = (gp, hp, K, tau_h, kq)
+                except StiffnessInfeasibleError:
+                    infeasible = True
+                    kq = self._fallback(gp, h, K)
+                    self._memo = None
+            self._infeasible = infeasible
         self._k = kq
         k0, k1, k2, k3 = kq
         v0, v1, v2, v3 = k0 * e0, k1 * e1, k2 * e2, k3 * e3
@@ -611,6 +631,8 @@ class ComplianceController:
         self._qa_rate: tuple[float, float] = (0.0, 0.0)
         self._qa_rate_prev: tuple[float, float, float] | None = None
         self._plan: _PlanT | None = None
+        #: the plan was made in the previous cycle and not synthesised on yet.
+        self._plan_fresh = False
         #: the last reachable desired tip (x, y) [m], its inverse and joint targets.
         self._target_memo: tuple[float, float, Q5, Quad] | None = None
         self._ctx = _Cycle()
@@ -818,18 +840,24 @@ class ComplianceController:
         ctx = self._ctx
         ctx.err, ctx.rates, ctx.K = err4, rates, K
         plan = None
+        hold_k = False
         if settings.stiffness_pose != "measured":
             tset = settings.task
             ucy = (py if py < tset.wall_y else tset.wall_y) if tset.presses() else py
             plan = self._plan
-            if (
-                plan is None
-                or plan[0] != px
-                or plan[1] != ucy
-                or plan[2] != phi_d
-                or (need_h and plan[5] is None)
-            ):
+            if plan is None or (need_h and plan[5] is None):
                 plan = self._make_plan(px, ucy, qd if ucy == py else None, phi_d, need_h)
+                self._plan_fresh = False  # the first plan: synthesised at once
+            elif plan[0] != px or plan[1] != ucy or plan[2] != phi_d:
+                # A moving plan: plan cycles and synthesis cycles alternate (module docstring).
+                if self._plan_fresh:
+                    self._plan_fresh = False  # synthesise on the plan the previous cycle made
+                else:
+                    plan = self._make_plan(px, ucy, qd if ucy == py else None, phi_d, need_h)
+                    hold_k = self._plan_fresh = plan is not None
+            else:
+                self._plan_fresh = False
+        ctx.hold_k = hold_k
         if plan is not None:
             ctx.gp, ctx.hp, ctx.errp = plan[4], plan[5], plan[6]
         else:  # measured (or the plan is unreachable)
@@ -891,6 +919,8 @@ class ComplianceController:
         self._phi_d = None
         self._qa_rate = (0.0, 0.0)
         self._qa_rate_prev = None
+        self._plan = None
+        self._plan_fresh = False
         self._law = self._make_law(settings)
 
     def _make_plan(self, px: float, ucy: float, qd: Q5 | None, phi_d: Quad, need_h: bool) -> _PlanT | None:
