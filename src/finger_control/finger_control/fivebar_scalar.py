@@ -16,7 +16,14 @@ sines and cosines:
 * :meth:`ScalarFiveBar.jacobian` / :meth:`ScalarFiveBar.derivatives`: the
   actuated Jacobian ``G`` (4 x 2, eq 30) and Hessian ``H`` (4 x 2 x 2, eq 35)
   by implicit differentiation of the two 2R chains, as
-  ``FiveBar._inverse_derivatives``.
+  ``FiveBar._inverse_derivatives``;
+* :meth:`ScalarFiveBar.inverse_derivatives`: the inverse kinematics with
+  ``G`` and ``H`` there, sharing the sines and cosines.
+
+Angle wraps are skipped for angles already in ``(-pi, pi]``, where they are
+the identity, and the working-mode test is three sign comparisons; for the
+same floats every result equals :class:`FiveBar`'s to the last bit except the
+closure rates (same formulas, summed in another order).
 
 Flat layouts (actuator order joints 1, 3, 4, 5):
 
