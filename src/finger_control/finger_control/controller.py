@@ -24,8 +24,9 @@ Per cycle:
      :func:`finger_control.joint_synthesis.fast_synthesize`, equal to
      ``synthesize_joint_stiffness``), bounded to ``[k_min, k_max]``, at the
      current pose of the task: ``stiffness_pose`` ``planned`` (default) takes
-     the equilibrium the task plans (the desired tip, on the wall surface while
-     pressing), ``measured`` the estimated pose (whose pose dependence adds
+     the equilibrium the task plans (the desired tip, on the wall surface
+     while pressing; a cycle or two late while it moves, see below),
+     ``measured`` the estimated pose (whose pose dependence adds
      ``G^T diag(e) dk/du`` to the stiffness under load: 3.7 % at 3 N on the
      simulator against 0.1 % planned). With ``preload_correction`` the
      ``tau`` fed to eq 34 is the spring torque the actuators apply there
@@ -68,12 +69,29 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   and closure Jacobian are kept, so a cycle costs one forward kinematics
   and two 2x2 solves; its closure rates also give the joint rates. The
   leave-one-out isolation runs only when the residual exceeds its threshold.
-* *Only what the law needs*: ``G`` at the measured pose only for the
-  prestress (or the ``measured`` schedule), ``H`` only where eq 34 is
-  solved (not for the operational scheme); the planned pose's inverse, ``G``
-  and ``H`` are kept while the planned point and joint targets stay the same
-  (hold, dwell), and the desired tip's inverse is reused when the planned
-  point is the desired one (hold mode, the approach in front of the wall).
+* *Only what the law needs*: no ``G`` at the measured pose at all (the
+  prestress needs only the null space of ``G^T``, which is that of the
+  closure rows the estimate already has: ``G = C J^-1``); ``G`` and ``H`` at
+  the measured pose only for the ``measured`` schedule; ``H`` only where
+  eq 34 has a ``tau . H`` term (the preload correction); the planned pose's
+  inverse, ``G`` and ``H`` kept while the planned point and joint targets
+  stay the same (hold, dwell), like the desired tip's inverse and, at the
+  fixed point, the synthesis itself; the desired tip's inverse reused when
+  the planned point is the desired one (hold mode, the approach in front of
+  the wall).
+* *A moving plan is pipelined* (``planned``; computed in slices over two
+  cycles): while
+  the planned point moves (approach, slide), a *plan cycle* computes the
+  inverse kinematics, ``G`` and ``H`` at the new planned pose (with the
+  joint errors there for that cycle's targets) and keeps the previous joint
+  stiffness, and the next cycle, a *synthesis cycle*, solves eq 34/40 on
+  that plan; so a cycle carries one of the two, never both, and ``k`` is
+  eq 40 at the plan of this cycle or of one of the two before (at the
+  slide's peak speed, 37 mm/s, within 0.2 % of this cycle's;
+  ``test_fivebar_scalar.py`` checks both). Everything else (estimation,
+  joint targets, springs, prestress, limits) is computed every cycle, and a
+  still plan (hold, dwell) or the ``measured`` schedule is exactly the
+  array code's.
 * *Stiffness synthesis* by :func:`finger_control.joint_synthesis.synthesize_flat`
   (eq 40 with the bounds, written out, ``k40`` returned at once when inside
   them); the *prestress* by its last active set, tested for optimality, with
@@ -85,10 +103,14 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   computed then); :attr:`ComplianceController.status` and ``message`` are
   free to read every cycle.
 
-Slower cycles, all bounded and rare: the first cycle after a (re)start (the
-task starts, the prestress sign pattern is chosen by enumeration), a blend
-of two laws (both are computed while it lasts), a pot that does not fit
-(leave-one-out), an infeasible stiffness (the numpy reference decides).
+Slower cycles, all bounded and rare: the first cycle after a (re)start
+(about 0.1 ms: the estimate starts from the pots, the task starts, the
+prestress sign pattern is chosen among the eight by enumeration), a blend of
+two laws (both are computed while it lasts, about 10 us more), a stiffness
+ramp (the synthesis memo misses), a pot that does not fit (leave-one-out),
+an infeasible stiffness (the numpy reference decides). Reading ``state``
+costs about 15 us (eq 34 at the measured pose): read it every few cycles,
+or read ``status`` / ``message``.
 
 Units: rad, rad/s, m, N, N*m, s; actuator order joints 1, 3, 4, 5.
 """
@@ -117,6 +139,7 @@ from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
 FloatArray = NDArray[np.float64]
 Quad = tuple[float, float, float, float]
 _ZERO4: Quad = (0.0, 0.0, 0.0, 0.0)
+_ZERO12: H12 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _rem = math.remainder
@@ -224,10 +247,16 @@ class _Cycle:
         gp: ``G8`` at the pose the stiffness is scheduled on [rad/m].
         hp: ``H12`` there [rad/m^2], or None when no active law needs it.
         errp: ``phi_d - phi`` there [rad].
-        g: ``G8`` at the measured pose, or None when no active law needs it.
+        c: the actuated rows of the closure Jacobian at the measured pose
+            (eqs 18, 21), flat like ``G8`` [rad/rad], or None when no active
+            law needs them. ``G = C J^-1`` (J = d(x, y)/d(theta1, theta3)),
+            so C spans the columns of G: the null space of ``G^T`` that the
+            prestress lives in is the null space of ``C^T``.
+        hold_k: keep the previous joint stiffness this cycle (a plan cycle of a
+            moving planned pose, see ``ComplianceController.update``).
     """
 
-    __slots__ = ("K", "err", "errp", "g", "gp", "hp", "rates")
+    __slots__ = ("K", "c", "err", "errp", "gp", "hold_k", "hp", "rates")
 
     def __init__(self) -> None:
         self.err: Quad = _ZERO4
@@ -236,7 +265,8 @@ class _Cycle:
         self.gp: G8 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self.hp: H12 | None = None
         self.errp: Quad = _ZERO4
-        self.g: G8 | None = None
+        self.c: G8 | None = None
+        self.hold_k = False
 
 
 #: The planned pose's (x, y_c, phi_d) key, its pose, G8, H12 (or None) and joint errors [rad].
@@ -284,8 +314,8 @@ class _Law(Protocol):
     config: LawConfig
     #: the law solves eq 34 (needs H at the scheduling pose).
     needs_hessian: bool
-    #: the law needs G at the measured pose (the prestress).
-    needs_measured_jacobian: bool
+    #: the law needs the closure rows at the measured pose (the prestress).
+    needs_closure_rows: bool
 
     def compute(self, ctx: _Cycle) -> LawOutput: ...
 
@@ -306,14 +336,17 @@ class JointBasedLaw:
         settings: the controller settings (for the synthesis helper).
     """
 
-    needs_hessian = True
-
     def __init__(self, config: LawConfig, settings: ControllerSettings) -> None:
         self.config = config
         self._settings = settings
         self._k: Quad | None = None
         self._prestress: PrestressTracker | None = None
-        self.needs_measured_jacobian = config.prestress > 0.0
+        #: H enters eq 34 only through tau . H: without the preload correction tau = 0.
+        self.needs_hessian = config.preload_correction
+        self.needs_closure_rows = config.prestress > 0.0
+        #: the last synthesis' inputs (G8, H12, K, tau) and result: the same inputs give the same k.
+        self._memo: tuple[G8, H12 | None, Stiffness2, Quad, Quad] | None = None
+        self._infeasible = False
 
     def compute(self, ctx: _Cycle) -> LawOutput:
         """Torques of the four springs at this cycle."""
@@ -321,27 +354,37 @@ class JointBasedLaw:
         l0, l1, l2, l3 = cfg.torque_limit
         e0, e1, e2, e3 = ctx.err
         kp = self._k
-        if cfg.preload_correction and kp is not None:
-            # The torques the springs apply at the scheduling pose (eq 34's T_phi), as commanded
-            # (a fixed point over the cycles).
-            p0, p1, p2, p3 = ctx.errp
-            v0, v1, v2, v3 = kp[0] * p0, kp[1] * p1, kp[2] * p2, kp[3] * p3
-            tau_h: Quad = (
-                l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
-                l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
-                l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
-                l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
-            )
+        if ctx.hold_k and kp is not None:
+            kq, infeasible = kp, self._infeasible  # a plan cycle: the synthesis is the next cycle's
         else:
-            tau_h = _ZERO4
-        infeasible = False
-        hp = ctx.hp
-        assert hp is not None  # needs_hessian
-        try:
-            kq = synthesize_flat(ctx.gp, hp, ctx.K, tau_h, cfg.weights, cfg.k_min, cfg.k_max)
-        except StiffnessInfeasibleError:
-            infeasible = True
-            kq = self._fallback(ctx.gp, hp, ctx.K)
+            if cfg.preload_correction and kp is not None:
+                # The torques the springs apply at the scheduling pose (eq 34's T_phi), as commanded
+                # (a fixed point over the cycles).
+                p0, p1, p2, p3 = ctx.errp
+                v0, v1, v2, v3 = kp[0] * p0, kp[1] * p1, kp[2] * p2, kp[3] * p3
+                tau_h: Quad = (
+                    l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
+                    l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
+                    l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
+                    l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
+                )
+            else:
+                tau_h = _ZERO4
+            infeasible = False
+            gp, hp, K = ctx.gp, ctx.hp, ctx.K
+            memo = self._memo
+            if memo is not None and memo[0] is gp and memo[1] is hp and memo[2] is K and memo[3] == tau_h:
+                kq = memo[4]  # a held plan at the fixed point (hold, dwell): nothing changed
+            else:
+                h = hp if hp is not None else _ZERO12  # tau_h = 0 without the preload correction
+                try:
+                    kq = synthesize_flat(gp, h, K, tau_h, cfg.weights, cfg.k_min, cfg.k_max)
+                    self._memo = (gp, hp, K, tau_h, kq)
+                except StiffnessInfeasibleError:
+                    infeasible = True
+                    kq = self._fallback(gp, h, K)
+                    self._memo = None
+            self._infeasible = infeasible
         self._k = kq
         k0, k1, k2, k3 = kq
         v0, v1, v2, v3 = k0 * e0, k1 * e1, k2 * e2, k3 * e3
@@ -350,16 +393,17 @@ class JointBasedLaw:
         s2 = l2 if v2 > l2 else (-l2 if v2 < -l2 else v2)
         s3 = l3 if v3 > l3 else (-l3 if v3 < -l3 else v3)
         q0 = q1 = q2 = q3 = 0.0
-        if self.needs_measured_jacobian:
-            g = ctx.g
-            assert g is not None
+        if self.needs_closure_rows:
+            # The prestress at the measured pose: G^T tau_0 = 0 <=> C^T tau_0 = 0 (see _Cycle).
+            c = ctx.c
+            assert c is not None
             tracker = self._prestress
             if tracker is None:
-                signs = choose_signs(jacobian_rows(g), cfg.prestress)
+                signs = choose_signs(jacobian_rows(c), cfg.prestress)
                 if signs is not None:
                     tracker = self._prestress = PrestressTracker(signs, cfg.prestress)
             if tracker is not None:
-                pre = tracker.solve(g)
+                pre = tracker.solve(c)
                 if pre is not None:
                     q0, q1, q2, q3 = pre
         d0, d1, d2, d3 = cfg.damping
@@ -409,7 +453,7 @@ class OperationalLaw:
     """
 
     needs_hessian = False
-    needs_measured_jacobian = False
+    needs_closure_rows = False
 
     def __init__(self, config: LawConfig) -> None:
         self.config = config
@@ -473,7 +517,7 @@ class BlendedLaw:
         self.new = new
         self.config = new.config
         self.needs_hessian = old.needs_hessian or new.needs_hessian
-        self.needs_measured_jacobian = old.needs_measured_jacobian or new.needs_measured_jacobian
+        self.needs_closure_rows = old.needs_closure_rows or new.needs_closure_rows
         self._ramp = ScalarRamp(0.0, duration)
         self._ramp.retarget(1.0, t0)
         self._s = 0.0
@@ -527,6 +571,25 @@ def _finite4(v: Quad) -> bool:
     return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2]) and math.isfinite(v[3])
 
 
+#: What a cycle keeps for its lazy state: t, status, message, estimate, task point, K, law output,
+#: law config, blending, tau, penetration, force correction, force target.
+_LastT = tuple[
+    float,
+    ControllerStatus,
+    str,
+    FusedPose,
+    TaskPoint,
+    Stiffness2,
+    LawOutput,
+    LawConfig,
+    bool,
+    Quad,
+    float,
+    float,
+    float,
+]
+
+
 class ComplianceController:
     """Joint-based (or operational) compliance control of the five-bar finger.
 
@@ -558,31 +621,20 @@ class ComplianceController:
         self._phi_d: Quad | None = None
         self._desired: tuple[float, float] | None = None
         self._state: ControllerState | None = None
-        #: the last cycle's values the lazy state is built from (None: the state is already built).
-        self._last: (
-            tuple[
-                float,
-                ControllerStatus,
-                str,
-                FusedPose,
-                TaskPoint,
-                Stiffness2,
-                LawOutput,
-                LawConfig,
-                bool,
-                Quad,
-                float,
-                float,
-                float,
-            ]
-            | None
-        ) = None
+        #: the last cycle's values the lazy state is built from (None after a fault: ``_state``).
+        self._last: _LastT | None = None
+        #: the state built from a ``_last`` tuple, with that tuple.
+        self._built: tuple[_LastT, ControllerState] | None = None
         self._pending_task = False
         #: width of the linear zone of the dead-zone compensation, as a fraction of the dead zone.
         self._db_eps = DEADBAND_LINEAR_FRACTION
         self._qa_rate: tuple[float, float] = (0.0, 0.0)
         self._qa_rate_prev: tuple[float, float, float] | None = None
         self._plan: _PlanT | None = None
+        #: the plan was made in the previous cycle and not synthesised on yet.
+        self._plan_fresh = False
+        #: the last reachable desired tip (x, y) [m], its inverse and joint targets.
+        self._target_memo: tuple[float, float, Q5, Quad] | None = None
         self._ctx = _Cycle()
 
     # ---------------------------------------------------------- properties
@@ -593,11 +645,19 @@ class ComplianceController:
 
     @property
     def state(self) -> ControllerState | None:
-        """The state after the last update (None before the first); built when first read."""
-        st = self._state
-        if st is None and self._last is not None:
-            st = self._state = self._build_state()
-            self._last = None
+        """The state after the last update (None before the first); built when first read.
+
+        Safe to read from another thread: the cycle publishes its values as one
+        tuple, and a state is kept together with the tuple it was built from.
+        """
+        last = self._last
+        if last is None:
+            return self._state
+        built = self._built
+        if built is not None and built[0] is last:
+            return built[1]
+        st = self._build_state(last)
+        self._built = (last, st)
         return st
 
     @property
@@ -759,12 +819,18 @@ class ComplianceController:
         self._desired = (px, py)
         message = ""
         qd: Q5 | None = None
-        try:
-            qd = kin.inverse(px, py)
-            phi_d: Quad = (qd[0], qd[2], qd[3], qd[4])
-        except FingerKinematicsError as err:
-            message = f"desired tip unreachable, holding the last joint targets: {err}"
-            phi_d = self._phi_d if self._phi_d is not None else (q[0], q[2], q[3], q[4])
+        memo = self._target_memo
+        if memo is not None and memo[0] == px and memo[1] == py and self._phi_d is memo[3]:
+            qd, phi_d = memo[2], memo[3]  # the same desired tip (hold, dwell): the same targets
+        else:
+            try:
+                qd = kin.inverse(px, py)
+                phi_d = (qd[0], qd[2], qd[3], qd[4])
+                self._target_memo = (px, py, qd, phi_d)
+            except FingerKinematicsError as err:
+                message = f"desired tip unreachable, holding the last joint targets: {err}"
+                phi_d = self._phi_d if self._phi_d is not None else (q[0], q[2], q[3], q[4])
+                self._target_memo = None
         self._phi_d = phi_d
         err4 = _joint_errors(phi_d, q[0], q[2], q[3], q[4])
 
@@ -773,32 +839,36 @@ class ComplianceController:
         need_h = law.needs_hessian
         ctx = self._ctx
         ctx.err, ctx.rates, ctx.K = err4, rates, K
-        g_meas: G8 | None = None
         plan = None
+        hold_k = False
         if settings.stiffness_pose != "measured":
             tset = settings.task
             ucy = (py if py < tset.wall_y else tset.wall_y) if tset.presses() else py
             plan = self._plan
-            if (
-                plan is None
-                or plan[0] != px
-                or plan[1] != ucy
-                or plan[2] != phi_d
-                or (need_h and plan[5] is None)
-            ):
+            if plan is None or (need_h and plan[5] is None):
                 plan = self._make_plan(px, ucy, qd if ucy == py else None, phi_d, need_h)
+                self._plan_fresh = False  # the first plan: synthesised at once
+            elif plan[0] != px or plan[1] != ucy or plan[2] != phi_d:
+                # A moving plan: plan cycles and synthesis cycles alternate (module docstring).
+                if self._plan_fresh:
+                    self._plan_fresh = False  # synthesise on the plan the previous cycle made
+                else:
+                    plan = self._make_plan(px, ucy, qd if ucy == py else None, phi_d, need_h)
+                    hold_k = self._plan_fresh = plan is not None
+            else:
+                self._plan_fresh = False
+        ctx.hold_k = hold_k
         if plan is not None:
             ctx.gp, ctx.hp, ctx.errp = plan[4], plan[5], plan[6]
-            if law.needs_measured_jacobian:
-                g_meas = kin.jacobian(q)
         else:  # measured (or the plan is unreachable)
             if need_h:
-                g_meas, ctx.hp = kin.derivatives(q)
+                ctx.gp, ctx.hp = kin.derivatives(q)
             else:
-                g_meas = kin.jacobian(q)
-                ctx.hp = None
-            ctx.gp, ctx.errp = g_meas, err4
-        ctx.g = g_meas
+                ctx.gp, ctx.hp = kin.jacobian(q), None
+            ctx.errp = err4
+        if law.needs_closure_rows:
+            dphi1, dphi3, dpsi1, dpsi3 = fused.rates
+            ctx.c = (1.0, 0.0, 0.0, 1.0, dpsi1, dpsi3 - 1.0, dphi1 - dpsi1, dphi3 - dpsi3)
 
         # 5. torques
         if isinstance(law, BlendedLaw):
@@ -820,7 +890,6 @@ class ComplianceController:
                 message = f"pot of joint {(1, 3, 4, 5)[suspect]} does not fit the closure: left out"
         else:
             status = ControllerStatus.RUNNING
-        self._state = None
         self._last = (
             t,
             status,
@@ -850,6 +919,8 @@ class ComplianceController:
         self._phi_d = None
         self._qa_rate = (0.0, 0.0)
         self._qa_rate_prev = None
+        self._plan = None
+        self._plan_fresh = False
         self._law = self._make_law(settings)
 
     def _make_plan(self, px: float, ucy: float, qd: Q5 | None, phi_d: Quad, need_h: bool) -> _PlanT | None:
@@ -943,10 +1014,8 @@ class ComplianceController:
         lim = fs.correction_limit
         self._corr = lim if self._corr > lim else (-lim if self._corr < -lim else self._corr)
 
-    def _build_state(self) -> ControllerState:
-        """The :class:`ControllerState` of the last update, from the values it kept."""
-        last = self._last
-        assert last is not None
+    def _build_state(self, last: _LastT) -> ControllerState:
+        """The :class:`ControllerState` of an update, from the values it kept."""
         t, status, message, fused, point, K, out, cfg, blending, tau, penetration, corr, f_target = last
         q = fused.q
         g, h = self._kin.derivatives(q)
@@ -993,10 +1062,9 @@ class ComplianceController:
         prev = self.state
         self._running = False
         self._task = None
-        self._last = None
         K = self._kramp.value(t)
         zero2 = (0.0, 0.0)
-        self._state = ControllerState(
+        state = ControllerState(
             t=t,
             status=ControllerStatus.FAULT,
             message=message,
@@ -1018,4 +1086,6 @@ class ComplianceController:
             force_target=self._force.value(t),
             estimate=est,
         )
+        self._state = state
+        self._last = None
         return np.zeros(4)

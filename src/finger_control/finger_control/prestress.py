@@ -31,6 +31,12 @@ the null space, so such a point *is* the optimum the enumeration finds; only
 when the test fails (the active set changed) does the cycle enumerate the
 ten candidates, and remember the new active set.
 
+Everything here depends on ``G`` only through ``P``, i.e. through the
+column space of ``G``: any 4x2 matrix with the same columns gives the same
+prestress. The controller passes the actuated rows ``C`` of the closure
+Jacobian (``G = C J^-1`` with the invertible forward Jacobian ``J``, eqs
+18-30), which the pose estimate has already computed.
+
 Because ``G(u)^T tau_0(u) = 0`` at *every* pose, the prestress adds no tip
 force anywhere, hence no tip stiffness: eq 34 is applied to the spring
 torques only.
@@ -48,6 +54,9 @@ Signs = tuple[int, int, int, int]
 
 #: Relative slack on the bounds when testing a candidate.
 _SLACK = 1e-9
+#: The pairs of active bounds, and the sign patterns with a positive first entry.
+_PAIRS = tuple(itertools.combinations(range(4), 2))
+_PATTERNS: tuple[Signs, ...] = tuple((1, a, b, c) for a, b, c in itertools.product((1, -1), repeat=3))
 
 
 def null_projector(G: Sequence[Sequence[float]]) -> list[list[float]] | None:
@@ -74,17 +83,20 @@ def _enumerate(P: list[list[float]], signs: Signs, m: float) -> tuple[Quad | Non
     best: Quad | None = None
     best_norm = float("inf")
     active: tuple[int, ...] = ()
-    tol = _SLACK * m
+    lo = m - _SLACK * m
+    s0, s1, s2, s3 = signs
+    P0, P1, P2, P3 = P
     for i in range(4):
         pii = P[i][i]
         if pii <= 1e-12:
             continue
         c = signs[i] * m / pii
-        cand = (c * P[0][i], c * P[1][i], c * P[2][i], c * P[3][i])
-        kept, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
-        if kept is not best:
-            best, active = kept, (i,)
-    for i, j in itertools.combinations(range(4), 2):
+        c0, c1, c2, c3 = c * P0[i], c * P1[i], c * P2[i], c * P3[i]
+        if s0 * c0 >= lo and s1 * c1 >= lo and s2 * c2 >= lo and s3 * c3 >= lo:
+            norm = c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3
+            if norm < best_norm:
+                best, best_norm, active = (c0, c1, c2, c3), norm, (i,)
+    for i, j in _PAIRS:
         a, b, d = P[i][i], P[i][j], P[j][j]
         det = a * d - b * b
         if det <= 1e-12:
@@ -92,15 +104,14 @@ def _enumerate(P: list[list[float]], signs: Signs, m: float) -> tuple[Quad | Non
         ri, rj = signs[i] * m, signs[j] * m
         x = (d * ri - b * rj) / det
         y = (a * rj - b * ri) / det
-        cand = (
-            x * P[0][i] + y * P[0][j],
-            x * P[1][i] + y * P[1][j],
-            x * P[2][i] + y * P[2][j],
-            x * P[3][i] + y * P[3][j],
-        )
-        kept, best_norm = _keep(cand, signs, m, tol=tol, best=best, best_norm=best_norm)
-        if kept is not best:
-            best, active = kept, (i, j)
+        c0 = x * P0[i] + y * P0[j]
+        c1 = x * P1[i] + y * P1[j]
+        c2 = x * P2[i] + y * P2[j]
+        c3 = x * P3[i] + y * P3[j]
+        if s0 * c0 >= lo and s1 * c1 >= lo and s2 * c2 >= lo and s3 * c3 >= lo:
+            norm = c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3
+            if norm < best_norm:
+                best, best_norm, active = (c0, c1, c2, c3), norm, (i, j)
     return best, active
 
 
@@ -122,30 +133,22 @@ def prestress(G: Sequence[Sequence[float]], signs: Signs, magnitude: float) -> Q
     return _enumerate(P, signs, magnitude)[0]
 
 
-def _keep(
-    cand: Quad, signs: Signs, m: float, *, tol: float, best: Quad | None, best_norm: float
-) -> tuple[Quad | None, float]:
-    if all(signs[k] * cand[k] >= m - tol for k in range(4)):
-        norm = cand[0] ** 2 + cand[1] ** 2 + cand[2] ** 2 + cand[3] ** 2
-        if norm < best_norm:
-            return cand, norm
-    return best, best_norm
-
-
 def choose_signs(G: Sequence[Sequence[float]], magnitude: float) -> Signs | None:
     """The sign pattern whose prestress is smallest at this pose (None: none exists).
 
     Patterns and their negatives give the same norm; the one with a positive
     first entry is returned.
     """
+    P = null_projector(G)
+    if P is None:
+        return None
     best: Signs | None = None
     best_norm = float("inf")
-    for rest in itertools.product((1, -1), repeat=3):
-        signs: Signs = (1, rest[0], rest[1], rest[2])
-        tau = prestress(G, signs, magnitude)
+    for signs in _PATTERNS:
+        tau = _enumerate(P, signs, magnitude)[0]
         if tau is None:
             continue
-        norm = sum(v * v for v in tau)
+        norm = tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2] + tau[3] * tau[3]
         if norm < best_norm:
             best, best_norm = signs, norm
     return best
@@ -181,15 +184,7 @@ class PrestressTracker:
             return None
         active = self._active
         if active:
-            i00, i01, i11 = s11 / det, -s01 / det, s00 / det
-            # u_k = (G^T G)^-1 g_k; P[k][i] = delta_ki - u_k . g_i (as null_projector).
-            u = (
-                (i00 * a0 + i01 * b0, i01 * a0 + i11 * b0),
-                (i00 * a1 + i01 * b1, i01 * a1 + i11 * b1),
-                (i00 * a2 + i01 * b2, i01 * a2 + i11 * b2),
-                (i00 * a3 + i01 * b3, i01 * a3 + i11 * b3),
-            )
-            cand = self._candidate(u, g, active)
+            cand = self._candidate(g, s11 / det, -s01 / det, s00 / det, active)
             if cand is not None:
                 return cand
         P = null_projector([[a0, b0], [a1, b1], [a2, b2], [a3, b3]])
@@ -200,20 +195,24 @@ class PrestressTracker:
 
     def _candidate(
         self,
-        u: tuple[tuple[float, float], ...],
         g: tuple[float, float, float, float, float, float, float, float],
+        i00: float,
+        i01: float,
+        i11: float,
         active: tuple[int, ...],
     ) -> Quad | None:
-        """The candidate of ``active`` if it passes the optimality test, else None."""
+        """The candidate of ``active`` if it passes the optimality test, else None.
+
+        ``(i00, i01, i11)`` is ``(G^T G)^-1``; column ``i`` of ``P`` is
+        ``e_i - G (G^T G)^-1 g_i``.
+        """
         signs, m = self.signs, self.magnitude
+        a0, b0, a1, b1, a2, b2, a3, b3 = g
         i = active[0]
-        gi0, gi1 = g[2 * i], g[2 * i + 1]
-        ci = (
-            (1.0 if i == 0 else 0.0) - (u[0][0] * gi0 + u[0][1] * gi1),
-            (1.0 if i == 1 else 0.0) - (u[1][0] * gi0 + u[1][1] * gi1),
-            (1.0 if i == 2 else 0.0) - (u[2][0] * gi0 + u[2][1] * gi1),
-            (1.0 if i == 3 else 0.0) - (u[3][0] * gi0 + u[3][1] * gi1),
-        )
+        gx, gy = g[2 * i], g[2 * i + 1]
+        vx, vy = i00 * gx + i01 * gy, i01 * gx + i11 * gy
+        ci = [-(a0 * vx + b0 * vy), -(a1 * vx + b1 * vy), -(a2 * vx + b2 * vy), -(a3 * vx + b3 * vy)]
+        ci[i] += 1.0
         if len(active) == 1:
             pii = ci[i]
             if pii <= 1e-12:
@@ -222,13 +221,10 @@ class PrestressTracker:
             cand = (c * ci[0], c * ci[1], c * ci[2], c * ci[3])
         else:
             j = active[1]
-            gj0, gj1 = g[2 * j], g[2 * j + 1]
-            cj = (
-                (1.0 if j == 0 else 0.0) - (u[0][0] * gj0 + u[0][1] * gj1),
-                (1.0 if j == 1 else 0.0) - (u[1][0] * gj0 + u[1][1] * gj1),
-                (1.0 if j == 2 else 0.0) - (u[2][0] * gj0 + u[2][1] * gj1),
-                (1.0 if j == 3 else 0.0) - (u[3][0] * gj0 + u[3][1] * gj1),
-            )
+            gx, gy = g[2 * j], g[2 * j + 1]
+            vx, vy = i00 * gx + i01 * gy, i01 * gx + i11 * gy
+            cj = [-(a0 * vx + b0 * vy), -(a1 * vx + b1 * vy), -(a2 * vx + b2 * vy), -(a3 * vx + b3 * vy)]
+            cj[j] += 1.0
             a, b, d = ci[i], cj[i], cj[j]
             det = a * d - b * b
             if det <= 1e-12:
