@@ -535,9 +535,8 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         self._update_count += 1
         self._update_time_sum += spent
         self._update_time_max = max(self._update_time_max, spent)
-        state = self.controller.state
-        if state is None or state.status is ControllerStatus.FAULT:
-            self._stop(state.message if state is not None else "no state")
+        if self.controller.status is ControllerStatus.FAULT:  # the state is built only when read
+            self._stop(self.controller.message or "no state")
             return None
         if self._stopped is not None:
             self.get_logger().info(f"commanding again (was: {self._stopped})")
