@@ -39,10 +39,13 @@ def _stop_ignoring_sigint() -> None:
 
 @dataclass(frozen=True)
 class ProcessSpec:
-    """One process of the group: a name for the logs and its command line."""
+    """One process of the group: a name for the logs, its command line, its CPUs."""
 
     name: str
     argv: tuple[str, ...]
+    cpus: frozenset[int] | None = None
+    """CPUs the process may run on (set right after it starts, before it makes its
+    threads, which inherit it); ``None``: any."""
 
 
 @dataclass
@@ -74,6 +77,9 @@ class ProcessGroup:
                 list(spec.argv), env=env, stdout=log, stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
             )
+        if spec.cpus:
+            with contextlib.suppress(OSError):  # fewer CPUs than asked for, or not allowed: anywhere
+                os.sched_setaffinity(proc.pid, spec.cpus)
         self._running.append((spec, proc))
         return proc
 

@@ -349,9 +349,10 @@ class SimBridgeRunner:
             answered it, the answers counted, and the cycles that stepped before their
             answer had arrived (the plant ran on an older command) since the start.
         """
-        with self.lock:
-            values = sorted(self._answer_latency)
+        with self.lock:  # a copy under the lock (the loop waits for it), the sort outside
+            values = list(self._answer_latency)
             late = self._late_answers
+        values.sort()
         if not values:
             return math.nan, math.nan, math.nan, 0, late
         def pct(p: float) -> float:

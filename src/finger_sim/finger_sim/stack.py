@@ -80,6 +80,8 @@ class StackOptions:
         check: the bounds of a good run.
         sim_faults: faults the simulator injects from the start (``finger_sim.faults``
             specs, e.g. ``locked_actuator actuator=1``).
+        pin_cpus: the simulator on the first CPU, the one-process inner loop on the second
+            (``stack.yaml`` ``pin_cpus``); the recorder and the rest anywhere.
     """
 
     duration: float
@@ -100,6 +102,7 @@ class StackOptions:
     progress_period: float = 1.0
     check: RunCheckConfig = field(default_factory=RunCheckConfig)
     sim_faults: tuple[str, ...] = ()
+    pin_cpus: bool = True
 
     def __post_init__(self) -> None:
         if not (self.duration > 0.0):
@@ -201,15 +204,28 @@ def _argv(executable: str, params: Sequence[Path], before: Sequence[str] = ()) -
     return tuple(argv)
 
 
+def loop_cpus(options: StackOptions) -> tuple[frozenset[int] | None, frozenset[int] | None]:
+    """CPUs of the simulator and of the inner loop: one each when ``pin_cpus`` and the machine
+    has two or more (the simulator stands for hardware that has its own processor, and the
+    two real-time processes then never queue behind each other); else anywhere."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if not options.pin_cpus or len(cpus) < 2:
+        return None, None
+    return frozenset({cpus[0]}), frozenset({cpus[1]})
+
+
 def process_specs(options: StackOptions, params: Sequence[Path]) -> list[ProcessSpec]:
     """The processes of the run, in start order."""
     specs = []
+    sim_cpus, loop = loop_cpus(options)
     if options.record:
         specs.append(ProcessSpec("record", _argv("finger_sim.bags.recorder_node", params)))
-    specs.append(ProcessSpec("sim", _argv("finger_sim.sim_node", params)))
+    specs.append(ProcessSpec("sim", _argv("finger_sim.sim_node", params), sim_cpus))
     if options.layout == "one_process":
         priority = ("--realtime-priority", str(options.realtime_priority))
-        specs.append(ProcessSpec("control_stack", _argv("finger_driver.control_stack", params, priority)))
+        specs.append(
+            ProcessSpec("control_stack", _argv("finger_driver.control_stack", params, priority), loop)
+        )
     else:
         specs += [
             ProcessSpec("actuator_driver", _argv("finger_driver.actuator_driver_node", params)),
@@ -421,6 +437,7 @@ def build_options(args: argparse.Namespace) -> StackOptions:
         progress_period=float(stack.get("progress_period", 1.0)),
         check=check,
         sim_faults=tuple(args.sim_fault),
+        pin_cpus=bool(stack.get("pin_cpus", True)),
     )
     return options
 
