@@ -110,7 +110,8 @@ def main(args: list[str] | None = None) -> int:
         for node in nodes:
             executor.add_node(node)
         quiet_gc()  # what exists now is never walked again by a full collection
-        spin_until_shutdown(executor, timeout_sec=0.1)
+        # Wake-ups hold the interpreter the loop thread needs: only for events, not to poll.
+        spin_until_shutdown(executor, timeout_sec=1.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (FingerDriverError, FingerControlError) as err:
