@@ -67,9 +67,14 @@ class Wire:
 
 def sniff(port: int, stop: threading.Event, wire: Wire) -> None:
     """Collect the hub's frames until ``stop``."""
+    import logging
+
     import can
 
     from finger_driver.protocol import TorqueCommand, decode
+
+    # python-can warns on every TCP read that splits a frame ("incomplete message"): noise here.
+    logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
 
     bus = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=port, tcp_tune=True)
     try:
