@@ -31,6 +31,13 @@ actuator_driver:
     diagnostics_period: 1.0      # [s] /diagnostics period
     closure_tolerance: 0.002     # [m] loop-closure residual of the pots reported as a warning
     idle_period: 0.001           # [s] receive timeout = period of the time-based checks
+    torque_slew_limit: 0.5       # [N*m per cycle] largest change of an applied torque from one command
+                                 # frame to the next (500 N*m/s at 1 kHz): a command step of 1e6 N*m
+                                 # reaches the 1.5 N*m limit in 3 cycles, not 1. The controller's own
+                                 # steps stay below it (largest 0.34 N*m in a 14 s lock-step run), so
+                                 # the normal loop is not slowed
+    reconnect_period: 0.5        # [s] wait before reopening a lost bus (the hub died); doubled per
+                                 # failed attempt up to 2 s. The fault stays latched: ~/reset brings it back
 
 ft_sensor:
   ros__parameters:
@@ -45,5 +52,5 @@ ft_sensor:
     tare_max_std_force: 0.05     # [N] largest force standard deviation in that window (steady)
     tare_max_std_torque: 0.005   # [N*m] largest torque standard deviation
     diagnostics_period: 1.0      # [s] /diagnostics period
-    reconnect_period: 1.0        # [s] retry period while the bus cannot be opened
+    reconnect_period: 1.0        # [s] retry period while the bus cannot be opened or was lost
     idle_period: 0.005           # [s] receive timeout = period of the stale check

@@ -11,6 +11,9 @@ import pytest
 
 from finger_control.params_file import load_params
 from finger_driver.actuator_core import (
+    COUNTER_SYNC_COMMANDS,
+    FOREIGN_COMMANDER_REASON,
+    FOREIGN_QUIET_TIME,
     POT_DATA_FAULTS,
     ActuatorDriverConfig,
     ActuatorDriverCore,
@@ -57,6 +60,8 @@ class Bridge:
         self.status = [ActuatorStatus.NONE] * 4
         self.counts_override: dict[int, int] = {}
         self.outputs: list[CycleOutput] = []
+        self.sent = 0
+        """Command frames the core answered with (a node would send each)."""
 
     def counts(self, index: int) -> int:
         if index in self.counts_override:
@@ -78,6 +83,8 @@ class Bridge:
         out = self.core.on_frame(can_id, data, self.now)
         if out is not None:
             self.outputs.append(out)
+            if out.command is not None:
+                self.sent += 1
         return out
 
     def pair(self, pair: int) -> CycleOutput | None:
@@ -92,8 +99,8 @@ class Bridge:
             out = self.pair(pair) or out
         return out
 
-    def heartbeat(self, state: BridgeState, boot: int = 1) -> None:
-        self.send(*encode(Heartbeat(state, 0, 0, boot, self.hb_counter)))
+    def heartbeat(self, state: BridgeState, boot: int = 1, counter_errors: int = 0) -> None:
+        self.send(*encode(Heartbeat(state, 0, counter_errors, boot, self.hb_counter)))
         self.hb_counter = (self.hb_counter + 1) % 256
 
     def run(self, cycles: int) -> CycleOutput | None:
@@ -257,11 +264,11 @@ def test_commands_clamped_to_limits_and_reported(bridge: Bridge) -> None:
     assert result.verdict is CommandVerdict.CLAMPED
     assert result.clamped == (True, False, True, False)
     assert result.torques == (1.5, -0.5, -1.0, 0.99)
-    out = bridge.cycle()
+    out = bridge.run(3)  # from zero, at most torque_slew_limit (0.5 N*m) per cycle
     assert out is not None and out.command is not None
     assert out.command.torques == (1.5, -0.5, -1.0, 0.99)
     snap = bridge.core.snapshot(bridge.now)
-    assert snap.commands_clamped == 1
+    assert snap.commands_clamped == 1 and snap.commands_over_limit == 1
     assert [a.clamp_count for a in snap.actuators] == [1, 0, 1, 0]
 
 
@@ -274,7 +281,8 @@ def test_command_timeout_ramps_to_zero(bridge: Bridge, config: ActuatorDriverCon
         assert out is not None and out.command is not None
         torques.append(out.command.torques[0])
     fresh = round(config.command_timeout / DT)
-    assert torques[: fresh - 1] == [1.0] * (fresh - 1)
+    assert torques[0] == config.torque_slew_limit  # the step from zero is slew-limited
+    assert torques[1 : fresh - 1] == [1.0] * (fresh - 2)
     ramp = torques[fresh + 1 : -6]
     assert all(b < a for a, b in itertools.pairwise(ramp))  # strictly decreasing
     assert torques[-1] == 0.0
@@ -433,6 +441,7 @@ def test_deferred_answer_skips_stale_cycles(config: ActuatorDriverConfig) -> Non
 
 def test_soft_start_counts_cycles_not_host_time(config: ActuatorDriverConfig) -> None:
     """The same cycles give the same soft-start torques however late the host ran."""
+
     def ramp(host_step: float) -> list[float]:
         bridge = Bridge(ActuatorDriverCore(config))
         bridge.heartbeat(BridgeState.READY)
@@ -816,3 +825,144 @@ def test_drives_not_on_within_enable_timeout_is_fault(bridge: Bridge, config: Ac
 def test_foreign_frames_counted_as_unknown(bridge: Bridge) -> None:
     bridge.core.on_foreign_frame()
     assert bridge.core.snapshot(bridge.now).unknown_ids == 1
+
+
+# ---------------------------------------------------------------- a second commander
+
+
+def test_a_foreign_command_frame_faults_at_once(bridge: Bridge) -> None:
+    """Any 0x100 the core is given was sent by another node (the node drops its own):
+    fault on that very frame, the reason says so, and the next command is all-clear."""
+    enabled_bridge(bridge)
+    forged = TorqueCommand((0.3, -0.1, 0.0, 0.2), (True, True, True, True), 5)
+    assert bridge.send(*encode(forged)) is None
+    assert bridge.core.mode is DriverMode.FAULT
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.system_faults == SystemFault.FOREIGN_COMMANDER and snap.foreign_commands == 1
+    assert snap.fault_reason.startswith(f"FOREIGN_COMMANDER: {FOREIGN_COMMANDER_REASON}")
+    assert "counter 5" in snap.fault_reason
+    out = bridge.cycle()
+    assert out is not None and out.command is not None
+    assert not any(out.command.enabled) and out.command.torques == (0.0,) * 4
+
+
+def test_a_malformed_foreign_command_frame_faults_too(bridge: Bridge) -> None:
+    can_id, data = encode(TorqueCommand((0.0,) * 4, (False,) * 4, 1))
+    bridge.send(can_id, data[:-1] + bytes([data[-1] ^ 0xFF]))  # bad CRC
+    assert bridge.core.snapshot(bridge.now).system_faults == SystemFault.FOREIGN_COMMANDER
+    assert "malformed" in bridge.core.fault_reason
+
+
+def test_reset_waits_until_the_other_commander_is_quiet(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.send(*encode(TorqueCommand((0.0,) * 4, (False,) * 4, 3)))
+    bridge.run(5)
+    result = bridge.core.reset(bridge.now, enable=True)
+    assert not result.ok and FOREIGN_COMMANDER_REASON in result.reason
+    for _ in range(round(FOREIGN_QUIET_TIME / DT) + 1):
+        bridge.cycle()
+    assert bridge.core.reset(bridge.now, enable=True).ok
+
+
+def test_counter_errors_rising_while_in_step_are_a_second_commander(bridge: Bridge) -> None:
+    """While the driver syncs its counter with the bridge's (its first commands may be
+    rejected) a rise of heartbeat byte 2 is expected; after that, any rise is another
+    sender's frames."""
+    bridge.heartbeat(BridgeState.READY, counter_errors=0)
+    bridge.heartbeat(BridgeState.READY, counter_errors=9)  # own first commands rejected
+    assert bridge.sent < COUNTER_SYNC_COMMANDS and bridge.core.mode is DriverMode.DISABLED
+    bridge.run(COUNTER_SYNC_COMMANDS)
+    bridge.heartbeat(BridgeState.READY, counter_errors=9)
+    enabled_bridge(bridge)
+    bridge.heartbeat(BridgeState.ACTIVE, counter_errors=9)
+    assert bridge.core.mode is DriverMode.ENABLED
+    bridge.heartbeat(BridgeState.ACTIVE, counter_errors=11)
+    assert bridge.core.mode is DriverMode.FAULT
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.system_faults == SystemFault.FOREIGN_COMMANDER and snap.foreign_counter_errors == 1
+    assert FOREIGN_COMMANDER_REASON in snap.fault_reason and "9 -> 11" in snap.fault_reason
+
+
+def test_a_restarted_bridge_counting_from_zero_is_no_second_commander(config: ActuatorDriverConfig) -> None:
+    bridge = Bridge(ActuatorDriverCore(config))
+    bridge.heartbeat(BridgeState.READY, counter_errors=7)  # counted before this driver started
+    bridge.run(COUNTER_SYNC_COMMANDS)
+    bridge.heartbeat(BridgeState.READY, counter_errors=7)
+    bridge.heartbeat(BridgeState.READY, counter_errors=0)  # fewer: the count restarted
+    bridge.heartbeat(BridgeState.READY, boot=2, counter_errors=3)  # a reboot: sync again
+    bridge.run(COUNTER_SYNC_COMMANDS // 2)
+    bridge.heartbeat(BridgeState.READY, boot=2, counter_errors=5)  # still syncing
+    assert not bridge.core.snapshot(bridge.now).system_faults & SystemFault.FOREIGN_COMMANDER
+
+
+# ---------------------------------------------------------------- torque slew limit
+
+
+def test_applied_torque_moves_at_most_the_slew_limit_per_cycle(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    step = bridge.core.config.torque_slew_limit
+    result = bridge.core.set_command([1e6, -1e6, 0.2, 0.0], bridge.now)
+    assert result.verdict is CommandVerdict.CLAMPED
+    applied = []
+    for _ in range(5):
+        out = bridge.cycle()
+        assert out is not None and out.command is not None
+        applied.append(out.command.torques)
+    assert applied[0] == (step, -step, 0.2, 0.0)
+    assert applied[1] == (2 * step, -2 * step, 0.2, 0.0)
+    assert applied[2] == applied[4] == (1.5, -1.5, 0.2, 0.0)
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.slew_limited == 2 and snap.commands_over_limit == 1  # the third step is 0.5 exactly
+    bridge.core.estop()  # torque off is immediate, not slew-limited
+    out = bridge.cycle()
+    assert out is not None and out.command is not None and out.command.torques == (0.0,) * 4
+
+
+def test_in_cycle_law_torques_are_clamped_counted_and_slew_limited(config: ActuatorDriverConfig) -> None:
+    class Wild(Law):
+        def on_cycle(self, sample: JointSample) -> list[float]:
+            self.samples.append(sample)
+            return [1e6, 0.0, 0.0, 0.0]
+
+    law = Wild()
+    bridge = Bridge(ActuatorDriverCore(config, controller=law))
+    bridge.heartbeat(BridgeState.READY)
+    bridge.run(3)
+    assert bridge.core.enable().ok
+    bridge.run(2)
+    first = [o.command.torques[0] for o in bridge.outputs[-2:] if o.command is not None]
+    ramp_cycles = config.ramp_time / DT
+    assert first[-1] == pytest.approx(min(1.5 / ramp_cycles, config.torque_slew_limit), abs=1e-3)
+    bridge.run(round(ramp_cycles) + 2)
+    torques = [o.command.torques[0] for o in bridge.outputs if o.command is not None]
+    assert all(abs(b - a) <= config.torque_slew_limit + 1e-9 for a, b in itertools.pairwise(torques))
+    assert torques[-1] == 1.5
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.commands_over_limit == len(law.samples) > 0
+
+
+def test_slew_limit_must_be_positive(config: ActuatorDriverConfig) -> None:
+    with pytest.raises(DriverConfigError, match="torque_slew_limit"):
+        ActuatorDriverConfig(pots=config.pots, torque_limit=config.torque_limit, torque_slew_limit=0.0)
+
+
+# ---------------------------------------------------------------- lost bus
+
+
+def test_a_lost_bus_faults_and_a_restored_one_takes_counters_afresh(bridge: Bridge) -> None:
+    enabled_bridge(bridge)
+    bridge.core.on_bus_lost(bridge.now, "end of stream")
+    assert bridge.core.mode is DriverMode.FAULT
+    assert bridge.core.fault_reason == "BUS_ERROR: bus connection lost: end of stream"
+    bridge.now += 1.0
+    assert not bridge.core.reset(bridge.now, enable=True).ok  # no feedback yet
+    bridge.core.on_bus_restored(bridge.now)
+    bridge.counters = [0, 0]  # a restarted simulator counts from zero: no repeat, no gap
+    bridge.hb_counter = 0
+    bridge.heartbeat(BridgeState.READY, boot=7)  # another boot count: no reboot fault either
+    bridge.run(3)
+    snap = bridge.core.snapshot(bridge.now)
+    assert snap.system_faults == SystemFault.BUS_ERROR and snap.boot_count == 7
+    assert bridge.core.reset(bridge.now, enable=True).ok
+    bridge.run(3)
+    assert bridge.core.mode is DriverMode.ENABLED

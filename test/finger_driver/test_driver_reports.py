@@ -100,3 +100,28 @@ def test_ft_reports(config_dir: Path) -> None:
     report = ft_reports("f", core.snapshot(0.004), "b", connected=True)[0]
     assert report.level is Level.OK and values(report)["samples"] == "3"
     assert math.isfinite(float(values(report)["sample_age_ms"]))
+
+
+def test_a_silent_bridge_is_reported_lost_not_in_its_last_state(config_dir: Path) -> None:
+    core = _core(config_dir)
+    snap = core.snapshot(2.0)  # the last heartbeat came at t = 0: 2 s ago
+    reports = {
+        r.name: r
+        for r in actuator_reports("d", "inactive", snap, FrameTiming(), "hub", heartbeat_timeout=0.5)
+    }
+    bus = reports["d: bus"]
+    assert "READY" not in bus.message.replace("last READY", "") and "LOST (last READY" in bus.message
+    assert values(bus)["bridge_state"].startswith("LOST") and bus.level is Level.WARN
+    lost = {
+        r.name: r
+        for r in actuator_reports("d", "inactive", snap, FrameTiming(), "hub", link_lost="end of stream")
+    }["d: bus"]
+    assert lost.level is Level.ERROR and "connection lost (end of stream)" in lost.message
+    assert values(lost)["connection"] == "lost: end of stream"
+
+
+def test_ft_reader_reports_a_lost_bus_not_only_stale(config_dir: Path) -> None:
+    core = FtCore(FtConfig.from_params(load_params(config_dir / "hardware.yaml")))
+    (report,) = ft_reports("ft", core.snapshot(5.0), "hub", True, link_lost="end of stream")
+    assert report.level is Level.ERROR and "lost (end of stream)" in report.message
+    assert values(report)["connection"] == "lost: end of stream"

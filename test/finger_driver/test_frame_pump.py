@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import queue
 import threading
 import time
@@ -111,3 +112,76 @@ def test_batch_end_comes_after_every_waiting_message() -> None:
         bus.items.put("d")
         assert wait_for(lambda: events.count("end") == 2)
     assert events == ["a", "b", "c", "end", "d", "end"]
+
+
+class EndedBus:
+    """A bus whose peer went away: ``recv`` returns "no message" at once, for ever (what
+    python-can's socketcand client does at end of stream)."""
+
+    def __init__(self) -> None:
+        self.recv_calls = 0
+        self.closed = False
+
+    def recv(self, timeout: float | None = None) -> Any:
+        self.recv_calls += 1
+        return None
+
+    def shutdown(self) -> None:
+        self.closed = True
+
+
+def test_end_of_stream_is_a_loss_then_the_pump_reconnects_with_back_off() -> None:
+    dead = EndedBus()
+    fresh = FakeBus()
+    fresh.items.put("after")
+    attempts: list[float] = []
+    lost: list[str] = []
+    restored: list[Any] = []
+    seen: list[Any] = []
+
+    def reconnect() -> Any:
+        attempts.append(time.monotonic())
+        if len(attempts) < 3:
+            raise OSError("connection refused")
+        return fresh
+
+    with FramePump(
+        dead,
+        on_message=lambda message, now: seen.append(message),
+        on_idle=lambda now: None,
+        on_error=lambda exc, where: None,
+        idle_period=0.01,
+        ended=lambda bus: bus is dead,
+        reconnect=reconnect,
+        on_lost=lost.append,
+        on_restored=lambda bus, now: restored.append(bus),
+        reconnect_period=0.02,
+    ) as pump:
+        assert wait_for(lambda: seen == ["after"])
+        assert lost == ["end of stream: the server closed the connection"] and dead.closed
+        assert restored == [fresh] and pump.connected
+        assert pump.losses == 1 and pump.reconnects == 1 and pump.reconnect_failures == 2
+        # It slept between attempts, no spinning: the first wait, then twice as long.
+        waits = [b - a for a, b in itertools.pairwise(attempts)]
+        assert waits[0] >= 0.04 - 0.005 and waits[1] >= 0.08 - 0.005
+        assert dead.recv_calls == 1
+
+
+def test_recv_failing_in_a_row_is_a_loss() -> None:
+    bus = FakeBus()
+    for _ in range(3):
+        bus.items.put(OSError("Failed to receive: reset  Traceback (most recent call last):\n x"))
+    lost: list[str] = []
+    with FramePump(
+        bus,
+        on_message=lambda message, now: None,
+        on_idle=lambda now: None,
+        on_error=lambda exc, where: None,
+        idle_period=0.001,
+        error_backoff=0.001,
+        ended=lambda bus: False,
+        on_lost=lost.append,
+    ) as pump:
+        assert wait_for(lambda: bool(lost))
+        assert lost == ["receive failed 3 time(s): OSError: Failed to receive: reset"]
+        assert not pump.connected and pump.recv_errors == 3

@@ -35,6 +35,20 @@ Faults. Any fault is latched and puts the driver into :attr:`DriverMode.FAULT`: 
 enable flag clear, zero torque (the ultrasonic motors hold by friction), until
 :meth:`ActuatorDriverCore.reset` succeeds. See :class:`ActuatorFault` and
 :class:`SystemFault` for what is detected.
+
+The commander watch (``docs/can_protocol.md``, *Threat model*). The driver is meant to be
+the only node that sends ``0x100``. A bus does not hand a node its own frames back (the
+node drops any that come marked as its own), so every ``0x100`` frame the core is given
+was sent by another node: :attr:`SystemFault.FOREIGN_COMMANDER` at once. The bridge counts
+every command it rejects for its counter in heartbeat byte 2; a host that sends every
+cycle never causes one, so once the driver's own counter is in step with the bridge
+(:data:`COUNTER_SYNC_COMMANDS` commands after it starts sending or the bus came back) a
+rise of that count is a second sender too: the same fault, at the heartbeat that shows it.
+
+Torque slew. In ``ENABLED`` each command frame's torque differs from the previous frame's
+by at most ``torque_slew_limit`` [N*m] per actuator (counted in ``slew_limited``); the soft
+start and the command-timeout ramp are applied before it. Going to zero on a fault, an
+estop or a disable is not slew-limited: torque off is immediate.
 """
 
 from __future__ import annotations
@@ -152,6 +166,24 @@ class SystemFault(IntFlag):
     """While enabled, the feedback shows a drive off (after all four were seen on), or
     the drives did not come on within ``enable_timeout``: the bridge is not applying
     the commands (watchdog, refused enable)."""
+    FOREIGN_COMMANDER = 0x40
+    """Another node commands the actuators: a ``0x100`` frame this driver did not send
+    arrived, or the bridge's count of rejected command counters (heartbeat byte 2) rose
+    while this driver, in step with the bridge, was the only sender."""
+
+
+FOREIGN_COMMANDER_REASON = "another node commands the actuators"
+"""The words every :attr:`SystemFault.FOREIGN_COMMANDER` fault reason starts with."""
+
+COUNTER_SYNC_COMMANDS = 32
+"""Commands the driver sends before it holds the bridge's counter-error count against a
+second sender: the bridge accepts only the next command counter (or the one after it), so
+a driver that starts with its own counter may see up to 14 of its first commands
+rejected, and a heartbeat may be in flight; 32 commands (32 ms at 1 kHz) cover both."""
+
+FOREIGN_QUIET_TIME = 0.5
+"""[s] a reset is refused until no foreign command frame (nor counter-error rise) came
+for this long: the other commander must have stopped first."""
 
 
 class CommandVerdict(Enum):
@@ -159,7 +191,8 @@ class CommandVerdict(Enum):
 
     ACCEPTED = "accepted"
     CLAMPED = "clamped"
-    """Accepted, at least one torque saturated at its limit."""
+    """At least one torque beyond its limit: the command is clamped to the limit and
+    applied, and counted as rejected-and-clamped (``commands_over_limit``)."""
     WRONG_LENGTH = "wrong_length"
     """Rejected: not four torques."""
     NOT_FINITE = "not_finite"
@@ -189,6 +222,8 @@ class ActuatorDriverConfig:
         feedback_timeout: [s] no feedback of a pair for this long faults its actuators.
         heartbeat_timeout: [s] no heartbeat for this long is reported (warning, not a fault).
         enable_timeout: [s] the feedback must show all four drives on this soon after enabling.
+        torque_slew_limit: [N*m per cycle] largest change of an actuator's applied torque
+            from one command frame to the next while enabled.
 
     Raises:
         DriverConfigError: a value is out of range.
@@ -207,6 +242,7 @@ class ActuatorDriverConfig:
     feedback_timeout: float = 0.05
     heartbeat_timeout: float = 0.5
     enable_timeout: float = 0.2
+    torque_slew_limit: float = 0.5
 
     def __post_init__(self) -> None:
         if len(self.pots) != NUM_ACTUATORS:
@@ -224,6 +260,7 @@ class ActuatorDriverConfig:
             "feedback_timeout",
             "heartbeat_timeout",
             "enable_timeout",
+            "torque_slew_limit",
         )
         for name in positive:
             value = getattr(self, name)
@@ -262,6 +299,7 @@ class ActuatorDriverConfig:
                     "feedback_timeout",
                     "heartbeat_timeout",
                     "enable_timeout",
+                    "torque_slew_limit",
                 )
                 if name in params
             }
@@ -405,6 +443,11 @@ class DriverSnapshot:
             done or not enabled).
         superseded_cycles: cycles closed but not answered because a newer one closed
             before the host got to answer (the host fell a cycle behind).
+        foreign_commands: ``0x100`` frames received that this driver did not send.
+        foreign_counter_errors: rises of the bridge's counter-error count while this
+            driver was in step and the only sender (commands of another node).
+        slew_limited: command frames in which ``torque_slew_limit`` held a torque back.
+        commands_over_limit: effort commands beyond ``torque_limit`` (rejected-and-clamped).
     """
 
     mode: DriverMode
@@ -438,6 +481,10 @@ class DriverSnapshot:
     cycle_period_max: float
     soft_start_remaining: float = 0.0
     superseded_cycles: int = 0
+    foreign_commands: int = 0
+    foreign_counter_errors: int = 0
+    slew_limited: int = 0
+    commands_over_limit: int = 0
 
 
 class CycleController(Protocol):
@@ -517,6 +564,10 @@ class _Counters:
     commands_rejected: dict[str, int] = field(default_factory=dict)
     command_timeouts: int = 0
     superseded_cycles: int = 0
+    foreign_commands: int = 0
+    foreign_counter_errors: int = 0
+    slew_limited: int = 0
+    commands_over_limit: int = 0
 
 
 class ActuatorDriverCore:
@@ -574,6 +625,11 @@ class ActuatorDriverCore:
         self._period_mean = 0.0
         self._period_max = 0.0
         self._last_sample: JointSample | None = None
+        self._counter_baseline: int | None = None
+        self._commands_issued = 0
+        """Command frames made (:meth:`next_command`, :meth:`safe_command`), for the sync."""
+        self._sync_until_sent = COUNTER_SYNC_COMMANDS
+        self._foreign_time: float | None = None
 
     # ------------------------------------------------------------------ mode
     @property
@@ -585,6 +641,11 @@ class ActuatorDriverCore:
     def faulted(self) -> bool:
         """Whether a fault is latched."""
         return self._mode is DriverMode.FAULT
+
+    @property
+    def fault_reason(self) -> str:
+        """The first fault's cause since the last reset ("" when none)."""
+        return self._fault_reason
 
     def enable(self) -> ReadyCheck:
         """Enable the drives (lifecycle activate): one all-clear command, then the
@@ -672,6 +733,8 @@ class ActuatorDriverCore:
                 problems.append(f"{joint} not responding")
         if self._heartbeat is not None and self._heartbeat.state is BridgeState.FAULT:
             problems.append("bridge in FAULT")
+        if self._foreign_time is not None and now - self._foreign_time < FOREIGN_QUIET_TIME:
+            problems.append(f"{FOREIGN_COMMANDER_REASON} ({(now - self._foreign_time) * 1e3:.0f} ms ago)")
         return problems
 
     def _fault(self, now: float, reason: str) -> None:
@@ -699,7 +762,8 @@ class ActuatorDriverCore:
 
         Non-finite values or a length other than four are rejected and counted (the
         previous command keeps ageing towards the timeout); torques beyond
-        ``torque_limit`` are clamped, counted per actuator and reported.
+        ``torque_limit`` are clamped to it (and applied), counted per actuator and as
+        rejected-and-clamped. The in-cycle law's torques come through here too.
 
         Args:
             torques: four joint torques [N*m], actuator order (joints 1, 3, 4, 5).
@@ -726,6 +790,7 @@ class ActuatorDriverCore:
             counters.commands_accepted += 1
             if any(clamped):
                 counters.commands_clamped += 1
+                counters.commands_over_limit += 1
                 return CommandResult(CommandVerdict.CLAMPED, self._command, clamped)  # type: ignore[arg-type]
             return CommandResult(CommandVerdict.ACCEPTED, self._command)
         counters.commands_rejected[verdict.value] = counters.commands_rejected.get(verdict.value, 0) + 1
@@ -762,7 +827,7 @@ class ActuatorDriverCore:
         if self._mode is DriverMode.ENABLED:
             self._enabled_cycles += 1
             scale = self._ramp_scale(now)
-            torques = tuple(quantize_torque(t * scale) for t in self._command)
+            torques = self._slew(tuple(quantize_torque(t * scale) for t in self._command))
             enabled = (True, True, True, True)
         else:
             torques = (0.0, 0.0, 0.0, 0.0)
@@ -773,8 +838,23 @@ class ActuatorDriverCore:
                 self._enabled_cycles = 0
                 self._drive_seen_on = [False] * NUM_ACTUATORS
         self._tx_counter = (self._tx_counter + 1) % COUNTER_MODULI[TORQUE_COMMAND_ID]
+        self._commands_issued += 1
         self._applied = torques  # type: ignore[assignment]
         return TorqueCommand(torques, enabled, self._tx_counter)  # type: ignore[arg-type]
+
+    def _slew(self, wanted: tuple[float, ...]) -> tuple[float, ...]:
+        """``wanted`` [N*m] moved at most ``torque_slew_limit`` from the last frame's torques."""
+        step = self.config.torque_slew_limit
+        kept = []
+        limited = False
+        for target, last in zip(wanted, self._applied, strict=True):
+            value = min(max(target, last - step), last + step)
+            if value != target:
+                value, limited = quantize_torque(value), True
+            kept.append(value)
+        if limited:
+            self._counters.slew_limited += 1
+        return tuple(kept)
 
     def safe_command(self) -> TorqueCommand:
         """An all-clear command frame (zero torque, flags clear), counter advanced.
@@ -782,6 +862,7 @@ class ActuatorDriverCore:
         Sent at once when a fault or the estop latches, and on cleanup.
         """
         self._tx_counter = (self._tx_counter + 1) % COUNTER_MODULI[TORQUE_COMMAND_ID]
+        self._commands_issued += 1
         self._applied = (0.0, 0.0, 0.0, 0.0)
         return TorqueCommand((0.0, 0.0, 0.0, 0.0), (False, False, False, False), self._tx_counter)
 
@@ -789,6 +870,28 @@ class ActuatorDriverCore:
     def on_sent(self) -> None:
         """The node sent a command frame."""
         self._counters.frames_sent += 1
+
+    def on_bus_lost(self, now: float, reason: str) -> None:
+        """The connection to the bus ended (end of stream, receive keeps failing): latch
+        :attr:`SystemFault.BUS_ERROR` (safe state; nothing can be sent any more)."""
+        self._system_fault(now, SystemFault.BUS_ERROR, f"bus connection lost: {reason}")
+
+    def on_bus_restored(self, now: float) -> None:
+        """A new connection to the bus is open (after :meth:`on_bus_lost`): the bridge
+        behind it may have restarted, so every counter is taken afresh (no gap, no reboot
+        is inferred from the first frames) and the command counter syncs again. The
+        fault stays latched until :meth:`reset`."""
+        self._tracker.reset()
+        for pair in self._pairs:
+            pair.last_counter = None
+            pair.fresh = False
+        self._boot_count = None
+        self._heartbeat = None
+        self._heartbeat_time = None
+        self._counter_baseline = None
+        self._sync_until_sent = self._commands_issued + COUNTER_SYNC_COMMANDS
+        for actuator in self._actuators:
+            actuator.have_previous = False
 
     def on_send_failed(self, now: float, reason: str) -> None:
         """``send()`` raised: latch :attr:`SystemFault.SEND_FAILED` (safe state)."""
@@ -817,10 +920,11 @@ class ActuatorDriverCore:
     ) -> CycleOutput | None:
         """Process one received frame.
 
-        Unknown identifiers are ignored and counted; host and F/T identifiers are
-        ignored (another node reads the F/T). Bad CRC, bad length or a repeated counter
-        drop the frame and count; ``bad_frame_limit`` in a row on a feedback
-        identifier fault its actuators.
+        Unknown identifiers are ignored and counted; F/T identifiers are ignored
+        (another node reads the F/T). A ``0x100`` command frame is another node's
+        (the caller drops the driver's own): :attr:`SystemFault.FOREIGN_COMMANDER`.
+        Bad CRC, bad length or a repeated counter drop the frame and count;
+        ``bad_frame_limit`` in a row on a feedback identifier fault its actuators.
 
         Args:
             can_id: the 11-bit identifier.
@@ -837,7 +941,10 @@ class ActuatorDriverCore:
         """
         counters = self._counters
         counters.frames_received += 1
-        if can_id in (FT_FORCE_ID, FT_TORQUE_ID, TORQUE_COMMAND_ID):
+        if can_id == TORQUE_COMMAND_ID:
+            self._on_foreign_command(data, now)
+            return None
+        if can_id in (FT_FORCE_ID, FT_TORQUE_ID):
             return None
         try:
             frame = decode(can_id, data)
@@ -859,6 +966,38 @@ class ActuatorDriverCore:
             return self._on_feedback(frame, now, defer)
         return None
 
+    def _on_foreign_command(self, data: bytes | bytearray | memoryview, now: float) -> None:
+        """A ``0x100`` frame this driver did not send: another commander."""
+        self._counters.foreign_commands += 1
+        self._foreign_time = now
+        try:
+            frame = decode(TORQUE_COMMAND_ID, data)
+        except CanFrameError as err:
+            what = f"a malformed 0x100 frame ({err})"
+        else:
+            assert isinstance(frame, TorqueCommand)
+            torques = " ".join(f"{t:.3f}" for t in frame.torques)
+            what = f"a 0x100 frame this driver did not send (counter {frame.counter}, torques {torques} N*m)"
+        self._system_fault(now, SystemFault.FOREIGN_COMMANDER, f"{FOREIGN_COMMANDER_REASON}: {what}")
+
+    def _watch_counter_errors(self, frame: Heartbeat, now: float) -> None:
+        """Heartbeat byte 2 rising while this driver, in step, is the only sender."""
+        count = frame.counter_errors
+        baseline = self._counter_baseline
+        syncing = self._commands_issued < self._sync_until_sent
+        self._counter_baseline = count
+        if baseline is None or syncing or count < baseline:
+            return  # first heartbeat, own counter not yet in step, or the bridge restarted
+        if count > baseline:
+            self._counters.foreign_counter_errors += 1
+            self._foreign_time = now
+            self._system_fault(
+                now,
+                SystemFault.FOREIGN_COMMANDER,
+                f"{FOREIGN_COMMANDER_REASON}: the bridge rejected {count - baseline} command "
+                f"counter(s) (heartbeat byte 2: {baseline} -> {count}) while this driver sends every cycle",
+            )
+
     def _bad_feedback(self, now: float, pair_index: int, detail: str) -> None:
         pair = self._pairs[pair_index]
         pair.bad_in_row += 1
@@ -878,7 +1017,10 @@ class ActuatorDriverCore:
             self._tracker.reset()
             for pair in self._pairs:
                 pair.last_counter = None
+            self._counter_baseline = None
+            self._sync_until_sent = self._commands_issued + COUNTER_SYNC_COMMANDS
         self._boot_count = frame.boot_count
+        self._watch_counter_errors(frame, now)
         self._heartbeat = frame
         self._heartbeat_time = now
         if frame.state is BridgeState.FAULT:
@@ -1187,6 +1329,10 @@ class ActuatorDriverCore:
             commands_rejected=dict(counters.commands_rejected),
             command_timeouts=counters.command_timeouts,
             superseded_cycles=counters.superseded_cycles,
+            foreign_commands=counters.foreign_commands,
+            foreign_counter_errors=counters.foreign_counter_errors,
+            slew_limited=counters.slew_limited,
+            commands_over_limit=counters.commands_over_limit,
             command_stale=self._command_time is None
             or now - self._command_time > self.config.command_timeout,
             applied=self._applied,

@@ -17,9 +17,27 @@ Lifecycle (``rclpy.lifecycle``):
 
 While configured, one command frame answers every feedback cycle and ``/joint_states``
 is published once per complete cycle, both from the receive thread (the 1 kHz path
-does not go through the executor). Any fault latches the safe state (torque off; the
-ultrasonic motors hold by friction) without leaving the lifecycle state; ``~/reset``
-clears it when nothing is wrong any more.
+does not go through the executor). Any fault latches the safe state at once (torque
+off; the ultrasonic motors hold by friction), from the receive thread. A fault that
+latches while ``active`` then also takes the lifecycle to ``inactive`` (the receive
+thread wakes the executor through a guard condition, which calls
+``trigger_deactivate``), so ``ros2 lifecycle get`` shows it; ``~/reset`` clears the fault
+when nothing is wrong any more and, when the fault had deactivated the node, activates
+it again. Every change of the drive mode, of the lifecycle by a fault, and of the bus
+connection is logged once, in one line.
+
+Dead bus. When the connection ends (the simulator's hub died: python-can's socketcand
+client returns "no message" at once, for ever; or ``recv`` keeps failing) the receive
+thread detects it (:func:`~finger_driver.can_bus.stream_ended`), latches ``BUS_ERROR``
+(drives off), and reopens the bus every ``reconnect_period`` [s] (doubling up to four
+times that) instead of spinning. The fault stays latched across the reconnection:
+``~/reset`` brings the driver back (no cleanup/configure by hand). The F/T reader of the
+one-process stack follows (it shares this bus).
+
+Second commander. Any ``0x100`` frame received that this node did not send (own frames,
+``is_rx`` false, are dropped), or a rise of the bridge's counter-error count while this
+node is the only sender, is :attr:`~finger_driver.actuator_core.SystemFault.FOREIGN_COMMANDER`
+("another node commands the actuators").
 
 Topics: ``/joint_states`` (sensor_msgs/JointState, sensor-data QoS, joint1..joint5),
 ``/finger/effort_command`` (std_msgs/Float64MultiArray, 4 torques [N*m] in actuator
@@ -55,7 +73,7 @@ from finger_driver.actuator_core import (
     DriverMode,
     JointSample,
 )
-from finger_driver.can_bus import open_bus, send_frame
+from finger_driver.can_bus import describe_error, open_bus, send_frame, stream_ended
 from finger_driver.diagnostics_msg import to_diagnostic_array
 from finger_driver.driver_reports import FrameTiming, Report, actuator_reports
 from finger_driver.errors import CanBusError, FingerDriverError
@@ -144,6 +162,23 @@ DRIVER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "idle_period", "double", 0.001, "[s] receive timeout and period of the time checks", 0.0001, 0.1
     ),
+    ParamSpec(
+        "torque_slew_limit",
+        "double",
+        0.5,
+        "[N*m per cycle] largest change of an applied torque from one command frame to the next",
+        1e-4,
+        4.1,
+    ),
+    ParamSpec(
+        "reconnect_period",
+        "double",
+        0.5,
+        "[s] wait before reopening a lost bus (doubled per failed attempt, up to 4x)",
+        0.01,
+        60.0,
+        read_only=True,
+    ),
 )
 """The node's own parameters (``config/driver.yaml``, ``actuator_driver:``)."""
 
@@ -194,10 +229,17 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         self._answer_time_mean = 0.0
         self._answer_time_max = 0.0
         self._last_error_log = 0.0
+        self._last_error_text = ""
+        self._link = ""
+        """Why the bus connection is lost ("" while connected)."""
+        self._deactivate_pending = False
+        self._deactivated_by_fault = False
+        self._fault_guard = self.create_guard_condition(self._on_fault_guard)
         self._cycle_controller: CycleController | None = None
         self._listeners: list[
             tuple[Callable[[Any, float], None], Callable[[float], None], Callable[[], None]]
         ] = []
+        self._link_listeners: list[Callable[[str], None]] = []
         self._unpublished: list[JointSample] = []
         self._stamp_anchor_ns: int | None = None
         self.stamp_reanchors = 0
@@ -228,13 +270,17 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         on_message: Callable[[Any, float], None],
         on_idle: Callable[[float], None],
         flush: Callable[[], None] = lambda: None,
+        on_link: Callable[[str], None] | None = None,
     ) -> None:
         """Hand every received frame (``on_message(message, now)``) and the idle ticks
         (``on_idle(now)``) on to another node of this process, from the receive thread,
         after the driver's own handling (the F/T reader of the one-process stack);
         ``flush()`` after each batch of frames, once the cycle's command went out (the
-        listener publishes then)."""
+        listener publishes then); ``on_link(reason)`` when the bus connection is lost
+        (``reason``) or back (``""``)."""
         self._listeners.append((on_message, on_idle, flush))
+        if on_link is not None:
+            self._link_listeners.append(on_link)
 
     def attach_cycle_controller(self, controller: CycleController) -> None:
         """Run ``controller`` inside the feedback cycle (one process, one thread: sense,
@@ -273,8 +319,13 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         interface = str(params["interface"])
         channel = str(params["channel"])
         bitrate = int(params["bitrate"]) or None
+        bus_kwargs = str(params["bus_kwargs"])
+
+        def connect() -> Any:
+            return open_bus(interface, channel, bitrate, bus_kwargs)
+
         try:
-            bus = open_bus(interface, channel, bitrate, str(params["bus_kwargs"]))
+            bus = connect()
         except CanBusError as err:
             self.get_logger().error(f"configure: {err}")
             return TransitionCallbackReturn.FAILURE
@@ -283,6 +334,7 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         )
         with self._lock:
             self._bus, self._core, self._bus_name = bus, core, f"{interface}:{channel}"
+            self._link = ""
             self._ready.clear()
         self._pump = FramePump(
             bus,
@@ -293,6 +345,11 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             idle_period=float(params["idle_period"]),
             name="actuator-driver-rx",
             boost=True,
+            ended=stream_ended,
+            reconnect=connect,
+            on_lost=self._on_bus_lost,
+            on_restored=self._on_bus_restored,
+            reconnect_period=float(params["reconnect_period"]),
         ).start()
         timeout = float(params["configure_timeout"])
         if not self._ready.wait(timeout):
@@ -315,6 +372,7 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             self.get_logger().error(f"activate refused: {result.reason}")
             return TransitionCallbackReturn.FAILURE
         self._lifecycle = "active"
+        self._deactivated_by_fault = False
         self.get_logger().info("active: torque enabled")
         return super().on_activate(state)
 
@@ -322,11 +380,13 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         """Torque off; the bus stays open."""
         self._safe_stop(disable=True)
         self._lifecycle = "inactive"
+        self.get_logger().info("inactive: torque off")
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Torque off and close the bus."""
         self._close()
+        self._deactivated_by_fault = False
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -339,6 +399,25 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         """Torque off and close the bus; back to unconfigured."""
         self._close()
         return TransitionCallbackReturn.SUCCESS
+
+    def _on_fault_guard(self) -> None:
+        """Executor thread: a fault latched while active (the receive thread asked):
+        deactivate through the lifecycle, so that the lifecycle state shows it."""
+        if not self._deactivate_pending:
+            return
+        self._deactivate_pending = False
+        with self._lock:
+            reason = "" if self._core is None or not self._core.faulted else self._core.fault_reason
+        if self._lifecycle != "active" or not reason:
+            return  # deactivated, cleaned up or reset meanwhile
+        self._deactivated_by_fault = True
+        if self.trigger_deactivate() == TransitionCallbackReturn.SUCCESS:
+            self.get_logger().warning(
+                f"lifecycle active -> inactive: fault latched ({reason}); ~/reset activates again"
+            )
+        else:
+            self._deactivated_by_fault = False
+            self.get_logger().error("lifecycle: deactivate on fault failed (drives are off)")
 
     def _safe_stop(self, disable: bool) -> None:
         with self._lock:
@@ -384,19 +463,38 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         try:
             send_frame(self._bus, can_id, data, timeout=0.005)
         except CanBusError as err:
-            self._core.on_send_failed(now, str(err))
+            self._core.on_send_failed(now, describe_error(err))
             return
         self._core.on_sent()
 
     def _after(self, before: DriverMode, now: float) -> None:
-        """Send the all-clear frame at once when the mode just fell into FAULT. Lock held."""
+        """After the core was given something: when the mode changed, log it in one line;
+        when it just fell into FAULT, send the all-clear frame at once and, while active,
+        ask the executor to deactivate. Lock held."""
         core = self._core
-        if core is not None and core.mode is DriverMode.FAULT and before is not DriverMode.FAULT:
+        if core is None or core.mode is before:
+            return
+        mode = core.mode
+        logger = self.get_logger()
+        if mode is DriverMode.FAULT:
             self._send(core.safe_command(), now)
+            if not self._ready.is_set():
+                logger.warning(
+                    f"while configuring: fault ({core.fault_reason}); cleared if it does not persist"
+                )
+                return
+            logger.error(f"FAULT latched, drives off (was {before.value}): {core.fault_reason}")
+            if self._lifecycle == "active":
+                self._deactivate_pending = True
+                self._fault_guard.trigger()
+        elif self._ready.is_set():
+            logger.info(f"drives {before.value} -> {mode.value}")
 
     def _on_message(self, message: Any, now: float) -> None:
         start = time.perf_counter()
         sample: JointSample | None = None
+        if not message.is_rx:
+            return  # this node's own frame (a bus that hands a sender its frames back)
         with self._lock:
             core = self._core
             if core is None:
@@ -475,15 +573,52 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
 
     def _on_pump_error(self, exc: BaseException, where: str) -> None:
         now = time.monotonic()
+        text = describe_error(exc)
         if where == "recv":
             with self._lock:
                 if self._core is not None:
                     before = self._core.mode
-                    self._core.on_bus_error(now, f"receive failed: {exc}")
+                    self._core.on_bus_error(now, f"receive failed: {text}")
                     self._after(before, now)
+        if where == "reconnect":
+            if text != self._last_error_text:  # one line per distinct reason while retrying
+                self._last_error_text = text
+                self.get_logger().warning(f"bus {self._bus_name}: reconnect failed ({text}); retrying")
+            return
         if now - self._last_error_log > 1.0:
             self._last_error_log = now
-            self.get_logger().error(f"receive thread: {where} raised {type(exc).__name__}: {exc}")
+            self.get_logger().error(f"receive thread: {where} raised {text}")
+
+    def _on_bus_lost(self, reason: str) -> None:
+        """Receive thread: the bus connection ended. Safe state; the pump reconnects."""
+        now = time.monotonic()
+        with self._lock:
+            self._bus = None  # nothing can be sent on it any more
+            self._link = reason
+            core = self._core
+            if core is not None:
+                before = core.mode
+                core.on_bus_lost(now, reason)
+                self._after(before, now)
+        period = float(self.get_parameter("reconnect_period").value)
+        self.get_logger().error(
+            f"bus {self._bus_name}: connection lost ({reason}); drives off, "
+            f"reconnecting every {period:g} s or more"
+        )
+        for listener in self._link_listeners:
+            listener(reason)
+
+    def _on_bus_restored(self, bus: Any, now: float) -> None:
+        """Receive thread: the pump opened the bus again."""
+        with self._lock:
+            self._bus = bus
+            self._link = ""
+            self._last_error_text = ""
+            if self._core is not None:
+                self._core.on_bus_restored(now)
+        self.get_logger().info(f"bus {self._bus_name}: reconnected; the fault stays latched until ~/reset")
+        for listener in self._link_listeners:
+            listener("")
 
     def sample_stamp(self, sample: JointSample) -> Time:
         """The ROS time of a sample: the bridge's sample time on an anchor taken from the
@@ -543,6 +678,16 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
                 return response
             result = self._core.reset(now, enable=self._lifecycle == "active")
         response.success, response.message = result.ok, result.reason
+        if not result.ok:
+            self.get_logger().warning(f"~/reset refused: {result.reason}")
+            return response
+        if self._deactivated_by_fault and self._lifecycle == "inactive":
+            # The fault had deactivated the node: the reset undoes that too.
+            if self.trigger_activate() == TransitionCallbackReturn.SUCCESS:
+                response.message = "reset; lifecycle inactive -> active, drives enabling"
+            else:
+                response.success, response.message = False, "reset, but activate failed"
+        self.get_logger().info(f"~/reset: {response.message}")
         return response
 
     def snapshot(self) -> Any:
@@ -574,15 +719,17 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         )
         self._frame_time_max = 0.0
         self._answer_time_max = 0.0
+        lifecycle = self._lifecycle + (" (deactivated by the fault)" if self._deactivated_by_fault else "")
         return actuator_reports(
             self.get_name(),
-            self._lifecycle,
+            lifecycle,
             snap,
             timing,
             self._bus_name,
             closure_residual=residual,
             closure_tolerance=float(self.get_parameter("closure_tolerance").value),
             heartbeat_timeout=float(self.get_parameter("heartbeat_timeout").value),
+            link_lost=self._link,
         )
 
     def _publish_diag(self) -> None:

@@ -14,12 +14,18 @@ where they parse (numbers, ``true``/``false``, ``null``) and as strings otherwis
 
 Every python-can failure on opening or sending is translated to
 :class:`~finger_driver.errors.CanBusError` (an ``OSError``).
+
+End of stream. python-can's socketcand client does not report a server that closed the
+connection: ``recv`` finds the socket readable, reads nothing and returns ``None`` ("no
+message") at once, for ever (a receive loop then spins at a full core).
+:func:`stream_ended` tells that case apart by peeking at the client's socket.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import select
 import socket
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -191,3 +197,46 @@ def send_frame(bus: can.BusABC, can_id: int, data: bytes, timeout: float | None 
         bus.send(message, timeout=timeout)
     except (can.CanError, OSError, ValueError) as err:
         raise CanBusError(f"sending frame 0x{can_id:X} failed: {err}") from err
+
+
+def describe_error(exc: BaseException) -> str:
+    """One line for a log or a fault reason: the exception's type and the first line of
+    its message, without the traceback some python-can errors carry in their text.
+
+    >>> describe_error(OSError("Failed to receive: reset  Traceback (most recent call last):\\n  File"))
+    'OSError: Failed to receive: reset'
+    """
+    text = str(exc).split("\n", 1)[0]
+    text = text.split("Traceback (most recent call last)", 1)[0].strip()
+    name = type(exc).__name__
+    return f"{name}: {text}" if text else name
+
+
+def _socketcand_socket(bus: object) -> socket.socket | None:
+    """The TCP socket of python-can's socketcand client (a private attribute), or ``None``."""
+    sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def stream_ended(bus: object) -> bool:
+    """Whether the bus's connection has ended (the peer closed it, or it failed).
+
+    Only stream transports can end: for python-can's socketcand client, true when its
+    socket is closed, or readable with nothing to read (end of stream) or a reset
+    connection. Every other bus: false (a SocketCAN interface that goes down makes
+    ``recv`` raise instead). Never blocks, never consumes data.
+    """
+    sock = _socketcand_socket(bus)
+    if sock is None:
+        return False
+    if sock.fileno() < 0:
+        return True
+    try:
+        readable, _, _ = select.select([sock], [], [], 0.0)
+        if not readable:
+            return False
+        return sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+    except BlockingIOError:
+        return False
+    except (OSError, ValueError):
+        return True

@@ -82,6 +82,7 @@ def actuator_reports(
     closure_residual: float = math.nan,
     closure_tolerance: float = math.inf,
     heartbeat_timeout: float = 0.5,
+    link_lost: str = "",
 ) -> list[Report]:
     """The actuator driver's statuses.
 
@@ -93,7 +94,9 @@ def actuator_reports(
         bus: ``interface:channel`` description.
         closure_residual: [m] loop-closure residual of the last sample (NaN: unknown).
         closure_tolerance: [m] residual above which the pots disagree with the geometry (WARN).
-        heartbeat_timeout: [s] heartbeat age above which the bus status warns.
+        heartbeat_timeout: [s] heartbeat age above which the bus status warns and the
+            bridge state is reported as lost (the last state heard is history, not news).
+        link_lost: why the bus connection is lost ("" while connected): bus status ERROR.
 
     Returns:
         Driver, bus, command, cycle and one status per actuator.
@@ -124,19 +127,36 @@ def actuator_reports(
             ),
         )
     ]
-    bus_bad = snap.system_faults & (SystemFault.SEND_FAILED | SystemFault.BUS_ERROR)
+    bus_bad = bool(snap.system_faults & (SystemFault.SEND_FAILED | SystemFault.BUS_ERROR)) or bool(link_lost)
     hb_late = snap.heartbeat_age > heartbeat_timeout
     bus_level = Level.ERROR if bus_bad else (Level.WARN if hb_late else Level.OK)
-    state = "none" if snap.bridge_state is None else snap.bridge_state.name
+    last = "none" if snap.bridge_state is None else snap.bridge_state.name
+    if hb_late and snap.bridge_state is not None:
+        state = f"LOST (last {last}, {_ms(snap.heartbeat_age)} ms ago)"
+    elif hb_late:
+        state = "LOST (no heartbeat)"
+    else:
+        state = last
+    if link_lost:
+        bus_message = f"{bus}: connection lost ({link_lost}), reconnecting; bridge {state}"
+    else:
+        bus_message = (
+            f"{bus}: bridge {state}"
+            + (" (send/bus failure)" if bus_bad else "")
+            + (" (heartbeat lost)" if hb_late else "")
+        )
+    foreign = snap.system_faults & SystemFault.FOREIGN_COMMANDER
+    if foreign:
+        bus_level = Level.ERROR
+        bus_message += "; another node commands the actuators"
     reports.append(
         Report(
             f"{prefix}: bus",
             bus_level,
-            f"{bus}: bridge {state}"
-            + (" (send/bus failure)" if bus_bad else "")
-            + (" (heartbeat lost)" if hb_late else ""),
+            bus_message,
             (
                 ("bus", bus),
+                ("connection", f"lost: {link_lost}" if link_lost else "open"),
                 ("frames_received", str(snap.frames_received)),
                 ("frames_sent", str(snap.frames_sent)),
                 ("send_failures", str(snap.send_failures)),
@@ -151,19 +171,29 @@ def actuator_reports(
                 ("bridge_counter_errors", str(snap.bridge_counter_errors)),
                 ("boot_count", "none" if snap.boot_count is None else str(snap.boot_count)),
                 ("heartbeat_age_ms", _ms(snap.heartbeat_age)),
+                ("foreign_commands", str(snap.foreign_commands)),
+                ("foreign_counter_errors", str(snap.foreign_counter_errors)),
             ),
         )
     )
     rejected = sum(snap.commands_rejected.values())
     stale = snap.command_stale and snap.mode is DriverMode.ENABLED
+    if stale:
+        command_message = "command stale: torque ramped to zero"
+    elif snap.commands_over_limit:
+        command_message = f"{snap.commands_over_limit} commands beyond the torque limit rejected-and-clamped"
+    else:
+        command_message = "ok"
     reports.append(
         Report(
             f"{prefix}: command",
             Level.WARN if stale else Level.OK,
-            "command stale: torque ramped to zero" if stale else "ok",
+            command_message,
             (
                 ("accepted", str(snap.commands_accepted)),
                 ("clamped", str(snap.commands_clamped)),
+                ("rejected_and_clamped", str(snap.commands_over_limit)),
+                ("slew_limited", str(snap.slew_limited)),
                 ("rejected", str(rejected)),
                 *((f"rejected_{k}", str(v)) for k, v in sorted(snap.commands_rejected.items())),
                 ("timeouts", str(snap.command_timeouts)),
@@ -218,7 +248,7 @@ def actuator_reports(
     return reports
 
 
-def ft_reports(prefix: str, snap: FtSnapshot, bus: str, connected: bool) -> list[Report]:
+def ft_reports(prefix: str, snap: FtSnapshot, bus: str, connected: bool, link_lost: str = "") -> list[Report]:
     """The F/T reader's status.
 
     Args:
@@ -226,11 +256,16 @@ def ft_reports(prefix: str, snap: FtSnapshot, bus: str, connected: bool) -> list
         snap: the core's snapshot.
         bus: ``interface:channel`` description.
         connected: whether the bus is open.
+        link_lost: why the bus connection was lost ("" while it is up): the true cause
+            of the silence, reported instead of "stale".
 
     Returns:
-        One status: ERROR when the bus is closed, the stream is stale or a fault is latched.
+        One status: ERROR when the bus is closed or lost, the stream is stale or a fault
+        is latched.
     """
-    if not connected:
+    if link_lost:
+        level, message = Level.ERROR, f"bus {bus} lost ({link_lost}): reconnecting, no F/T data"
+    elif not connected:
         level, message = Level.ERROR, f"bus {bus} not open"
     elif snap.stale:
         level, message = (
@@ -250,6 +285,7 @@ def ft_reports(prefix: str, snap: FtSnapshot, bus: str, connected: bool) -> list
             message,
             (
                 ("bus", bus),
+                ("connection", f"lost: {link_lost}" if link_lost else ("open" if connected else "not open")),
                 ("faults", _flags(snap.faults)),
                 ("fault_reason", snap.fault_reason),
                 ("stale", str(snap.stale)),

@@ -3,7 +3,13 @@
 Wires parameters, the bus, topics and services to :class:`~finger_driver.ft_core.FtCore`.
 It has its own bus connection (a second client of the simulator's hub, another
 ``virtual`` bus client, or ``socketcan``); the bus opens at start-up and, when that
-fails, again every ``reconnect_period`` [s], the status reporting ERROR meanwhile.
+fails, again every ``reconnect_period`` [s], the status reporting ERROR meanwhile. A
+connection that ends later (the hub died: end of stream, or ``recv`` failing) is
+detected by the receive thread, reported as lost (ERROR, with the reason, not merely
+"stale") and reopened every ``reconnect_period`` (doubling up to four times that). In the
+one-process stack the reader shares the actuator driver's bus and follows its
+reconnection (the driver tells it when the bus is lost and back). Each change (bus lost,
+back, data stale, data back) is logged once.
 
 Topics: ``/ft_sensor/wrench`` (geometry_msgs/WrenchStamped, sensor-data QoS, frame
 ``frame_id``), published from the receive thread for every complete sample (the sensor
@@ -25,7 +31,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
 from finger_control.ros_spin import run_node
-from finger_driver.can_bus import open_bus
+from finger_driver.can_bus import describe_error, open_bus, stream_ended
 from finger_driver.diagnostics_msg import to_diagnostic_array
 from finger_driver.driver_reports import Report, ft_reports
 from finger_driver.errors import CanBusError
@@ -46,9 +52,10 @@ class FrameSource(Protocol):
         on_message: Callable[[Any, float], None],
         on_idle: Callable[[float], None],
         flush: Callable[[], None] = ...,
+        on_link: Callable[[str], None] | None = ...,
     ) -> None: ...
-
     def get_name(self) -> str: ...
+
 
 HARDWARE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("can.ft_rate", "double", None, "[Hz] F/T sample rate of the bridge (hardware.yaml)"),
@@ -74,7 +81,7 @@ FT_PARAMS: tuple[ParamSpec, ...] = (
         "reconnect_period",
         "double",
         1.0,
-        "[s] retry period when the bus cannot be opened",
+        "[s] retry period when the bus cannot be opened or was lost",
         0.05,
         60.0,
         read_only=True,
@@ -129,6 +136,9 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
         self._pump: FramePump | None = None
         self._bus_name = f"{params['interface']}:{params['channel']}"
         self._last_error = ""
+        self._link = ""
+        """Why the bus connection is lost ("" while it is up or not yet open)."""
+        self._stale_logged = False
         self._latest: WrenchSample | None = None
         self._unpublished: list[tuple[WrenchSample, str]] = []
         self._pub = self.create_publisher(WrenchStamped, "/ft_sensor/wrench", qos_profile_sensor_data)
@@ -149,20 +159,21 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
         if self._source is not None:
             # One process, one bus: the frames come from the actuator driver's receive
             # thread, in the order they were on the wire.
-            self._source.add_frame_listener(self._on_message, self._on_idle, self._flush)
+            self._source.add_frame_listener(self._on_message, self._on_idle, self._flush, self._on_link)
             self._bus = self._source
             self._bus_name = f"shared with {self._source.get_name()}"
             self._reconnect_timer.cancel()
             self.get_logger().info(f"reading F/T frames on the bus {self._bus_name}")
             return
         params = values(self, ALL_PARAMS)
+        interface, channel = str(params["interface"]), str(params["channel"])
+        bitrate, bus_kwargs = int(params["bitrate"]) or None, str(params["bus_kwargs"])
+
+        def connect() -> Any:
+            return open_bus(interface, channel, bitrate, bus_kwargs)
+
         try:
-            bus = open_bus(
-                str(params["interface"]),
-                str(params["channel"]),
-                int(params["bitrate"]) or None,
-                str(params["bus_kwargs"]),
-            )
+            bus = connect()
         except CanBusError as err:
             if str(err) != self._last_error:
                 self.get_logger().error(f"cannot open the bus (retrying): {err}")
@@ -176,6 +187,11 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
             on_error=self._on_pump_error,
             idle_period=float(params["idle_period"]),
             name="ft-sensor-rx",
+            ended=stream_ended,
+            reconnect=connect,
+            on_lost=self._on_bus_lost,
+            on_restored=self._on_bus_restored,
+            reconnect_period=float(params["reconnect_period"]),
         ).start()
         self._reconnect_timer.cancel()
         self.get_logger().info(f"reading F/T frames on {self._bus_name}")
@@ -208,6 +224,9 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
             sample = self._core.on_frame(message.arbitration_id, message.data, now)
             frame_id = self._frame_id
         if sample is not None:
+            if self._stale_logged:
+                self._stale_logged = False
+                self.get_logger().info("F/T data back: publishing again")
             if self._source is not None:
                 self._latest = sample
                 self._unpublished.append((sample, frame_id))  # after the cycle's command
@@ -223,13 +242,42 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
     def _on_idle(self, now: float) -> None:
         with self._lock:
             went_stale = self._core.on_tick(now)
-        if went_stale:
-            self.get_logger().error("F/T data stale: publishing stopped", throttle_duration_sec=1.0)
+        if went_stale and not self._stale_logged:
+            self._stale_logged = True
+            cause = f" (bus lost: {self._link})" if self._link else ""
+            self.get_logger().error(f"F/T data stale: publishing stopped{cause}")
 
     def _on_pump_error(self, exc: BaseException, where: str) -> None:
-        self.get_logger().error(
-            f"receive thread: {where} raised {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
-        )
+        text = describe_error(exc)
+        if where == "reconnect":
+            if text != self._last_error:
+                self._last_error = text
+                self.get_logger().warning(f"bus {self._bus_name}: reconnect failed ({text}); retrying")
+            return
+        self.get_logger().error(f"receive thread: {where} raised {text}", throttle_duration_sec=1.0)
+
+    def _on_link(self, reason: str) -> None:
+        """The bus connection was lost (``reason``) or is back (``""``); shared bus: from the
+        driver's receive thread."""
+        self._link = reason
+        if self._source is None:
+            return  # own bus: _on_bus_lost / _on_bus_restored log
+        if reason:
+            self.get_logger().error(f"bus {self._bus_name} lost ({reason}): no F/T data until it is back")
+        else:
+            self.get_logger().info(f"bus {self._bus_name} back")
+
+    def _on_bus_lost(self, reason: str) -> None:
+        """Own bus, receive thread: the connection ended; the pump reconnects."""
+        self._link = reason
+        self.get_logger().error(f"bus {self._bus_name}: connection lost ({reason}); reconnecting")
+
+    def _on_bus_restored(self, bus: Any, now: float) -> None:
+        """Own bus, receive thread: the pump opened the bus again."""
+        self._bus = bus
+        self._link = ""
+        self._last_error = ""
+        self.get_logger().info(f"bus {self._bus_name}: reconnected")
 
     @property
     def latest(self) -> WrenchSample | None:
@@ -266,7 +314,7 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
 
     def reports(self) -> list[Report]:
         """The diagnostics content now."""
-        return ft_reports(self.get_name(), self.snapshot(), self._bus_name, self._bus is not None)
+        return ft_reports(self.get_name(), self.snapshot(), self._bus_name, self._bus is not None, self._link)
 
     def _publish_diag(self) -> None:
         self._diag_pub.publish(
