@@ -16,6 +16,7 @@ shared and the simulator runs in the same process.
 
 from __future__ import annotations
 
+import itertools
 import math
 import queue
 import signal
@@ -47,6 +48,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from finger_control.params_file import load_params  # noqa: E402
 from finger_driver.actuator_core import ActuatorFault, DriverMode, SystemFault  # noqa: E402
 from finger_driver.actuator_driver_node import ActuatorDriverNode  # noqa: E402
+from finger_driver.driver_reports import Level  # noqa: E402
 from finger_sim.can_hub import CanHub  # noqa: E402
 from finger_sim.faults import Fault  # noqa: E402
 from finger_sim.sim_runner import SimBridgeRunner  # noqa: E402
@@ -463,7 +465,9 @@ def test_pot_noise_burst_is_an_impossible_jump(rig: Rig) -> None:
     rig.assert_safe()
     faults = rig.snapshot().actuators[1].faults
     assert faults & (ActuatorFault.JUMP | ActuatorFault.OUT_OF_RANGE)
-    assert math.isnan(rig.joints[-1].position[2])
+    # The joint states taken so far may still be from before the fault (a sensor-data
+    # reader holds the newest few): wait for one published after it.
+    assert rig.spin_until(lambda: math.isnan(rig.joints[-1].position[2]))
 
 
 def test_locked_actuator_reported_as_motor_fault(rig: Rig) -> None:
@@ -610,3 +614,209 @@ def test_executable_takes_ros_args_and_stops_on_sigint(config_dir: Path, repo_ro
     ]
     seen, rc = run_until_logged(command, "autostart: configure failed")
     assert seen and rc == 0
+
+
+# ---------------------------------------------------------------- CAN path safety (issue 12)
+
+
+def _hub_client(hub: CanHub) -> Any:
+    """A third node on the hub: python-can's stock socketcand client."""
+    return can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=hub.port)
+
+
+def _thread_cpu_ticks(thread: threading.Thread) -> int:
+    """CPU time [clock ticks] a thread of this process used so far (Linux /proc)."""
+    fields = Path(f"/proc/self/task/{thread.native_id}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])  # utime + stime
+
+
+def test_a_third_client_commanding_is_caught_and_reset_waits_for_it(
+    make_rig: Callable[..., Rig], capfd: pytest.CaptureFixture[str]
+) -> None:
+    from finger_driver.actuator_core import FOREIGN_COMMANDER_REASON
+    from finger_driver.protocol import TorqueCommand, encode
+
+    with CanHub(host="127.0.0.1", port=0) as hub:
+        rig = make_rig(hub=hub)
+        rig.bring_up()
+        with _hub_client(hub) as other:
+            assert hub.wait_for_clients(2, 5.0)
+            sniffed = None
+            deadline = time.monotonic() + 5.0
+            while sniffed is None and time.monotonic() < deadline:  # the driver's own frames
+                message = other.recv(0.1)
+                if message is not None and message.arbitration_id == 0x100:
+                    sniffed = message
+            assert sniffed is not None
+            # A forged command: correct CRC, drives on, a small torque.
+            can_id, data = encode(TorqueCommand((0.01, 0.0, 0.0, 0.0), (True,) * 4, 7))
+            other.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            assert rig.spin_until(lambda: rig.mode() is DriverMode.FAULT)
+            snap = rig.snapshot()
+            assert snap.system_faults == SystemFault.FOREIGN_COMMANDER and snap.foreign_commands == 1
+            assert FOREIGN_COMMANDER_REASON in snap.fault_reason and "counter 7" in snap.fault_reason
+            # The latched fault shows in the lifecycle state.
+            assert rig.spin_until(lambda: rig.driver.lifecycle_label == "inactive")
+            assert rig.state() == "inactive"
+            assert rig.fresh_diagnostics(lambda: rig.status("driver") is not None)
+            driver = rig.status("driver")
+            assert driver is not None and driver.level == DiagnosticStatus.ERROR
+            assert FOREIGN_COMMANDER_REASON in driver.message
+            bus = rig.status("bus")
+            assert bus is not None and bus.level == DiagnosticStatus.ERROR
+            # A replay of a sniffed frame is caught the same way; no reset while it goes on.
+            other.send(sniffed)
+            assert rig.spin_until(lambda: rig.snapshot().foreign_commands == 2)
+            refused = rig.call(rig.reset_client, Trigger.Request())
+            assert not refused.success and FOREIGN_COMMANDER_REASON in refused.message
+        # The other node is gone: once it has been quiet, ~/reset brings the driver back.
+        assert rig.spin_until(lambda: rig.call(rig.reset_client, Trigger.Request()).success, 8.0)
+        assert rig.state() == "active"
+        assert rig.spin_until(lambda: all(rig.drives()[1]))
+        rig.close()
+    log = capfd.readouterr().err
+    faults = [line for line in log.splitlines() if "FAULT latched" in line]
+    assert len(faults) == 1 and FOREIGN_COMMANDER_REASON in faults[0], faults
+    assert sum("lifecycle active -> inactive" in line for line in log.splitlines()) == 1
+
+
+def test_counter_errors_from_replays_are_caught_without_hearing_the_frames(
+    make_rig: Callable[..., Rig],
+) -> None:
+    """The bridge reports what the driver cannot see itself (a sender it does not hear):
+    replayed frames rejected by the bridge's counter rule raise heartbeat byte 2."""
+    from finger_driver.actuator_core import FOREIGN_COMMANDER_REASON
+
+    with CanHub(host="127.0.0.1", port=0) as hub:
+        rig = make_rig(hub=hub)
+        rig.bring_up()
+        core = rig.driver._core
+        assert core is not None
+        original = core.on_frame
+
+        def deaf(can_id: int, data: Any, now: float, defer: bool = False) -> Any:
+            return None if can_id == 0x100 else original(can_id, data, now, defer)
+
+        core.on_frame = deaf  # type: ignore[method-assign]  # the driver does not hear 0x100
+        with _hub_client(hub) as other:
+            assert hub.wait_for_clients(2, 5.0)
+            sniffed = None
+            while sniffed is None:
+                message = other.recv(1.0)
+                assert message is not None
+                if message.arbitration_id == 0x100:
+                    sniffed = message
+            for _ in range(5):
+                other.send(sniffed)
+            assert rig.spin_until(lambda: rig.mode() is DriverMode.FAULT)
+        snap = rig.snapshot()
+        assert snap.system_faults == SystemFault.FOREIGN_COMMANDER and snap.foreign_counter_errors >= 1
+        assert "heartbeat byte 2" in snap.fault_reason and FOREIGN_COMMANDER_REASON in snap.fault_reason
+        rig.close()
+
+
+def test_a_dead_hub_is_survived_and_reset_brings_the_driver_back(
+    make_rig: Callable[..., Rig], config_dir: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    from finger_driver.ft_sensor_node import FtSensorNode
+
+    hub = CanHub(host="127.0.0.1", port=0).start()
+    port = hub.port
+    rig = make_rig(hub=hub, reconnect_period=0.2)
+    ft_params = load_params([config_dir / "hardware.yaml", config_dir / "driver.yaml"], node_name="ft_sensor")
+    ft_params.update(
+        interface="socketcand",
+        channel="can0",
+        bus_kwargs=f"host=127.0.0.1,port={port}",
+        stale_timeout=0.3,
+        reconnect_period=0.2,
+    )
+    overrides = [Parameter(k, value=v) for k, v in ft_params.items()]
+    ft_own = FtSensorNode("ft_own", context=rig.context, parameter_overrides=overrides)
+    ft_shared = FtSensorNode(
+        "ft_shared", frame_source=rig.driver, context=rig.context, parameter_overrides=overrides
+    )
+    hub2: CanHub | None = None
+    try:
+        rig.executor.add_node(ft_own)
+        rig.executor.add_node(ft_shared)
+        rig.bring_up()
+        assert rig.spin_until(lambda: ft_own.latest is not None and ft_shared.latest is not None)
+        # The simulator dies, its hub with it: every client's stream ends.
+        rig.sim.shutdown()
+        hub.shutdown()
+        assert rig.spin_until(lambda: rig.mode() is DriverMode.FAULT and rig.driver._pump is not None)
+        pump = rig.driver._pump
+        assert pump is not None and rig.spin_until(lambda: pump.losses == 1)
+        snap = rig.snapshot()
+        assert snap.system_faults & SystemFault.BUS_ERROR and "Traceback" not in snap.fault_reason
+        assert rig.spin_until(lambda: rig.driver.lifecycle_label == "inactive")
+        assert rig.state() == "inactive"
+        own_pump = ft_own._pump
+        assert own_pump is not None and rig.spin_until(lambda: own_pump.losses == 1)
+        # No receive thread spins on the dead stream (one would use ~100 ticks a second).
+        threads = (pump._thread, own_pump._thread)
+        before = [_thread_cpu_ticks(t) for t in threads]
+        start = time.monotonic()
+        rig.spin_until(lambda: time.monotonic() - start > 1.0, 2.0)
+        used = [_thread_cpu_ticks(t) - b for t, b in zip(threads, before, strict=True)]
+        assert all(u < 30 for u in used), used
+        # The true state on /diagnostics: the bus is lost, the bridge is not "ACTIVE".
+        assert rig.fresh_diagnostics(lambda: rig.status("bus") is not None)
+        bus = rig.status("bus")
+        assert bus is not None and bus.level == DiagnosticStatus.ERROR
+        assert "connection lost" in bus.message and "bridge ACTIVE" not in bus.message
+        for node in (ft_own, ft_shared):
+            (report,) = node.reports()
+            assert report.level is Level.ERROR and "lost" in report.message, report
+        refused = rig.call(rig.reset_client, Trigger.Request())
+        assert not refused.success and "no feedback" in refused.message
+        # The simulator restarts on the same port: the drivers reconnect, ~/reset brings it back.
+        hub2 = CanHub(host="127.0.0.1", port=port).start()
+        rig.sim = SimBridgeRunner.from_config_dir(
+            config_dir, hub2.local_bus("can0"), overrides=SIM_OVERRIDES, own_bus=True
+        )
+        rig.sim.start()
+        assert rig.spin_until(lambda: pump.reconnects == 1 and own_pump.reconnects == 1, 10.0)
+        assert rig.spin_until(lambda: rig.call(rig.reset_client, Trigger.Request()).success, 10.0)
+        assert rig.state() == "active"
+        assert rig.spin_until(lambda: all(rig.drives()[1]))
+        assert rig.spin_until(
+            lambda: all(n.reports()[0].level is Level.OK for n in (ft_own, ft_shared))
+        )
+        assert rig.fresh_diagnostics(lambda: rig.value("bus", "bridge_state") == "ACTIVE")
+        log = capfd.readouterr().err
+        assert sum("connection lost" in line for line in log.splitlines()) >= 2  # driver + own F/T
+        assert "Traceback" not in log
+    finally:
+        for node in (ft_shared, ft_own):
+            rig.executor.remove_node(node)
+            node.destroy_node()
+        rig.close()
+        hub.shutdown()
+        if hub2 is not None:
+            hub2.shutdown()
+
+
+def test_an_absurd_effort_command_is_clamped_counted_and_slew_limited(make_rig: Callable[..., Rig]) -> None:
+    # Inside the motors' dead band: joint 5 limited to 0.015 N*m, slewed 0.002 N*m per cycle.
+    rig = make_rig(**{"actuators.torque_limit": [1.5, 1.5, 1.0, 0.015], "torque_slew_limit": 0.002})
+    applied: list[float] = []
+    rig.sim.add_cycle_hook(lambda runner: applied.append(runner.bridge.drives[0][3]))
+    rig.bring_up()
+    start = len(applied)
+
+    def streamed() -> bool:
+        rig.command([0.0, 0.0, 0.0, 1e6])
+        return rig.drives()[0][3] == 0.015
+
+    assert rig.spin_until(streamed)
+    seen = applied[start:]
+    assert len({round(t, 6) for t in seen}) >= 5  # a ramp, not a step
+    steps = [abs(b - a) for a, b in itertools.pairwise(seen)]
+    assert max(steps) <= 2 * 0.002 + 1e-9  # two commands may land in one simulated cycle
+    snap = rig.snapshot()
+    assert snap.commands_over_limit >= 1 and snap.slew_limited >= 5
+    assert rig.fresh_diagnostics(lambda: int(rig.value("command", "rejected_and_clamped") or 0) >= 1)
+    assert int(rig.value("command", "slew_limited") or 0) >= 5
+    assert rig.mode() is DriverMode.ENABLED

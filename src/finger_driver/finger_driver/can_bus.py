@@ -39,16 +39,21 @@ SOCKETCAND_LOGGER = "can.interfaces.socketcand.socketcand"
 """The logger of python-can's socketcand client."""
 
 _INCOMPLETE_PREFIX = "Got incomplete message"
+_FAILED_PREFIX = "Failed to receive"
 
 
 class _IncompleteMessageFilter(logging.Filter):
     """Drops python-can's socketcand "Got incomplete message => waiting for more data"
     warning: it fires whenever a frame's text is split across two TCP reads, which
     is normal on a stream socket; the client then waits for the rest and loses
-    nothing. Every other record (including the one about discarding data) passes."""
+    nothing. Also drops its "Failed to receive: ... Traceback ..." error: the exception
+    it raises right after carries the same text, and the receive thread reports it in
+    one line (:func:`describe_error`), traceback-free. Every other record (including
+    the one about discarding data) passes."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not str(record.msg).startswith(_INCOMPLETE_PREFIX)
+        text = str(record.msg)
+        return not (text.startswith(_INCOMPLETE_PREFIX) or text.startswith(_FAILED_PREFIX))
 
 
 _FILTER = _IncompleteMessageFilter()

@@ -9,10 +9,11 @@ for ``error_backoff`` seconds before it tries again. The thread only stops on
 :meth:`FramePump.shutdown`.
 
 Lost connection. A stream transport whose peer went away (python-can's socketcand
-client after the hub died) returns "no message" at once, for ever, instead of waiting
-its timeout: the loop would spin at a full core. With an ``ended`` probe
-(:func:`finger_driver.can_bus.stream_ended`) the pump checks every early "no message"
-and every ``recv`` error; the connection counts as lost when the probe says it ended or
+client after the hub died) finds its socket readable with nothing to read: its
+``recv(timeout)`` then spins for the whole timeout and returns "no message", for ever (a
+full core). With an ``ended`` probe (:func:`finger_driver.can_bus.stream_ended`) the pump
+checks after a "no message" (at most every :data:`PROBE_INTERVAL`) and after every
+``recv`` error; the connection counts as lost when the probe says it ended or
 ``recv`` failed ``lost_after_errors`` times in a row. Then ``on_lost(reason)`` is called
 once, the old bus is shut down, and the pump calls ``reconnect()`` (a bus factory) after
 ``reconnect_period``, doubling the wait after each failed attempt up to
@@ -34,6 +35,10 @@ from finger_control.realtime import boost_current_thread
 from finger_driver.can_bus import describe_error
 
 LOG = logging.getLogger(__name__)
+
+PROBE_INTERVAL = 0.01
+"""[s] shortest time between two end-of-stream probes after "no message" (a probe is one
+``select``; it bounds the spinning on a dead stream to about this long)."""
 
 
 class FramePump:
@@ -96,6 +101,7 @@ class FramePump:
         self._retry_delay = reconnect_period
         self._next_attempt = 0.0
         self._errors_in_row = 0
+        self._last_probe = -PROBE_INTERVAL
         self._bus = bus
         self._on_message = on_message
         self._on_idle = on_idle
@@ -234,7 +240,6 @@ class FramePump:
             if self._bus is None:
                 next_idle = self._disconnected_turn(next_idle)
                 continue
-            start = time.monotonic()
             try:
                 message = self._bus.recv(self._idle_period)
             except Exception as exc:
@@ -248,13 +253,13 @@ class FramePump:
                 message = None
             else:
                 self._errors_in_row = 0
-                if (
-                    message is None
-                    and time.monotonic() - start < 0.5 * self._idle_period
-                    and self._probe_ended()
-                ):
-                    self._lose("end of stream: the server closed the connection")
-                    continue
+                if message is None and self._ended is not None:
+                    probe_time = time.monotonic()
+                    if probe_time - self._last_probe >= PROBE_INTERVAL:
+                        self._last_probe = probe_time
+                        if self._probe_ended():
+                            self._lose("end of stream: the server closed the connection")
+                            continue
             now = time.monotonic()
             if message is not None:
                 while message is not None:
