@@ -56,7 +56,16 @@ from finger_sim.sim_runner import SimBridgeRunner  # noqa: E402
 pytestmark = pytest.mark.ros
 
 SIM_OVERRIDES = {"gravity": [0.0, 0.0, -9.81], "can.watchdog_timeout": 0.3}
-DRIVER_OVERRIDES = {"feedback_timeout": 0.5, "diagnostics_period": 0.2, "configure_timeout": 3.0}
+# On a loaded shared machine the simulator falls behind real time: the drives may show on
+# later than 0.2 s after enabling (a spurious DRIVE_OFF in bring_up), and its 10 Hz
+# heartbeat may come further apart than 0.5 s (reported as lost).
+DRIVER_OVERRIDES = {
+    "feedback_timeout": 0.5,
+    "diagnostics_period": 0.2,
+    "configure_timeout": 3.0,
+    "enable_timeout": 1.0,
+    "heartbeat_timeout": 3.0,
+}
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
