@@ -117,6 +117,11 @@ def test_a_silent_bridge_is_reported_lost_not_in_its_last_state(config_dir: Path
         for r in actuator_reports("d", "inactive", snap, FrameTiming(), "hub", link_lost="end of stream")
     }["d: bus"]
     assert lost.level is Level.ERROR and "connection lost (end of stream)" in lost.message
+    fresh = core.snapshot(0.01)  # a heartbeat 10 ms ago, then the connection ended
+    lost_now = {
+        r.name: r for r in actuator_reports("d", "inactive", fresh, FrameTiming(), "hub", link_lost="eof")
+    }["d: bus"]
+    assert "bridge READY" not in lost_now.message and "LOST (last READY" in lost_now.message
     assert values(lost)["connection"] == "lost: end of stream"
 
 

@@ -131,9 +131,10 @@ def actuator_reports(
     hb_late = snap.heartbeat_age > heartbeat_timeout
     bus_level = Level.ERROR if bus_bad else (Level.WARN if hb_late else Level.OK)
     last = "none" if snap.bridge_state is None else snap.bridge_state.name
-    if hb_late and snap.bridge_state is not None:
+    if (hb_late or link_lost) and snap.bridge_state is not None:
+        # Nothing is heard from the bridge: its last state is history, not news.
         state = f"LOST (last {last}, {_ms(snap.heartbeat_age)} ms ago)"
-    elif hb_late:
+    elif hb_late or link_lost:
         state = "LOST (no heartbeat)"
     else:
         state = last
