@@ -69,6 +69,7 @@ from finger_control.controller_settings import (
 )
 from finger_control.errors import FingerControlError
 from finger_control.kinematics import FiveBarGeometry
+from finger_control.node_config import CheckedParameters
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.ros_spin import run_node
 
@@ -259,7 +260,7 @@ def _check_spec(spec: ParamSpec, value: Any) -> str | None:
     return None
 
 
-class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type stubs
+class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy has no type stubs
     """The compliance controller node (see the module docstring).
 
     Args:

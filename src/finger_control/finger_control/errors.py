@@ -21,6 +21,12 @@ class ParamsFileError(FingerControlError, ValueError):
     """A ROS 2 params file is missing, unreadable or lacks a required key."""
 
 
+class ParameterConfigError(FingerControlError, ValueError):
+    """A node parameter as given (params file or ``-p``) is unusable: unknown name,
+    wrong type, out of range or refused by the node. The message is one line naming
+    the parameter, the value, what is allowed and where the value came from."""
+
+
 class FingerKinematicsError(FingerControlError, ValueError):
     """A five-bar pose cannot be computed or is outside the working mode.
 

@@ -54,43 +54,99 @@ def shutdown(context: Any = None) -> None:
             raise
 
 
+CONFIG_ERROR = 2
+"""Exit status of a node refused for its configuration."""
+
+
+def _rclpy_config_errors() -> tuple[type[BaseException], ...]:
+    from rclpy.exceptions import ParameterException
+
+    from finger_control.errors import ParameterConfigError, ParamsFileError
+
+    return (ParameterException, ParameterConfigError, ParamsFileError)
+
+
+def start_ros(argv: list[str] | None, label: str) -> str | None:
+    """Local discovery, the command line's params read and checked
+    (:func:`finger_control.node_config.use_arguments`), then ``rclpy.init``.
+
+    Returns:
+        ``None`` when ROS is up, else the one-line reason it is not (a params file
+        missing or malformed, a bad ``-p``, or rcl's own refusal of the arguments).
+    """
+    import sys
+
+    from finger_control.errors import ParamsFileError
+    from finger_control.node_config import use_arguments
+    from finger_control.ros_env import ensure_local_ros_env
+
+    ensure_local_ros_env()
+    try:
+        use_arguments(sys.argv if argv is None else argv)
+    except ParamsFileError as err:
+        return f"{label}: {err}"
+    try:
+        rclpy.init(args=argv)
+    except RuntimeError as err:  # rcl's RCLError: arguments it cannot parse
+        text = " ".join(str(err).split())
+        return f"{label}: cannot start: {text}"
+    return None
+
+
+def config_error_line(err: BaseException, label: str, node_names: tuple[str, ...]) -> str:
+    """The one line printed for a configuration error (see ``node_config.describe_error``)."""
+    from finger_control.node_config import describe_error
+
+    return f"{label}: {describe_error(err, node_names)}"
+
+
 def run_node(
     make_node: Callable[[], Any],
     args: list[str] | None,
     errors: tuple[type[BaseException], ...],
     label: str,
-    error_code: int = 1,
+    error_code: int = CONFIG_ERROR,
+    *,
+    node_names: tuple[str, ...] | None = None,
 ) -> int:
-    """The Jazzy-safe ``main()`` of a node: local discovery, ``rclpy.init(args=args)``,
-    spin until shutdown, then destroy the node and shut down in every case.
+    """The Jazzy-safe ``main()`` of a node: local discovery, the command line checked,
+    ``rclpy.init(args=args)``, spin until shutdown, then destroy the node and shut down
+    in every case.
 
     Args:
         make_node: builds the node (after ``rclpy.init``).
         args: command-line arguments (``--ros-args ...``), or None for ``sys.argv``.
-        errors: this package's errors that end the process with a message instead of
-            a traceback (bad parameters, a bus that cannot open).
+        errors: this package's errors that end the process with one line instead of
+            a traceback (bad parameters, a bus that cannot open); rclpy's parameter
+            errors and unknown parameter names are added.
         label: name for that message.
-        error_code: exit status after one of ``errors``.
+        error_code: exit status after one of ``errors`` (2: configuration).
+        node_names: the node's name(s), to say where a bad value came from
+            (default: ``label``).
 
     Returns:
-        The process exit status: 0 after SIGINT/SIGTERM, ``error_code`` after ``errors``.
+        The process exit status: 0 after SIGINT/SIGTERM, ``error_code`` after ``errors``,
+        2 when the command line or params files are unusable.
     """
     import sys
 
-    from finger_control.ros_env import ensure_local_ros_env
+    from finger_control.node_config import check_names
 
-    ensure_local_ros_env()
-    rclpy.init(args=args)
+    refused = start_ros(args, label)
+    if refused is not None:
+        print(refused, file=sys.stderr)
+        return CONFIG_ERROR
     node: Any = None
     try:
         node = make_node()
+        check_names([node])
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except errors as err:
-        print(f"{label}: {err}", file=sys.stderr)
+    except errors + _rclpy_config_errors() as err:
+        print(config_error_line(err, label, node_names or (label,)), file=sys.stderr)
         return error_code
     finally:
         if node is not None:

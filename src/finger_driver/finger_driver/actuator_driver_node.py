@@ -43,6 +43,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from finger_control.node_config import CheckedParameters
 from finger_control.realtime import GC_PAUSES
 from finger_control.ros_spin import run_node
 from finger_driver.actuator_core import (
@@ -55,7 +56,7 @@ from finger_driver.actuator_core import (
     DriverMode,
     JointSample,
 )
-from finger_driver.can_bus import open_bus, send_frame
+from finger_driver.can_bus import check_bus_params, open_bus, send_frame
 from finger_driver.diagnostics_msg import to_diagnostic_array
 from finger_driver.driver_reports import FrameTiming, Report, actuator_reports
 from finger_driver.errors import CanBusError, FingerDriverError
@@ -171,7 +172,7 @@ def validate_params(params: Mapping[str, Any]) -> str | None:
     return None
 
 
-class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyped
+class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc]  # rclpy is untyped
     """The lifecycle node; see the module docstring.
 
     Args:
@@ -182,6 +183,9 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         super().__init__(node_name, **kwargs)
         declare(self, ALL_PARAMS)
         install_callbacks(self, ALL_PARAMS, validate_params, self._apply_params)
+        startup = values(self, ALL_PARAMS)
+        check_bus_params(str(startup["interface"]), str(startup["bus_kwargs"]))
+        self._bus_error: CanBusError | None = None
         self._lock = threading.Lock()
         self._core: ActuatorDriverCore | None = None
         self._bus: Any = None
@@ -257,6 +261,8 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
             self.destroy_timer(self._autostart_timer)
             self._autostart_timer = None
         if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            if self._bus_error is not None:  # a bus that cannot open: exit, do not idle unconfigured
+                raise CanBusError(f"the CAN bus cannot be opened: {self._bus_error}") from self._bus_error
             self.get_logger().error("autostart: configure failed")
             return
         if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
@@ -276,8 +282,10 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
         try:
             bus = open_bus(interface, channel, bitrate, str(params["bus_kwargs"]))
         except CanBusError as err:
+            self._bus_error = err
             self.get_logger().error(f"configure: {err}")
             return TransitionCallbackReturn.FAILURE
+        self._bus_error = None
         core = ActuatorDriverCore(
             config, residual=_residual_function(params), controller=self._cycle_controller
         )
@@ -593,7 +601,7 @@ class ActuatorDriverNode(LifecycleNode):  # type: ignore[misc]  # rclpy is untyp
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ``ros2 run finger_driver actuator_driver [--ros-args ...]``."""
-    return run_node(ActuatorDriverNode, args, (FingerDriverError,), "actuator_driver", error_code=1)
+    return run_node(ActuatorDriverNode, args, (FingerDriverError,), "actuator_driver")
 
 
 if __name__ == "__main__":

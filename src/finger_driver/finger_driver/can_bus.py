@@ -127,6 +127,28 @@ def _prepare_socketcand(arguments: dict[str, Any]) -> None:
     probe.close()
 
 
+def check_bus_params(interface: str, kwargs: str | Mapping[str, Any] | None = None) -> None:
+    """Refuse what no connection attempt can fix: an interface python-can does not
+    know, or extra arguments that do not parse.
+
+    Raises:
+        CanBusConfigError: with the allowed interfaces, or the kwargs problem.
+    """
+    try:
+        import can
+    except ImportError as err:  # pragma: no cover - python-can is a dependency
+        raise CanBusError(f"python-can is not installed: {err}") from err
+    valid = sorted(can.interfaces.VALID_INTERFACES)
+    if interface not in valid:
+        raise CanBusConfigError(
+            f"parameter interface = {interface!r}: not a python-can interface, one of {valid}"
+        )
+    try:
+        parse_bus_kwargs(kwargs)
+    except CanBusConfigError as err:
+        raise CanBusConfigError(f"parameter bus_kwargs: {err}") from err
+
+
 def open_bus(
     interface: str,
     channel: str,

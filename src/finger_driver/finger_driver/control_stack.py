@@ -38,16 +38,21 @@ from typing import Any
 
 import rclpy
 import rclpy.executors
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
 from finger_control.compliance_controller_node import ComplianceControllerNode
 from finger_control.errors import FingerControlError
+from finger_control.node_config import check_names
 from finger_control.realtime import DEFAULT_FIFO_PRIORITY, quiet_gc, raise_priority
 from finger_control.ros_env import ensure_local_ros_env
-from finger_control.ros_spin import shutdown, spin_until_shutdown
+from finger_control.ros_spin import CONFIG_ERROR, config_error_line, shutdown, spin_until_shutdown, start_ros
 from finger_driver.actuator_driver_node import ActuatorDriverNode
 from finger_driver.errors import FingerDriverError
 from finger_driver.ft_sensor_node import FtSensorNode
+
+NODE_NAMES = ("actuator_driver", "ft_sensor", "compliance_controller")
+"""The nodes of this process."""
 
 SWITCH_INTERVAL = 0.0002
 """[s] Python's GIL switch interval in this process: a thread that wakes for the cycle gets
@@ -91,20 +96,30 @@ def _split_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point (Jazzy-safe: init, spin, destroy the nodes and shut down in every case)."""
-    options, ros_args = _split_args(sys.argv if args is None else args)
+    """Entry point (Jazzy-safe: init, spin, destroy the nodes and shut down in every case).
+
+    Returns:
+        0 after SIGINT/SIGTERM; 2 for a configuration refused (one line on stderr: the
+        parameter, its value, what is allowed and where it came from).
+    """
+    argv = sys.argv if args is None else args
+    options, ros_args = _split_args(argv)
     ensure_local_ros_env()
     try:
         priority = raise_priority(options.realtime_priority)
     except ValueError as err:
         print(f"control_stack: {err}", file=sys.stderr)
-        return 2
+        return CONFIG_ERROR
     sys.setswitchinterval(SWITCH_INTERVAL)
-    rclpy.init(args=ros_args)
+    refused = start_ros(ros_args, "control_stack")
+    if refused is not None:
+        print(refused, file=sys.stderr)
+        return CONFIG_ERROR
     nodes: list[Any] = []
     try:
         driver, ft, controller = build_nodes()
         nodes = [driver, ft, controller]
+        check_names(nodes)
         driver.get_logger().info(f"one-process inner loop: {priority.message}")
         executor = rclpy.executors.SingleThreadedExecutor()
         for node in nodes:
@@ -113,9 +128,9 @@ def main(args: list[str] | None = None) -> int:
         spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (FingerDriverError, FingerControlError) as err:
-        print(f"control_stack: {err}", file=sys.stderr)
-        return 2
+    except (FingerDriverError, FingerControlError, ParameterException) as err:
+        print(config_error_line(err, "control_stack", NODE_NAMES), file=sys.stderr)
+        return CONFIG_ERROR
     finally:
         for node in reversed(nodes):
             node.destroy_node()

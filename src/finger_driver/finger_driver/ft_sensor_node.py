@@ -24,11 +24,12 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
+from finger_control.node_config import CheckedParameters
 from finger_control.ros_spin import run_node
-from finger_driver.can_bus import open_bus
+from finger_driver.can_bus import check_bus_params, open_bus
 from finger_driver.diagnostics_msg import to_diagnostic_array
 from finger_driver.driver_reports import Report, ft_reports
-from finger_driver.errors import CanBusError
+from finger_driver.errors import CanBusError, FingerDriverError
 from finger_driver.frame_pump import FramePump
 from finger_driver.ft_core import FtConfig, FtConfigError, FtCore, WrenchSample
 from finger_driver.node_params import BUS_PARAMS, ParamSpec, declare, install_callbacks, values
@@ -103,7 +104,7 @@ def validate_params(params: Mapping[str, Any]) -> str | None:
     return None
 
 
-class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
+class FtSensorNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untyped
     """The F/T reader node; see the module docstring.
 
     Args:
@@ -121,6 +122,8 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
         self._source = frame_source
         declare(self, ALL_PARAMS)
         params = values(self, ALL_PARAMS)
+        if frame_source is None:
+            check_bus_params(str(params["interface"]), str(params["bus_kwargs"]))
         self._core = FtCore(FtConfig.from_params(params))
         install_callbacks(self, ALL_PARAMS, validate_params, self._apply_params)
         self._lock = threading.Lock()
@@ -276,7 +279,7 @@ class FtSensorNode(Node):  # type: ignore[misc]  # rclpy is untyped
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ``ros2 run finger_driver ft_sensor [--ros-args ...]``."""
-    return run_node(FtSensorNode, args, (FtConfigError,), "ft_sensor", error_code=1)
+    return run_node(FtSensorNode, args, (FingerDriverError,), "ft_sensor")
 
 
 if __name__ == "__main__":

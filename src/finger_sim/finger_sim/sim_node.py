@@ -87,6 +87,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from finger_control.errors import FingerControlError
+from finger_control.node_config import CheckedParameters
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.realtime import GC_PAUSES, quiet_gc, raise_priority
 from finger_control.ros_spin import run_node
@@ -244,7 +245,7 @@ NODE_PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
 }
 
 
-class SimNode(Node):  # type: ignore[misc]  # rclpy is untyped here
+class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untyped here
     """The ``sim`` node.
 
     Args:

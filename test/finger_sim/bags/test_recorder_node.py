@@ -265,5 +265,5 @@ def test_a_split_size_below_one_file_stops_the_recorder_with_the_reason(tmp_path
         status = rec.wait(30.0)
     finally:
         rec.stop(signal.SIGKILL)
-    assert status == 1, rec.output()
+    assert status == 2, rec.output()  # a configuration refused at start
     assert not bag.exists()

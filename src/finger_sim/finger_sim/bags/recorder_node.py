@@ -38,7 +38,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -46,14 +45,16 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from finger_control.ros_env import ensure_local_ros_env
-from finger_control.ros_spin import shutdown, spin_until_shutdown
+from finger_control.errors import FingerControlError
+from finger_control.node_config import CheckedParameters, check_names
+from finger_control.ros_spin import CONFIG_ERROR, config_error_line, shutdown, spin_until_shutdown, start_ros
 from finger_sim.bags.mcap_file import McapCompression
 from finger_sim.bags.msgtypes import BagTypeError, TypeResolver, subscription_qos
 from finger_sim.bags.recorder import RecorderCore, TopicCounts
@@ -140,7 +141,7 @@ class _Drain:
             drain.take_waiting()
 
 
-class RecorderNode(Node):  # type: ignore[misc]  # rclpy is untyped
+class RecorderNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untyped
     """Subscribes (raw) to the wanted topics and feeds a :class:`RecorderCore`."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -348,12 +349,15 @@ def main(args: list[str] | None = None) -> int:
     Returns:
         0, or 1 when the settings are refused (message on stderr).
     """
-    ensure_local_ros_env()
-    rclpy.init(args=args)
+    refused = start_ros(args, "finger-record")
+    if refused is not None:
+        print(refused, file=sys.stderr, flush=True)
+        return CONFIG_ERROR
     node: RecorderNode | None = None
     status = 0
     try:
         node = RecorderNode()
+        check_names([node])
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         spin_until_shutdown(executor, timeout_sec=0.1)
@@ -361,7 +365,10 @@ def main(args: list[str] | None = None) -> int:
         pass
     except BagError as err:
         print(f"finger-record: {err}", file=sys.stderr, flush=True)
-        status = 1
+        status = 1 if node is not None else CONFIG_ERROR  # refused at start: its configuration
+    except (ParameterException, FingerControlError) as err:
+        print(config_error_line(err, "finger-record", ("record",)), file=sys.stderr, flush=True)
+        status = CONFIG_ERROR
     finally:
         if node is not None:
             counts = node.close()

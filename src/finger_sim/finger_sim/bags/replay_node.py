@@ -31,8 +31,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -40,8 +40,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from finger_control.ros_env import ensure_local_ros_env
-from finger_control.ros_spin import shutdown, spin_until_shutdown
+from finger_control.errors import FingerControlError
+from finger_control.node_config import CheckedParameters, check_names
+from finger_control.ros_spin import CONFIG_ERROR, config_error_line, shutdown, spin_until_shutdown, start_ros
 from finger_sim.bags.msgtypes import publisher_qos
 from finger_sim.bags.replay import (
     NS,
@@ -69,7 +70,7 @@ def _float(desc: str, lo: float, hi: float) -> ParameterDescriptor:
     )
 
 
-class ReplayNode(Node):  # type: ignore[misc]  # rclpy is untyped
+class ReplayNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untyped
     """Publishes a bag through a :class:`ReplayCore` on a timer."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -213,12 +214,15 @@ class ReplayNode(Node):  # type: ignore[misc]  # rclpy is untyped
 def main(args: list[str] | None = None) -> int:
     """Replay until the bag ends (``exit_at_end``) or SIGINT/SIGTERM; prints how many
     messages were published in every case (also after a signal)."""
-    ensure_local_ros_env()
-    rclpy.init(args=args)
+    refused = start_ros(args, "finger-replay")
+    if refused is not None:
+        print(refused, file=sys.stderr, flush=True)
+        return CONFIG_ERROR
     node: ReplayNode | None = None
     status = 0
     try:
         node = ReplayNode()
+        check_names([node])
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         ended: list[float] = []
@@ -234,8 +238,11 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BagError as err:
-        print(f"finger-replay: {err}", file=sys.stderr)
-        status = 1
+        print(f"finger-replay: {err}", file=sys.stderr, flush=True)
+        status = 1 if node is not None else CONFIG_ERROR  # refused at start: its configuration
+    except (ParameterException, FingerControlError) as err:
+        print(config_error_line(err, "finger-replay", ("replay",)), file=sys.stderr, flush=True)
+        status = CONFIG_ERROR
     finally:
         if node is not None:
             print(f"finger-replay: {node.summary()}", flush=True)
