@@ -250,3 +250,87 @@ def test_stale_joint_states_and_driver_fault_stop_commanding(rig: Rig) -> None:
     status.level = DiagnosticStatus.OK
     rig.diag_pub.publish(fault)
     assert rig.spin_until(lambda: rig.controller.commanding, 2.0)
+
+
+# ---------------------------------------------------------------- stiffness.matrix (issue 13)
+def test_stiffness_matrix_is_one_value_kept_equal_to_the_scalars(rig: Rig) -> None:
+    assert rig.get("stiffness.matrix") == [[5000.0, 0.0, 500.0]]
+    (res,) = rig.set(stiffness__matrix=[4500.0, 50.0, 700.0])
+    assert res.successful, res.reason
+    assert rig.get("stiffness.k_xx", "stiffness.k_xy", "stiffness.k_yy") == [4500.0, 50.0, 700.0]
+    assert rig.spin_until(lambda: rig.stiffness and abs(rig.stiffness[-1][7] - 700.0) < 1e-9)
+    # ... and the other way round: a scalar moves the matrix.
+    (res,) = rig.set(stiffness__k_yy=650.0)
+    assert res.successful, res.reason
+    assert rig.get("stiffness.matrix") == [[4500.0, 50.0, 650.0]]
+
+
+@pytest.mark.parametrize(
+    ("matrix", "why"),
+    [
+        ([4500.0, 3000.0, 700.0], "positive definite"),  # k_xx ok, k_yy ok, together not PD
+        ([4500.0, 0.0], "three"),
+        ([4500.0, 0.0, math.inf], "three finite"),
+    ],
+)
+def test_a_bad_stiffness_matrix_changes_nothing(rig: Rig, matrix: list[float], why: str) -> None:
+    before = rig.steady_command()
+    (res,) = rig.set(stiffness__matrix=matrix)
+    assert not res.successful and why in res.reason, res.reason
+    res = rig.set_atomically(stiffness__matrix=matrix)
+    assert not res.successful and why in res.reason, res.reason
+    assert rig.get("stiffness.matrix", "stiffness.k_xx", "stiffness.k_xy", "stiffness.k_yy") == [
+        [5000.0, 0.0, 500.0], 5000.0, 0.0, 500.0
+    ]
+    rig.commands.clear()
+    np.testing.assert_allclose(rig.steady_command(), before, atol=1e-12)
+
+
+def test_matrix_and_a_disagreeing_scalar_in_one_batch_are_refused(rig: Rig) -> None:
+    res = rig.set_atomically(stiffness__matrix=[4500.0, 0.0, 700.0], stiffness__k_yy=800.0)
+    assert not res.successful and "disagree" in res.reason
+    assert rig.get("stiffness.k_yy") == [500.0]
+
+
+def test_an_integer_is_accepted_for_a_double_parameter(rig: Rig) -> None:
+    (res,) = rig.set(stiffness__k_yy=800)
+    assert res.successful, res.reason
+    (value,) = rig.get("stiffness.k_yy")
+    assert value == 800.0 and isinstance(value, float)
+    res = rig.set_atomically(stiffness__matrix=[4000, 0, 700])
+    assert res.successful, res.reason
+    assert rig.get("stiffness.matrix") == [[4000.0, 0.0, 700.0]]
+
+
+def test_stiffness_is_published_while_not_commanding(rig: Rig) -> None:
+    rig.steady_command()
+    assert STIFFNESS_LABELS[-1] == "commanding" and STIFFNESS_LABELS[:4][0] == "K_realised_xx"
+    assert rig.spin_until(lambda: bool(rig.stiffness) and rig.stiffness[-1][12] == 1.0)
+    rig.publishing = False  # joint states stop: the controller stops commanding
+    assert rig.spin_until(lambda: not rig.controller.commanding, 5.0)
+    rig.stiffness.clear()
+    assert rig.spin_until(lambda: len(rig.stiffness) >= 2, 3.0)
+    k = rig.stiffness[-1]
+    assert k[12] == 0.0 and all(math.isnan(v) for v in k[0:4] + k[8:12])
+    np.testing.assert_allclose(k[4:8], [5000.0, 0.0, 0.0, 500.0])
+
+
+def test_update_time_max_is_the_true_maximum(rig: Rig) -> None:
+    seen: list[dict[str, str]] = []
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name.startswith(NODE_NAME):
+                seen.append({kv.key: kv.value for kv in status.values})
+
+    rig.node.create_subscription(
+        DiagnosticArray, "/diagnostics", on_diag, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    )
+    rig.steady_command()
+    rig.publishing = False
+    assert rig.spin_until(lambda: not rig.controller.commanding, 5.0)
+    seen.clear()
+    assert rig.spin_until(lambda: len(seen) >= 2, 5.0)  # a second diagnostics period without cycles
+    last = seen[-1]
+    mean, peak = float(last["update_time_mean_us"]), float(last["update_time_max_us"])
+    assert mean > 0.0 and peak >= mean

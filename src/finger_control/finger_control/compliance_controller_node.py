@@ -90,7 +90,13 @@ STIFFNESS_LABELS = (
     "k_joint3",
     "k_joint4",
     "k_joint5",  # [N*m/rad]
+    "commanding",  # 1 while commanding; 0: realised K and joint k are NaN, desired K as set
 )
+#: The three scalars ``stiffness.matrix`` holds, in its order.
+STIFFNESS_NAMES = ("stiffness.k_xx", "stiffness.k_xy", "stiffness.k_yy")
+MATRIX_NAME = "stiffness.matrix"
+IDLE_STATE_PERIOD = 0.1
+"""[s] ~/stiffness period while not commanding (while commanding: every ``state_decimation``-th cycle)."""
 CONTROL_MODES = ("on_message", "timer")
 _CORE_NAMES = frozenset(spec.name for spec in PARAMETERS)
 #: Changes of these may change what is realisable: they are checked against the kinematics.
@@ -284,6 +290,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         for spec, default in NODE_PARAMETERS:
             self._specs[spec.name] = spec
             self.declare_parameter(spec.name, default, _descriptor(spec))
+        self._declare_matrix()
         values = {name: self.get_parameter(name).value for name in _CORE_NAMES}
         for name in _CORE_NAMES | _NODE_NAMES:
             reason = _check_spec(self._specs[name], self.get_parameter(name).value)
@@ -315,8 +322,9 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         self._published = 0
         self._bad_messages = 0
         self._update_time_sum = 0.0
-        self._update_time_max = 0.0
+        self._update_time_max = 0.0  # [s] since start, as the mean
         self._update_count = 0
+        self._mirroring = False
         #: sample-to-command delay of the last command [s] (time.monotonic()).
         self.last_latency = math.nan
 
@@ -336,6 +344,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             self.create_timer(1.0 / self._rate, self._control)
         self._watchdog = self.create_timer(max(self._js_timeout / 2.0, 1e-3), self._check_stale)
         self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(IDLE_STATE_PERIOD, self._publish_idle_stiffness)
 
         self._cmd_msg = Float64MultiArray()
         self._cmd_msg.layout.dim = [
@@ -375,7 +384,76 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             shared[name] = self.declare_parameter(name, value, desc).value
         return shared
 
+    def _declare_matrix(self) -> None:
+        """``stiffness.matrix`` = [k_xx, k_xy, k_yy] [N/m]: the desired stiffness as ONE
+        value (``ros2 param set`` and ``ros2 param load`` set parameters one at a time:
+        this one is validated and applied as a whole). A value given for it at start-up
+        (params file, ``-p``) replaces the three scalars."""
+        scalars = [float(self.get_parameter(name).value) for name in STIFFNESS_NAMES]
+        descriptor = ParameterDescriptor(
+            name=MATRIX_NAME,
+            description="desired tip stiffness [k_xx, k_xy, k_yy] [N/m], base frame, validated and "
+            "applied as one value; kept equal to stiffness.k_xx, stiffness.k_xy, stiffness.k_yy",
+            additional_constraints="three finite numbers; symmetric positive definite and realisable",
+        )
+        given = list(self.declare_parameter(MATRIX_NAME, scalars, descriptor).value)
+        if given != scalars:
+            expanded = self._expand_matrix([Parameter(MATRIX_NAME, Parameter.Type.DOUBLE_ARRAY, given)])
+            self.set_parameters(expanded)
+
+    def _expand_matrix(self, params: Sequence[Parameter]) -> list[Parameter]:
+        """``params`` with ``stiffness.matrix`` replaced by the three scalars it holds.
+
+        Raises:
+            ControllerConfigError: not three finite numbers, or a scalar of the same
+                update disagrees with it.
+        """
+        given = {p.name: p for p in params}
+        matrix = given.get(MATRIX_NAME)
+        if matrix is None:
+            return list(params)
+        try:
+            entries = [float(v) for v in matrix.value]
+        except (TypeError, ValueError) as err:
+            raise ControllerConfigError(
+                f"{MATRIX_NAME} must be [k_xx, k_xy, k_yy] in N/m, got {matrix.value!r}"
+            ) from err
+        if len(entries) != 3 or not all(math.isfinite(v) for v in entries):
+            raise ControllerConfigError(
+                f"{MATRIX_NAME} must be three finite numbers [k_xx, k_xy, k_yy] in N/m, got {entries}"
+            )
+        out = [p for p in params if p.name != MATRIX_NAME]
+        for name, value in zip(STIFFNESS_NAMES, entries, strict=True):
+            if name in given:
+                if float(given[name].value) != value:
+                    raise ControllerConfigError(
+                        f"{MATRIX_NAME} {entries} and {name} = {given[name].value} disagree in one update"
+                    )
+            else:
+                out.append(Parameter(name, Parameter.Type.DOUBLE, value))
+        return out
+
+    def _mirror_stiffness(self) -> None:
+        """Keep ``stiffness.matrix`` and the three scalars equal to the applied stiffness."""
+        k = self.controller.settings.stiffness
+        target = {"stiffness.k_xx": float(k.xx), "stiffness.k_xy": float(k.xy), "stiffness.k_yy": float(k.yy)}
+        changes = [
+            Parameter(name, Parameter.Type.DOUBLE, value)
+            for name, value in target.items()
+            if float(self.get_parameter(name).value) != value
+        ]
+        matrix = [target[name] for name in STIFFNESS_NAMES]
+        if list(self.get_parameter(MATRIX_NAME).value) != matrix:
+            changes.append(Parameter(MATRIX_NAME, Parameter.Type.DOUBLE_ARRAY, matrix))
+        if changes:
+            self._mirroring = True
+            try:
+                self.set_parameters_atomically(changes)
+            finally:
+                self._mirroring = False
+
     def _candidate(self, params: Sequence[Parameter]) -> tuple[ControllerSettings, dict[str, Any]]:
+        params = self._expand_matrix(params)
         core: dict[str, Any] = {}
         node: dict[str, Any] = {}
         for param in params:
@@ -410,6 +488,9 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             with self._lock:
                 t = self._t_last if self._t_last is not None else time.monotonic()
                 self.controller.apply_settings(candidate, t)
+        touched = {p.name for p in params}
+        if not self._mirroring and (MATRIX_NAME in touched or touched & set(STIFFNESS_NAMES)):
+            self._mirror_stiffness()
         if "joint_state_timeout" in node and not self._in_cycle:
             self._js_timeout = float(node["joint_state_timeout"])
             self._watchdog.cancel()
@@ -535,7 +616,8 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         spent = time.perf_counter() - t0
         self._update_count += 1
         self._update_time_sum += spent
-        self._update_time_max = max(self._update_time_max, spent)
+        if spent > self._update_time_max:
+            self._update_time_max = spent
         state = self.controller.state
         if state is None or state.status is ControllerStatus.FAULT:
             self._stop(state.message if state is not None else "no state")
@@ -605,8 +687,21 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         self._force_pub.publish(force)
         (rxx, rxy), (ryx, ryy) = st.stiffness_realised
         kd = st.stiffness_desired
-        self._k_msg.data = [rxx, rxy, ryx, ryy, kd.xx, kd.xy, kd.xy, kd.yy, *st.joint_stiffness]
+        self._k_msg.data = [rxx, rxy, ryx, ryy, kd.xx, kd.xy, kd.xy, kd.yy, *st.joint_stiffness, 1.0]
         self._k_pub.publish(self._k_msg)
+
+    def _publish_idle_stiffness(self) -> None:
+        """``~/stiffness`` while not commanding: the desired K as set, the realised K and
+        the joint k as NaN, ``commanding`` 0 (while commanding, :meth:`_publish_state`)."""
+        if self._stopped is None:
+            return
+        k = self.controller.settings.stiffness
+        nan = math.nan
+        msg = Float64MultiArray()
+        msg.layout = self._k_msg.layout
+        desired = [float(k.xx), float(k.xy), float(k.xy), float(k.yy)]
+        msg.data = [nan, nan, nan, nan, *desired, nan, nan, nan, nan, 0.0]
+        self._k_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:
         st = self.controller.state
@@ -634,7 +729,6 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             values["phase"] = st.phase.value
             values["tip_force_y_N"] = f"{st.tip_force[1]:.4f}"
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        self._update_time_max = 0.0
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [status]

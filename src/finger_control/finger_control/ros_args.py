@@ -130,7 +130,10 @@ def file_sources(path: str | Path) -> list[ParamSource]:
     except yaml.YAMLError as err:
         where = getattr(err, "problem_mark", None)
         line = f" (line {where.line + 1})" if where is not None else ""
-        raise ParamsFileError(f"params file {path} is not valid YAML{line}: {_first_line(err)}") from err
+        what = " ".join(str(p) for p in (getattr(err, "context", None), getattr(err, "problem", None)) if p)
+        raise ParamsFileError(
+            f"params file {path} is not valid YAML{line}: {what or _first_line(err)}"
+        ) from err
     if document is None:
         return []
     if not isinstance(document, Mapping):

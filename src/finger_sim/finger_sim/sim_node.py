@@ -261,6 +261,10 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
         super().__init__(NODE_NAME, **kwargs)
         for name, (default, descriptor) in NODE_PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
+        if self.get_parameter_or("faults").type_ == Parameter.Type.NOT_SET:
+            # Declared by type (rclpy cannot infer a type from []), then set to "none", so
+            # that `ros2 param get /sim faults` answers [] rather than "Parameter not set".
+            self.set_parameters([Parameter("faults", Parameter.Type.STRING_ARRAY, [])])
         params = self._declare_plant_parameters()
         self._faults = self._parse_fault_param(self.get_parameter_or("faults").value)
         # Before the hub's and the simulation's threads start, so that they inherit it.
