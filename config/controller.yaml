@@ -6,8 +6,8 @@
 # (joints 1, 3, 4, 5). Every value can be changed live with `ros2 param set` except the
 # read-only ones (control_mode, control_rate, stiffness_pose); a stiffness is accepted only when it is
 # symmetric positive definite and realisable at the current pose and along the task.
-# On the command line next to this file, name the node: -p compliance_controller:stiffness.k_yy:=700.0
-# (a bare -p is a /** value, and node sections of params files take precedence over /**).
+# On the command line, -p stiffness.k_yy:=700.0 applies over this file (finger_control.node_config);
+# stiffness.matrix: [k_xx, k_xy, k_yy] sets the three as one value.
 compliance_controller:
   ros__parameters:
     # --- how the stiffness is produced

@@ -227,20 +227,44 @@ def _environment(options: StackOptions) -> dict[str, str]:
     }
 
 
+BY_HAND_OUTPUT = Path("runs") / "by_hand"
+"""Run folder of ``--print-commands`` when ``--output`` is not given."""
+BY_HAND_PORT = 29536
+"""Hub port of ``--print-commands`` when ``--hub-port`` is not given (config/driver.yaml's)."""
+
+
+def by_hand_commands(options: StackOptions) -> list[str]:
+    """The shell lines that start the same graph by hand (``--print-commands``): the
+    environment to set in every terminal, the stack's params file, then one command
+    per process in start order (the simulator's hub must accept before the inner loop
+    starts: its driver exits when the bus cannot be opened)."""
+    port = options.hub_port or BY_HAND_PORT
+    run = options.output
+    lines = [
+        "# in every terminal:",
+        f"export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID={options.domain_id}",
+        f"export PY={shlex.quote(sys.executable)}",
+        f"export CONFIG={shlex.quote(str(options.config_dir))}",
+        f"export RUN={shlex.quote(str(run))}",
+        "# once: the stack's params file",
+        "mkdir -p \"$RUN\" && cat > \"$RUN/stack.yaml\" <<'EOF'",
+        yaml.safe_dump(stack_params(options, port), sort_keys=False).rstrip(),
+        "EOF",
+        f"# then one terminal each, in this order (wait for the simulator's hub on port {port}):",
+    ]
+    params = " ".join(f'--params-file "$CONFIG/{name}"' for name in CONFIG_FILES)
+    params += ' --params-file "$RUN/stack.yaml"'
+    for spec in process_specs(options, [Path("/params")]):
+        argv = list(spec.argv)
+        cut = argv.index("--ros-args")
+        module_and_options = " ".join(shlex.quote(a) for a in argv[1:cut])
+        lines.append(f'"$PY" {module_and_options} --ros-args {params}')
+    return lines
+
+
 def print_commands(options: StackOptions) -> None:
-    """Print the commands that start the same graph by hand (``--print-commands``)."""
-    port = options.hub_port or 29536
-    overrides = options.output / "stack.yaml"
-    params = [options.config_dir / name for name in CONFIG_FILES] + [overrides]
-    env = _environment(options)
-    print("# the stack's params file (write it first):")
-    print(f"mkdir -p {shlex.quote(str(options.output))} && cat > {shlex.quote(str(overrides))} <<'EOF'")
-    print(yaml.safe_dump(stack_params(options, port), sort_keys=False).rstrip())
-    print("EOF")
-    print("# one terminal each, in this order:")
-    prefix = " ".join(f"{key}={value}" for key, value in env.items() if key != "PYTHONUNBUFFERED")
-    for spec in process_specs(options, params):
-        print(f"{prefix} {' '.join(shlex.quote(a) for a in spec.argv)}")
+    """Print :func:`by_hand_commands` (``--print-commands``)."""
+    print("\n".join(by_hand_commands(options)))
 
 
 def run_stack(options: StackOptions) -> int:
@@ -451,6 +475,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--print-commands", action="store_true",
                         help="print the commands that start the same graph by hand, and exit")
     args = parser.parse_args(argv)
+    if args.print_commands and args.output is None:
+        args.output = BY_HAND_OUTPUT
     ensure_local_ros_env()
     try:
         options = build_options(args)
