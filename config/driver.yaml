@@ -5,7 +5,7 @@
 #     --params-file config/finger.yaml --params-file config/hardware.yaml \
 #     --params-file config/driver.yaml
 # Transport: the simulator's CAN hub (socketcand on 127.0.0.1) by default; for the
-# real finger: -p interface:=socketcan -p channel:=can0 -p bus_kwargs:='' (a -p applies
+# real finger: -p interface:=socketcan -p channel:=can0 -p bus_kwargs:="''" (a -p applies
 # over the node sections below).
 actuator_driver:
   ros__parameters:

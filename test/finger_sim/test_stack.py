@@ -8,12 +8,15 @@ judge the run as a user would, from its bag and its exit status.
 from __future__ import annotations
 
 import argparse
+import shlex
+import string
 from pathlib import Path
 
 import pytest
 import yaml
 
 from finger_sim.stack import (
+    CONFIG_FILES,
     StackConfigError,
     StackOptions,
     build_options,
@@ -97,19 +100,64 @@ def test_refused_before_anything_starts(
     assert not out.exists()
 
 
+def _expand(printed: str) -> tuple[dict[str, str], dict[str, object], list[list[str]]]:
+    """The exports, the generated params file and the argv of each command of ``--print-commands``."""
+    lines = printed.splitlines()
+    env: dict[str, str] = {}
+    for line in lines:
+        if line.startswith("export "):
+            for word in shlex.split(line[len("export "):]):
+                key, _, value = word.partition("=")
+                env[key] = value
+    start = next(i for i, line in enumerate(lines) if line.endswith("<<'EOF'"))
+    end = lines.index("EOF", start)
+    params = yaml.safe_load("\n".join(lines[start + 1:end]))
+    commands = [
+        shlex.split(string.Template(line).substitute(env)) for line in lines[end + 1:] if line.startswith('"$PY"')
+    ]
+    return env, params, commands
+
+
+@pytest.mark.parametrize(
+    "extra", [[], ["--separate-processes"], ["--lockstep"], ["--cycle-rate", "800", "--scheme", "operational"]]
+)
 def test_print_commands_give_the_same_graph(
-    tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str], extra: list[str]
 ) -> None:
     out = tmp_path / "run"
-    code = main(
-        ["--print-commands", "--hub-port", "29777", "--output", str(out), "--config-dir", str(config_dir)]
-    )
+    argv = ["--print-commands", "--hub-port", "29777", "--output", str(out), "--config-dir", str(config_dir)]
+    code = main([*argv, *extra])
     printed = capsys.readouterr().out
     assert code == 0 and not out.exists()
-    assert "finger_driver.control_stack" in printed and "finger_sim.sim_node" in printed
-    assert '"port": 29777' in printed and "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in printed
-    for name in ("finger.yaml", "hardware.yaml", "driver.yaml", "controller.yaml"):
-        assert str(config_dir / name) in printed
+    env, params, commands = _expand(printed)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["RUN"] == str(out)
+    parser_args = [*argv[1:], *extra]
+    options = build_options(_namespace(parser_args))
+    assert params == stack_params(options, 29777)  # the same generated file, hub port included
+    files = [config_dir / name for name in CONFIG_FILES] + [out / "stack.yaml"]
+    assert commands == [list(spec.argv) for spec in process_specs(options, files)]
+
+
+def _namespace(argv: list[str]) -> argparse.Namespace:
+    """finger-stack's own parse of ``argv`` (without running anything)."""
+    import finger_sim.stack as stack
+
+    captured: dict[str, argparse.Namespace] = {}
+
+    def grab(options: argparse.Namespace) -> StackOptions:
+        captured["args"] = options
+        raise SystemExit(0)
+
+    original = stack.build_options
+    stack.build_options = grab  # type: ignore[assignment]
+    try:
+        with pytest.raises(SystemExit):
+            stack.main(argv)
+    finally:
+        stack.build_options = original  # type: ignore[assignment]
+    args = captured["args"]
+    args.output = Path(args.output)
+    return args
 
 
 def test_build_options_reads_stack_yaml(config_dir: Path, tmp_path: Path) -> None:

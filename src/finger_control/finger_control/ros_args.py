@@ -170,8 +170,13 @@ def override_source(text: str) -> ParamSource:
     if ":" in head:
         node, name = head.split(":", 1)
         node = _section_node(node)
+    if not raw.strip():
+        raise ParamsFileError(
+            f"command line -p {text!r}: an empty value is refused by rcl; for an empty string "
+            f"write -p \"{head}:=''\""
+        )
     try:
-        value = _load_yaml(raw) if raw.strip() else ""
+        value = _load_yaml(raw)
     except yaml.YAMLError as err:
         raise ParamsFileError(f"command line -p {text!r}: the value is not YAML: {_first_line(err)}") from err
     if isinstance(value, Mapping):
