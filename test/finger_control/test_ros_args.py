@@ -11,8 +11,23 @@ from finger_control.ros_args import collect_sources, last_source, override_sourc
 
 
 def test_only_the_ros_args_part_counts() -> None:
-    argv = ["prog", "--params-file", "no.yaml", "--ros-args", "--params-file", "a.yaml", "-r", "x:=y",
-            "-p", "k:=1", "--param", "n:m:=2", "--", "-p", "ignored:=3"]
+    argv = [
+        "prog",
+        "--params-file",
+        "no.yaml",
+        "--ros-args",
+        "--params-file",
+        "a.yaml",
+        "-r",
+        "x:=y",
+        "-p",
+        "k:=1",
+        "--param",
+        "n:m:=2",
+        "--",
+        "-p",
+        "ignored:=3",
+    ]
     assert ros_arguments(argv) == (["a.yaml"], ["k:=1", "n:m:=2"])
 
 
@@ -21,10 +36,26 @@ def test_sources_remember_file_section_and_order(tmp_path: Path) -> None:
     first.write_text("/**:\n  ros__parameters:\n    g: {l1: 0.05}\ndrv:\n  ros__parameters:\n    t: 0.05\n")
     second = tmp_path / "b.yaml"
     second.write_text("/drv:\n  ros__parameters:\n    t: 1e3\n")
-    sources = collect_sources(["x", "--ros-args", "--params-file", str(first), "--params-file", str(second),
-                               "-p", "t:=0.2", "-p", "other:t:=9"])
+    sources = collect_sources(
+        [
+            "x",
+            "--ros-args",
+            "--params-file",
+            str(first),
+            "--params-file",
+            str(second),
+            "-p",
+            "t:=0.2",
+            "-p",
+            "other:t:=9",
+        ]
+    )
     assert [(s.name, s.value, s.node) for s in sources] == [
-        ("g.l1", 0.05, None), ("t", 0.05, "drv"), ("t", 1000.0, "drv"), ("t", 0.2, None), ("t", 9, "other"),
+        ("g.l1", 0.05, None),
+        ("t", 0.05, "drv"),
+        ("t", 1000.0, "drv"),
+        ("t", 0.2, None),
+        ("t", 9, "other"),
     ]
     assert sources[2].origin == f"{second}, section /drv"
     chosen = last_source(sources, "drv", "t")
@@ -51,7 +82,7 @@ def test_malformed_params_files_say_why_in_one_line(tmp_path: Path, text: str, w
 
 
 def test_a_missing_params_file_is_named(tmp_path: Path) -> None:
-    with pytest.raises(ParamsFileError, match="cannot read params file .*none.yaml: No such file"):
+    with pytest.raises(ParamsFileError, match=r"cannot read params file .*none\.yaml: No such file"):
         collect_sources(["x", "--ros-args", "--params-file", str(tmp_path / "none.yaml")])
 
 

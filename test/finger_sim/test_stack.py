@@ -112,14 +112,14 @@ def _expand(printed: str) -> tuple[dict[str, str], dict[str, object], list[list[
     start = next(i for i, line in enumerate(lines) if line.endswith("<<'EOF'"))
     end = lines.index("EOF", start)
     params = yaml.safe_load("\n".join(lines[start + 1:end]))
-    commands = [
-        shlex.split(string.Template(line).substitute(env)) for line in lines[end + 1:] if line.startswith('"$PY"')
-    ]
+    tail = [line for line in lines[end + 1:] if line.startswith('"$PY"')]
+    commands = [shlex.split(string.Template(line).substitute(env)) for line in tail]
     return env, params, commands
 
 
 @pytest.mark.parametrize(
-    "extra", [[], ["--separate-processes"], ["--lockstep"], ["--cycle-rate", "800", "--scheme", "operational"]]
+    "extra",
+    [[], ["--separate-processes"], ["--lockstep"], ["--cycle-rate", "800", "--scheme", "operational"]],
 )
 def test_print_commands_give_the_same_graph(
     tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str], extra: list[str]
@@ -140,7 +140,7 @@ def test_print_commands_give_the_same_graph(
 
 def _namespace(argv: list[str]) -> argparse.Namespace:
     """finger-stack's own parse of ``argv`` (without running anything)."""
-    import finger_sim.stack as stack
+    from finger_sim import stack
 
     captured: dict[str, argparse.Namespace] = {}
 

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import re
 import shlex
 import signal
@@ -34,14 +35,20 @@ MODULES = {
     ("finger_driver", "control_stack"): "finger_driver.control_stack",
     ("finger_control", "compliance_controller"): "finger_control.compliance_controller_node",
 }
-NODE_OF = {"sim": "sim", "record": "record", "replay": "replay", "actuator_driver": "actuator_driver",
-           "ft_sensor": "ft_sensor", "compliance_controller": "compliance_controller"}
+NODE_OF = {
+    "sim": "sim",
+    "record": "record",
+    "replay": "replay",
+    "actuator_driver": "actuator_driver",
+    "ft_sensor": "ft_sensor",
+    "compliance_controller": "compliance_controller",
+}
 
 
 def _section(title: str) -> str:
     start = README.index(title)
-    nxt = re.search(r"^#{2,3} ", README[start + len(title):], flags=re.MULTILINE)
-    return README[start: start + len(title) + (nxt.start() if nxt else len(README))]
+    nxt = re.search(r"^#{2,3} ", README[start + len(title) :], flags=re.MULTILINE)
+    return README[start : start + len(title) + (nxt.start() if nxt else len(README))]
 
 
 def _blocks(text: str) -> list[str]:
@@ -57,9 +64,18 @@ def test_the_by_hand_block_is_what_print_commands_prints(monkeypatch: pytest.Mon
     monkeypatch.chdir(REPO)
     monkeypatch.setenv("ROS_DOMAIN_ID", "42")
     args = argparse.Namespace(
-        config_dir=Path("config"), duration=None, cycle_rate=None, output=BY_HAND_OUTPUT,
-        scheme="joint_based", no_preload_correction=False, no_record=False, separate_processes=False,
-        lockstep=False, hub_port=0, realtime_priority=None, sim_fault=[],
+        config_dir=Path("config"),
+        duration=None,
+        cycle_rate=None,
+        output=BY_HAND_OUTPUT,
+        scheme="joint_based",
+        no_preload_correction=False,
+        no_record=False,
+        separate_processes=False,
+        lockstep=False,
+        hub_port=0,
+        realtime_priority=None,
+        sim_fault=[],
     )
     printed = "\n".join(by_hand_commands(build_options(args))).splitlines()
     block = _blocks(BY_HAND)[0].rstrip("\n").splitlines()
@@ -80,7 +96,7 @@ def test_every_node_has_a_ros2_run_line() -> None:
 
 def _overrides(argv: list[str]) -> dict[str, Any]:
     values = {}
-    for flag, text in zip(argv, argv[1:], strict=False):
+    for flag, text in itertools.pairwise(argv):
         if flag == "-p":
             name, _, raw = text.partition(":=")
             values[name] = yaml.safe_load(raw)
@@ -89,8 +105,11 @@ def _overrides(argv: list[str]) -> dict[str, Any]:
 
 # Lines whose overrides are read back from the running node. control_stack (autostart)
 # and sim need each other and the hub port, replay needs a bag: the stack tests run those.
-READ_BACK = [line for line in _ros2_run_lines() if " -p " in line and shlex.split(line)[3] in NODE_OF
-             and shlex.split(line)[3] != "replay"]
+READ_BACK = [
+    line
+    for line in _ros2_run_lines()
+    if " -p " in line and shlex.split(line)[3] in NODE_OF and shlex.split(line)[3] != "replay"
+]
 
 
 def test_there_are_override_lines_to_check() -> None:
@@ -100,7 +119,9 @@ def test_there_are_override_lines_to_check() -> None:
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize("line", READ_BACK, ids=lambda line: " ".join(shlex.split(line)[3:4] + shlex.split(line)[-1:]))
+@pytest.mark.parametrize(
+    "line", READ_BACK, ids=lambda line: " ".join(shlex.split(line)[3:4] + shlex.split(line)[-1:])
+)
 def test_a_readme_override_is_the_running_nodes_value(line: str, tmp_path: Path, ros_context: Any) -> None:
     from rclpy.node import Node
     from rclpy.parameter import parameter_value_to_python
@@ -112,8 +133,14 @@ def test_a_readme_override_is_the_running_nodes_value(line: str, tmp_path: Path,
     argv = shlex.split(line.replace("$CONFIG", str(config)))
     pkg, exe = argv[2], argv[3]
     wanted = _overrides(argv)
-    proc = subprocess.Popen([sys.executable, "-m", MODULES[(pkg, exe)], *argv[4:]], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", MODULES[(pkg, exe)], *argv[4:]],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     node = Node("readme_override_check", context=ros_context)
     try:
         client = AsyncParameterClient(node, NODE_OF[exe])

@@ -69,7 +69,7 @@ from finger_control.controller_settings import (
 )
 from finger_control.errors import FingerControlError
 from finger_control.kinematics import FiveBarGeometry
-from finger_control.node_config import CheckedParameters
+from finger_control.node_config import CheckedParameters, check_names
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.ros_spin import run_node
 
@@ -291,6 +291,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             self._specs[spec.name] = spec
             self.declare_parameter(spec.name, default, _descriptor(spec))
         self._declare_matrix()
+        check_names([self], bare=False)
         values = {name: self.get_parameter(name).value for name in _CORE_NAMES}
         for name in _CORE_NAMES | _NODE_NAMES:
             reason = _check_spec(self._specs[name], self.get_parameter(name).value)
@@ -616,8 +617,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         spent = time.perf_counter() - t0
         self._update_count += 1
         self._update_time_sum += spent
-        if spent > self._update_time_max:
-            self._update_time_max = spent
+        self._update_time_max = max(self._update_time_max, spent)
         state = self.controller.state
         if state is None or state.status is ControllerStatus.FAULT:
             self._stop(state.message if state is not None else "no state")

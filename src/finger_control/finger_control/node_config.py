@@ -124,9 +124,7 @@ def _show(value: Any) -> str:
     return repr(list(value)) if isinstance(value, tuple) else repr(value)
 
 
-def check_value(
-    name: str, kind: Any, descriptor: ParameterDescriptor | None, source: ParamSource
-) -> None:
+def check_value(name: str, kind: Any, descriptor: ParameterDescriptor | None, source: ParamSource) -> None:
     """Raise :class:`ParameterConfigError` when ``source`` does not fit the parameter."""
     value = source.value
     problem = None
@@ -238,9 +236,12 @@ def declared_names(node: Any) -> list[str]:
     return list(node.list_parameters([], 0).names)
 
 
-def check_names(nodes: Sequence[Any]) -> None:
+def check_names(nodes: Sequence[Any], bare: bool = True) -> None:
     """Refuse values for names nobody declares: under a node's own section (or
-    ``-p node:name``) of a node of this process, or a bare ``-p`` no node declares.
+    ``-p node:name``) of a node of this process, or (``bare``) a bare ``-p`` no node
+    declares. A node calls it on itself (``bare=False``) once it has declared
+    everything, before any side effect (a bag created, a port opened); ``main()`` on
+    all the nodes of the process.
 
     Raises:
         ParameterConfigError: the first such name, with the nearest declared one.
@@ -251,7 +252,7 @@ def check_names(nodes: Sequence[Any]) -> None:
         if source.node is not None and source.node in declared:
             known = declared[source.node]
             owner = source.node
-        elif source.node is None and source.from_command_line:
+        elif bare and source.node is None and source.from_command_line:
             known = everything
             owner = "/".join(sorted(declared))
         else:

@@ -26,7 +26,7 @@ from finger_control.errors import ParamsFileError
 WILDCARD = "/**"
 
 
-class _RclLoader(yaml.SafeLoader):
+class _RclLoader(yaml.SafeLoader):  # type: ignore[misc]  # PyYAML has no stubs here
     """YAML as rcl types it: ``1e3`` is a double too (YAML 1.1 wants ``1.0e3``)."""
 
 
@@ -39,6 +39,7 @@ _RclLoader.add_implicit_resolver(
 
 def _load_yaml(text: str) -> Any:
     return yaml.load(text, Loader=_RclLoader)  # a SafeLoader subclass
+
 
 #: ``--ros-args`` flags followed by a value we do not use.
 _VALUE_FLAGS = frozenset(
@@ -112,7 +113,7 @@ def _section_node(key: str) -> str | None:
     bare = key
     for prefix in ("/**/", "/"):
         if bare.startswith(prefix):
-            bare = bare[len(prefix):]
+            bare = bare[len(prefix) :]
     return bare
 
 

@@ -43,7 +43,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from finger_control.node_config import CheckedParameters
+from finger_control.node_config import CheckedParameters, check_names
 from finger_control.realtime import GC_PAUSES
 from finger_control.ros_spin import run_node
 from finger_driver.actuator_core import (
@@ -183,6 +183,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         super().__init__(node_name, **kwargs)
         declare(self, ALL_PARAMS)
         install_callbacks(self, ALL_PARAMS, validate_params, self._apply_params)
+        check_names([self], bare=False)
         startup = values(self, ALL_PARAMS)
         check_bus_params(str(startup["interface"]), str(startup["bus_kwargs"]))
         self._bus_error: CanBusError | None = None

@@ -24,7 +24,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
-from finger_control.node_config import CheckedParameters
+from finger_control.node_config import CheckedParameters, check_names
 from finger_control.ros_spin import run_node
 from finger_driver.can_bus import check_bus_params, open_bus
 from finger_driver.diagnostics_msg import to_diagnostic_array
@@ -122,6 +122,7 @@ class FtSensorNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
         self._source = frame_source
         declare(self, ALL_PARAMS)
         params = values(self, ALL_PARAMS)
+        check_names([self], bare=False)
         if frame_source is None:
             check_bus_params(str(params["interface"]), str(params["bus_kwargs"]))
         self._core = FtCore(FtConfig.from_params(params))

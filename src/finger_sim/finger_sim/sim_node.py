@@ -87,7 +87,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from finger_control.errors import FingerControlError
-from finger_control.node_config import CheckedParameters
+from finger_control.node_config import CheckedParameters, check_names
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.realtime import GC_PAUSES, quiet_gc, raise_priority
 from finger_control.ros_spin import run_node
@@ -266,6 +266,7 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
             # that `ros2 param get /sim faults` answers [] rather than "Parameter not set".
             self.set_parameters([Parameter("faults", Parameter.Type.STRING_ARRAY, [])])
         params = self._declare_plant_parameters()
+        check_names([self], bare=False)  # before the hub opens its port
         self._faults = self._parse_fault_param(self.get_parameter_or("faults").value)
         # Before the hub's and the simulation's threads start, so that they inherit it.
         priority = raise_priority(int(self.get_parameter("realtime_priority").value))

@@ -182,6 +182,7 @@ class RecorderNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
             "diagnostics_period", 1.0, _float("counts on /diagnostics [s]", 0.05, 60.0, False)
         )
         self.declare_parameter("start_paused", False, text(description="start paused", read_only=True))
+        check_names([self], bare=False)  # before the bag is created
 
         p = self.get_parameter
         output = str(p("output").value) or default_output()

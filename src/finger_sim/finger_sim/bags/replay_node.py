@@ -106,6 +106,7 @@ class ReplayNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is unt
             ),
         )
 
+        check_names([self], bare=False)
         p = self.get_parameter
         bag = str(p("bag").value)
         if not bag:
