@@ -271,9 +271,20 @@ def test_autostart_goes_active(make_rig: Callable[..., Rig]) -> None:
 
 
 def test_open_bus_error_is_reported(make_rig: Callable[..., Rig]) -> None:
-    rig = make_rig(interface="no_such_interface")
+    from finger_sim.stack import free_port
+
+    # A known interface whose bus cannot open: the configure transition fails, the node stays.
+    kwargs = f"host=127.0.0.1,port={free_port()},connect_timeout=0.2"
+    rig = make_rig(interface="socketcand", bus_kwargs=kwargs)
     assert not rig.transition(Transition.TRANSITION_CONFIGURE)
     assert rig.state() == "unconfigured"
+
+
+def test_an_unknown_interface_is_refused_at_start(make_rig: Callable[..., Rig]) -> None:
+    from finger_driver.errors import CanBusConfigError
+
+    with pytest.raises(CanBusConfigError, match=r"interface = 'no_such_interface'.*socketcan"):
+        make_rig(interface="no_such_interface")
 
 
 # ---------------------------------------------------------------- joint states and commands

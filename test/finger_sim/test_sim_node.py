@@ -155,6 +155,13 @@ def test_external_wrench_reaches_the_plant(sim: Any, spin_until: Any) -> None:
     )
 
 
+def test_faults_is_set_to_none_from_the_start(sim: Any) -> None:
+    """``ros2 param get /sim faults`` answers [] (a string array), not "Parameter not set"."""
+    node, _probe, _executor = sim
+    parameter = node.get_parameter("faults")
+    assert parameter.type_ == Parameter.Type.STRING_ARRAY and list(parameter.value) == []
+
+
 def test_faults_by_parameter_and_services_show_on_the_bus(sim: Any, spin_until: Any) -> None:
     node, _probe, executor = sim
     bus = open_bus("socketcand", "can0", kwargs={"port": node.hub_port})

@@ -97,7 +97,7 @@ def test_every_ros_main_keeps_discovery_on_localhost() -> None:
                 for n in ast.walk(mains[0])
                 if isinstance(n, ast.Call)
             ]
-            if "run_node" in calls:  # finger_control.ros_spin.run_node does it (checked below)
+            if "run_node" in calls or "start_ros" in calls:  # finger_control.ros_spin (checked below)
                 continue
             assert "ensure_local_ros_env" in calls, f"{target} does not call ensure_local_ros_env()"
             if "init" in calls:  # else rclpy.init runs later, in a function main() calls
@@ -106,13 +106,18 @@ def test_every_ros_main_keeps_discovery_on_localhost() -> None:
 
 def test_run_node_keeps_discovery_on_localhost_before_init() -> None:
     tree = ast.parse((REPO / "src/finger_control/finger_control/ros_spin.py").read_text(encoding="utf-8"))
-    run = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "run_node")
-    calls = [
-        n.func.id if isinstance(n.func, ast.Name) else getattr(n.func, "attr", "")
-        for n in ast.walk(run)
-        if isinstance(n, ast.Call)
-    ]
-    assert calls.index("ensure_local_ros_env") < calls.index("init")
+
+    def calls_of(name: str) -> list[str]:
+        function = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == name)
+        return [
+            n.func.id if isinstance(n.func, ast.Name) else getattr(n.func, "attr", "")
+            for n in ast.walk(function)
+            if isinstance(n, ast.Call)
+        ]
+
+    start = calls_of("start_ros")
+    assert start.index("ensure_local_ros_env") < start.index("init")
+    assert "start_ros" in calls_of("run_node") and "init" not in calls_of("run_node")
 
 
 def _check_ros_layout(prefix: Path, pkg: str, interpreter: str) -> None:
