@@ -38,7 +38,15 @@ and rejects, with a reason naming the nearest achievable value, a stiffness
 that is not symmetric positive definite, not finite, or not realisable by the
 bounded joint springs at the current pose and along the active task; the
 post-set callback applies it (ramped). ``set_parameters_atomically`` checks
-a batch as one candidate: a rejected batch changes nothing.
+a batch as one candidate: a rejected batch changes nothing. ``ros2 param set`` and
+``ros2 param load`` set one parameter at a time; ``stiffness.matrix`` = [k_xx, k_xy,
+k_yy] [N/m] carries the whole stiffness as one value (validated and applied as a
+whole, mirrored with the three scalars both ways).
+
+``~/stiffness`` is published also while not commanding (every
+:data:`IDLE_STATE_PERIOD`): the desired K, NaN for the realised K and the joint k,
+and the last entry ``commanding`` 0 (1 while commanding). The diagnostics'
+``update_time_mean_us`` and ``update_time_max_us`` both cover every cycle since start.
 """
 
 from __future__ import annotations
