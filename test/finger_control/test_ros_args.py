@@ -97,3 +97,13 @@ def test_overrides_are_yaml_as_for_rcl() -> None:
         override_source("k=1")
     with pytest.raises(ParamsFileError, match="a mapping is not a parameter value"):
         override_source('bus_kwargs:={"host": "h"}')
+
+
+def test_mixed_lists_are_refused_before_rcl_would(tmp_path: Path) -> None:
+    path = tmp_path / "mixed.yaml"
+    path.write_text("n:\n  ros__parameters:\n    weights: [1, 2.5]\n")
+    with pytest.raises(ParamsFileError, match=r"weights = \[1, 2.5\].*one type"):
+        collect_sources(["x", "--ros-args", "--params-file", str(path)])
+    with pytest.raises(ParamsFileError, match="one type"):
+        override_source("weights:=[1.0, 'a']")
+    assert override_source("weights:=[1.0, 2.5]").value == [1.0, 2.5]

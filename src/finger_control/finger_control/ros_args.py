@@ -117,6 +117,19 @@ def _section_node(key: str) -> str | None:
     return bare
 
 
+def _check_list(source: ParamSource) -> ParamSource:
+    """rcl takes a list only when all its items are scalars of one type."""
+    value = source.value
+    if isinstance(value, list):
+        kinds = {type(item) for item in value}
+        if len(kinds) > 1 or kinds & {list, dict}:
+            raise ParamsFileError(
+                f"parameter {source.name} = {value!r} ({source.origin}): a list must hold scalars "
+                f"of one type (rcl refuses [1, 2.5]: write [1.0, 2.5])"
+            )
+    return source
+
+
 def file_sources(path: str | Path) -> list[ParamSource]:
     """The values of one params file, in file order.
 
@@ -153,7 +166,7 @@ def file_sources(path: str | Path) -> list[ParamSource]:
         _flatten("", parameters, flat)
         node = _section_node(str(key))
         origin = f"{path}, section {key}"
-        sources += [ParamSource(name, value, node, origin) for name, value in flat.items()]
+        sources += [_check_list(ParamSource(name, value, node, origin)) for name, value in flat.items()]
     return sources
 
 
@@ -185,7 +198,7 @@ def override_source(text: str) -> ParamSource:
             f"command line -p {text!r}: a mapping is not a parameter value (quote a JSON string: "
             f"-p '{name}:=\"{raw}\"', or use key=value,...)"
         )
-    return ParamSource(name, value, node, f"command line -p {text}", from_command_line=True)
+    return _check_list(ParamSource(name, value, node, f"command line -p {text}", from_command_line=True))
 
 
 def collect_sources(argv: Sequence[str]) -> list[ParamSource]:
