@@ -138,9 +138,11 @@ def run_node(
         return CONFIG_ERROR
     node: Any = None
     try:
+        # Before the node: a SIGINT once the node says it is ready then lands in the spin,
+        # not inside the executor's constructor (rclpy would print a traceback from __del__).
+        executor = rclpy.executors.SingleThreadedExecutor()
         node = make_node()
         check_names([node])
-        executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):

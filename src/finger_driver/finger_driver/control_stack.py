@@ -117,11 +117,11 @@ def main(args: list[str] | None = None) -> int:
         return CONFIG_ERROR
     nodes: list[Any] = []
     try:
+        executor = rclpy.executors.SingleThreadedExecutor()  # before the nodes (see run_node)
         driver, ft, controller = build_nodes()
         nodes = [driver, ft, controller]
         check_names(nodes)
         driver.get_logger().info(f"one-process inner loop: {priority.message}")
-        executor = rclpy.executors.SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
         quiet_gc()  # what exists now is never walked again by a full collection

@@ -80,8 +80,8 @@ def test_plot_skips_figures_without_data(tmp_path: Path, capsys: pytest.CaptureF
 def test_series_values_and_labels(stack_bag: Path) -> None:
     s = read_series(stack_bag)
     assert s.torques.v.shape == (100, 4) and s.torques.labels == ("tau_1", "tau_3", "tau_4", "tau_5")
-    assert s.stiffness.labels == STIFFNESS_LABELS and s.stiffness.v.shape == (100, 12)
-    assert s.stiffness.units == ("N/m",) * 8 + ("N*m/rad",) * 4
+    assert s.stiffness.labels == STIFFNESS_LABELS and s.stiffness.v.shape == (100, 13)
+    assert s.stiffness.units == ("N/m",) * 8 + ("N*m/rad",) * 4 + ("",)  # then "commanding" (0/1)
     assert s.force.v[-1, 1] == pytest.approx(3.0 * (1 - math.exp(-0.495 / 0.3)))
     assert s.tip.t[0] > 0.0 and s.tip.v[0, 0] == pytest.approx(0.02)
 
@@ -109,7 +109,8 @@ def test_stiffness_figure_names_the_series_from_the_layout_one_axis_per_unit(sta
     try:
         assert _axes_content(fig) == [
             ("stiffness [N/m]", list(STIFFNESS_LABELS[:8])),
-            ("stiffness [N*m/rad]", list(STIFFNESS_LABELS[8:])),
+            ("stiffness [N*m/rad]", list(STIFFNESS_LABELS[8:12])),
+            ("stiffness", ["commanding"]),  # 1 while commanding (the realised values are NaN at 0)
         ]
         styles = {line.get_label(): line.get_linestyle() for line in fig.axes[0].get_lines()}
         assert styles["K_desired_yy"] == "--" and styles["K_realised_yy"] == "-"

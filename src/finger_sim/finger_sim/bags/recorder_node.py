@@ -357,9 +357,9 @@ def main(args: list[str] | None = None) -> int:
     node: RecorderNode | None = None
     status = 0
     try:
+        executor = SingleThreadedExecutor()  # before the node (see finger_control.ros_spin.run_node)
         node = RecorderNode()
         check_names([node])
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
         spin_until_shutdown(executor, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -222,9 +222,9 @@ def main(args: list[str] | None = None) -> int:
     node: ReplayNode | None = None
     status = 0
     try:
+        executor = SingleThreadedExecutor()  # before the node (see finger_control.ros_spin.run_node)
         node = ReplayNode()
         check_names([node])
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
         ended: list[float] = []
 

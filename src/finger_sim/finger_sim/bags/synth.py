@@ -85,10 +85,12 @@ STIFFNESS_LABELS = (
     *(f"K_realised_{c}" for c in ("xx", "xy", "yx", "yy")),
     *(f"K_desired_{c}" for c in ("xx", "xy", "yx", "yy")),
     *(f"k_joint{j}" for j in (1, 3, 4, 5)),
+    "commanding",
 )
 """The layout labels of ``/compliance_controller/stiffness``, as the controller node
 publishes them (one dimension, comma-joined): realised and desired Cartesian stiffness
-[N/m], then the joint stiffnesses [N*m/rad]."""
+[N/m], then the joint stiffnesses [N*m/rad], then 1 while commanding (0: the realised
+values are NaN)."""
 TORQUE_LABEL = "joint1,joint3,joint4,joint5 [N*m]"
 
 
@@ -136,6 +138,7 @@ def stack_messages(
                     *(190.0 + 10.0 * s, 2.0 * s, 2.0 * s, 500.0 * (0.9 + 0.1 * s)),
                     *(200.0, 0.0, 0.0, 500.0),
                     *(0.8 + 0.1 * s, 0.5, 0.6, 0.7 - 0.05 * s),
+                    1.0,
                 ],
                 ",".join(STIFFNESS_LABELS),
             ),
