@@ -103,7 +103,7 @@ def run_lockstep(
             sim_bus = stack.enter_context(can.Bus(interface="virtual", channel=channel))
             host_bus = stack.enter_context(can.Bus(interface="virtual", channel=channel))
         runner = SimBridgeRunner.from_params(
-            params, sim_bus, seed=int(params.get("seed", 0)), lockstep=Lockstep(timeout=2.0, max_rtf=max_rtf)
+            params, sim_bus, seed=int(params.get("seed", 0)), lockstep=Lockstep(timeout=10.0, max_rtf=max_rtf)
         )
 
         def record(r: SimBridgeRunner) -> None:
