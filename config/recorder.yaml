@@ -14,6 +14,8 @@ record:
       - /compliance_controller/tip
       - /compliance_controller/tip_force
       - /compliance_controller/stiffness
+      - /compliance_controller/cycle_input   # per-update inputs and torques: finger-bag controller-replay
+      - /compliance_controller/settings      # its settings and their changes (latched YAML)
       - /sim/joint_states
       - /sim/tip
       - /sim/contact_wrench

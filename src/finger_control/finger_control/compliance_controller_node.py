@@ -14,6 +14,10 @@ Thin wiring around :class:`finger_control.controller.ComplianceController`:
   ``~/stiffness`` (Float64MultiArray, :data:`STIFFNESS_LABELS`), the three
   state topics stamped with the joint-state sample they come from, every
   ``state_decimation``-th cycle, and its own ``/diagnostics`` at 1 Hz.
+* publishes what an exact replay needs (``finger-bag controller-replay``):
+  ``~/cycle_input`` (one record per law update, after the command) and the
+  latched ``~/settings`` (YAML, on start and on every accepted change); the
+  format is :mod:`finger_control.cycle_record`'s.
 
 Control runs on each ``/joint_states`` message (``control_mode:
 on_message``, the default) or on a timer at ``control_rate`` (``control_mode:
@@ -67,6 +71,7 @@ from finger_control.controller_settings import (
     ControllerSettings,
     ParamSpec,
 )
+from finger_control.cycle_record_publisher import CycleRecordPublisher
 from finger_control.errors import FingerControlError
 from finger_control.kinematics import FiveBarGeometry
 from finger_control.params_file import default_config_dir, load_params
@@ -325,6 +330,8 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         self._force_pub = self.create_publisher(WrenchStamped, "~/tip_force", qos_profile_sensor_data)
         self._k_pub = self.create_publisher(Float64MultiArray, "~/stiffness", qos_profile_sensor_data)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+        #: ~/cycle_input and ~/settings: what a replay needs (finger_control.cycle_record).
+        self._record = CycleRecordPublisher(self, shared, settings)
         sensor = qos_profile_sensor_data
         self._topic_inputs = [
             self.create_subscription(JointState, "/joint_states", self._on_joint_state, sensor),
@@ -409,6 +416,8 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
             with self._lock:
                 t = self._t_last if self._t_last is not None else time.monotonic()
                 self.controller.apply_settings(candidate, t)
+                mark = self._record.mark_change(t)
+            self._record.publish_settings(mark, candidate)
         if "joint_state_timeout" in node and not self._in_cycle:
             self._js_timeout = float(node["joint_state_timeout"])
             self._watchdog.cancel()
@@ -473,6 +482,7 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
             self.get_logger().warning(f"stopped commanding: {reason}")
             with self._lock:
                 self.controller.reset()
+                self._record.on_reset()
             if self._published:
                 # One zero command, so the driver does not hold the last torque on a
                 # state nobody trusts until its command_timeout ramps it down.
@@ -531,6 +541,8 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         with self._lock:
             tau = self.controller.update(sample.positions, sample.velocities, wrench, t)
             self._t_last = t
+            commanded = self.controller.status is not ControllerStatus.FAULT
+            self._record.on_update(t, sample.positions, sample.velocities, wrench, tau, commanded)
         spent = time.perf_counter() - t0
         self._update_count += 1
         self._update_time_sum += spent
@@ -551,10 +563,12 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         calls it once the command frame is on the bus, so publishing never delays it."""
         pending, self._pending_publication = self._pending_publication, None
         if pending is None:
+            self._record.publish()  # an update that did not command: its record still goes out
             return
         torques, sample = pending
         self._cmd_msg.data = list(torques)
         self._cmd_pub.publish(self._cmd_msg)
+        self._record.publish()
         self._published += 1
         self.last_latency = time.monotonic() - sample.received
         self._cycles += 1

@@ -5,6 +5,7 @@ Commands::
     finger-bag info BAG [--json]
     finger-bag reindex BAG [--dry-run]
     finger-bag controller-replay BAG [--params FILE ...] [--node NAME] [--tolerance N*m]
+        (exact when the bag has the controller's /compliance_controller/cycle_input record)
     finger-bag plot BAG [--out DIR] [--target-force N] [--band N]
 
 Exit status: 0 on success, 1 when ``controller-replay`` finds a difference beyond the
@@ -105,10 +106,24 @@ def _cmd_reindex(args: argparse.Namespace) -> int:
 
 
 def _cmd_controller_replay(args: argparse.Namespace) -> int:
-    from finger_sim.bags.controller_replay import compare_controller, make_controller
+    from finger_sim.bags.controller_replay import (
+        CYCLE_INPUT,
+        compare_controller,
+        has_cycle_record,
+        make_controller,
+        replay_recorded,
+    )
 
-    files = [Path(p) for p in args.params] if args.params else _default_params()
-    result = compare_controller(Path(args.bag), make_controller(files, args.node), tolerance=args.tolerance)
+    bag = Path(args.bag)
+    if has_cycle_record(bag) and not args.params:
+        tolerance = 1e-6 if args.tolerance is None else args.tolerance
+        result = replay_recorded(bag, tolerance=tolerance)
+        print(f"exact replay of {CYCLE_INPUT} with the recorded settings and changes")
+    else:
+        files = [Path(p) for p in args.params] if args.params else _default_params()
+        tolerance = 1e-3 if args.tolerance is None else args.tolerance
+        result = compare_controller(bag, make_controller(files, args.node), tolerance=tolerance)
+        print(f"approximate replay of /joint_states with the settings of {', '.join(map(str, files))}")
     names = ("tau_1", "tau_3", "tau_4", "tau_5")
     print(f"{result.updates} controller updates, {result.commands} recorded commands compared")
     for name, rms, mx in zip(names, result.rms, result.max_abs, strict=True):
@@ -155,10 +170,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--params",
         action="append",
-        help="params file (repeatable; default config/finger.yaml and config/controller.yaml)",
+        help="params file (repeatable; default config/finger.yaml and config/controller.yaml); "
+        "given: the approximate replay over /joint_states even when the bag has the exact record",
     )
     p.add_argument("--node", default="compliance_controller", help="node section of the params files")
-    p.add_argument("--tolerance", type=float, default=1e-3, help="accepted torque difference [N*m]")
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=None,
+        help="accepted torque difference [N*m] (default 1e-6 exact, 1e-3 approximate)",
+    )
     p.set_defaults(func=_cmd_controller_replay)
     p = sub.add_parser("plot", help="PNG figures: contact force, tip path, torques, stiffness")
     p.add_argument("bag")
