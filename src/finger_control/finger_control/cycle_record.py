@@ -2,7 +2,9 @@
 
 The node publishes two topics for it (``finger_control.cycle_record_publisher``):
 
-``~/cycle_input`` (std_msgs/Float64MultiArray, reliable, keep-last 100), one message per
+``~/cycle_input`` (std_msgs/Float64MultiArray, reliable, transient-local keep-last
+:data:`CYCLE_HISTORY`: a recorder joining up to that many updates late still gets the
+run from its first update), one message per
 law update, published after the command (:data:`CYCLE_LABELS`, in this order):
 
 * ``update``: the update's number, 1 for the node's first (no gaps: a gap in a bag
@@ -62,6 +64,8 @@ I_UPDATE, I_RESETS, I_T, I_Q, I_QD, I_FX, I_FY, I_FLAGS, I_TAU = 0, 1, 2, 3, 7, 
 FLAG_VELOCITIES = 1
 FLAG_WRENCH = 2
 FLAG_COMMANDED = 4
+#: Keep-last depth of the transient-local ``~/cycle_input`` [records] (2 s at 1 kHz).
+CYCLE_HISTORY = 2000
 #: Keep-last depth of the transient-local ``~/settings``: a recorder that joins late
 #: still gets the last this many documents (the first one included in any usual run).
 SETTINGS_DEPTH = 100

@@ -23,6 +23,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from finger_control.controller_settings import ControllerSettings
 from finger_control.cycle_record import (
+    CYCLE_HISTORY,
     CYCLE_LABELS,
     FLAG_COMMANDED,
     FLAG_VELOCITIES,
@@ -55,19 +56,28 @@ class CycleRecordPublisher:
     """
 
     def __init__(self, node: Node, geometry: Mapping[str, Any], settings: ControllerSettings) -> None:
-        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        # Transient-local: a recorder that subscribes after the first updates (discovery
+        # takes a few hundred ms; in lock step the law starts as soon as the drives are on)
+        # still gets the run from update 1, up to CYCLE_HISTORY records late.
+        history = QoSProfile(
+            depth=CYCLE_HISTORY,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
         latched = QoSProfile(
             depth=SETTINGS_DEPTH,
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
-        self._cycle_pub = node.create_publisher(Float64MultiArray, CYCLE_TOPIC, reliable)
+        self._cycle_pub = node.create_publisher(Float64MultiArray, CYCLE_TOPIC, history)
         self._settings_pub = node.create_publisher(String, SETTINGS_TOPIC, latched)
         self._geometry = {k: v for k, v in geometry.items() if k.startswith("geometry.")}
-        self._buf = array("d", [0.0] * RECORD_SIZE)
         self._msg = Float64MultiArray()
-        self._msg.layout.dim = [MultiArrayDimension(label=",".join(CYCLE_LABELS), size=RECORD_SIZE, stride=RECORD_SIZE)]
-        self._msg.data = self._buf  # the message keeps this array: filled in place
+        self._msg.layout.dim = [
+            MultiArrayDimension(label=",".join(CYCLE_LABELS), size=RECORD_SIZE, stride=RECORD_SIZE)
+        ]
+        self._msg.data = array("d", [0.0] * RECORD_SIZE)
+        self._buf = self._msg.data  # the message's own array (the setter copies): filled in place
         self._updates = 0
         self._resets = 0
         self._changes = 0
