@@ -190,3 +190,66 @@ def test_decode_cycle_maps_the_flags_to_none() -> None:
     assert c.update == 7 and c.resets == 1 and c.t == 0.5 and c.positions == (1, 2, 3, 4)
     assert c.velocities is None and c.wrench is None and c.commanded
     assert c.torques == (0.1, 0.2, 0.3, 0.4)
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_a_real_run_with_a_live_stiffness_change_replays_within_1e_6(
+    tmp_path: Path, config_dir: Path, ros_context: Any, spin_until: Callable[..., bool]
+) -> None:
+    """The whole lock-step stack records its bag while the test changes stiffness.k_yy
+    through the parameter service; the bag's replay reproduces every command."""
+    import rclpy
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+
+    from finger_sim.stack import main as stack_main
+
+    out = tmp_path / "run"
+    codes: list[int] = []
+    argv = ["--lockstep", "--duration", "8", "--output", str(out), "--config-dir", str(config_dir)]
+    stack = threading.Thread(target=lambda: codes.append(stack_main(argv)), daemon=True)
+    stack.start()
+    node = rclpy.create_node("replay_test", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        updates: list[int] = []
+        node.create_subscription(
+            Float64MultiArray,
+            CYCLE_INPUT,
+            lambda m: updates.append(int(m.data[I_UPDATE])),
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+        )
+        assert spin_until(executor, lambda: bool(updates) and updates[-1] > 2500, timeout=90.0), updates[-3:]
+        client = node.create_client(SetParameters, "/compliance_controller/set_parameters")
+        assert client.wait_for_service(timeout_sec=10.0)
+        request = SetParameters.Request(parameters=[Parameter("stiffness.k_yy", value=700.0).to_parameter_msg()])
+        future = client.call_async(request)
+        assert spin_until(executor, future.done, timeout=10.0)
+        answer = future.result().results[0]
+        assert answer.successful, answer.reason
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    stack.join(timeout=120.0)
+    assert not stack.is_alive() and codes == [0]
+
+    bag = out / "bag"
+    changes = [parse_settings_document(m[2]) for m in _read_bag(bag) if m[0] == SETTINGS]
+    assert [c.change for c in changes] == [0, 1]
+    assert changes[0].settings["stiffness.k_yy"] != 700.0 and changes[1].settings["stiffness.k_yy"] == 700.0
+    assert changes[1].after_updates > 2500
+    assert bag_main(["controller-replay", str(bag)]) == 0
+    result = replay_recorded(bag)
+    assert result.passed and result.updates > changes[1].after_updates + 1000
+
+    def bump(rec: list[float]) -> None:
+        rec[I_TAU] += 1e-5
+
+    messages = _read_bag(bag)
+    _write_bag(tmp_path / "tampered", _tampered(messages, changes[1].after_updates + 500, bump))
+    assert bag_main(["controller-replay", str(tmp_path / "tampered")]) == 1
