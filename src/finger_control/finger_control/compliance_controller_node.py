@@ -542,7 +542,7 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
             tau = self.controller.update(sample.positions, sample.velocities, wrench, t)
             self._t_last = t
             commanded = self.controller.status is not ControllerStatus.FAULT
-            self._record.on_update(t, sample.positions, sample.velocities, wrench, tau, commanded)
+            self._record.on_update(t, sample.positions, sample.velocities, wrench, tau, commanded=commanded)
         spent = time.perf_counter() - t0
         self._update_count += 1
         self._update_time_sum += spent

@@ -153,6 +153,7 @@ def settings_document(
     after_updates: int,
     after_resets: int,
     t: float | None,
+    *,
     geometry: Mapping[str, Any],
     settings: Mapping[str, Any],
 ) -> str:

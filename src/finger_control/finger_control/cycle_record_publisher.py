@@ -17,6 +17,8 @@ from array import array
 from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
+import numpy as np
+from numpy.typing import NDArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
@@ -90,7 +92,8 @@ class CycleRecordPublisher:
         positions: Sequence[float],
         velocities: Sequence[float] | None,
         wrench: tuple[float, float] | None,
-        torques: Sequence[float],
+        torques: Sequence[float] | NDArray[np.float64],
+        *,
         commanded: bool,
     ) -> None:
         """Fill the record of the update just run (lock held). A record still
@@ -131,7 +134,12 @@ class CycleRecordPublisher:
         """Publish the settings document of ``mark`` (lock not needed)."""
         t = None if mark.change == 0 else mark.t
         text = settings_document(
-            mark.change, mark.after_updates, mark.after_resets, t, self._geometry, settings.to_params()
+            mark.change,
+            mark.after_updates,
+            mark.after_resets,
+            t,
+            geometry=self._geometry,
+            settings=settings.to_params(),
         )
         self._settings_pub.publish(String(data=text))
 

@@ -25,9 +25,9 @@ from finger_sim.errors import BagError
 
 pytest.importorskip("finger_control.controller")
 
-from finger_control.controller import ComplianceController  # noqa: E402
-from finger_control.controller_settings import ControllerSettings  # noqa: E402
-from finger_control.cycle_record import (  # noqa: E402
+from finger_control.controller import ComplianceController
+from finger_control.controller_settings import ControllerSettings
+from finger_control.cycle_record import (
     FLAG_COMMANDED,
     FLAG_VELOCITIES,
     FLAG_WRENCH,
@@ -38,8 +38,8 @@ from finger_control.cycle_record import (  # noqa: E402
     parse_settings_document,
     settings_document,
 )
-from finger_control.kinematics import FiveBarGeometry  # noqa: E402
-from finger_control.params_file import load_params  # noqa: E402
+from finger_control.kinematics import FiveBarGeometry
+from finger_control.params_file import load_params
 
 REPO = Path(__file__).resolve().parents[3]
 T0 = 1_700_000_000_000_000_000
@@ -53,7 +53,11 @@ def _write_bag(path: Path, messages: Iterable[Message]) -> None:
     with BagWriter(path) as bag:
         ids = {
             CYCLE_INPUT: bag.add_topic(
-                TopicSpec(CYCLE_INPUT, resolver.resolve("std_msgs/msg/Float64MultiArray"), (make_qos(reliable=True),))
+                TopicSpec(
+                    CYCLE_INPUT,
+                    resolver.resolve("std_msgs/msg/Float64MultiArray"),
+                    (make_qos(reliable=True),),
+                )
             ),
             SETTINGS: bag.add_topic(
                 TopicSpec(
@@ -84,27 +88,33 @@ def _tampered(messages: list[Message], update: int, change: Callable[[list[float
     out = []
     for topic, t_ns, payload in messages:
         if topic == CYCLE_INPUT and int(payload[I_UPDATE]) == update:
-            payload = list(payload)
-            change(payload)
-        out.append((topic, t_ns, payload))
+            changed = list(payload)
+            change(changed)
+            out.append((topic, t_ns, changed))
+        else:
+            out.append((topic, t_ns, payload))
     return out
 
 
 def _recorded_run(n: int = 300) -> list[Message]:
     """What the node records on a run of a live core: change 0, ``n`` updates with a
     stiffness change after update 100 and a reset after update 200."""
-    params = load_params([REPO / "config" / "finger.yaml", REPO / "config" / "controller.yaml"], "compliance_controller")
+    params = load_params(
+        [REPO / "config" / "finger.yaml", REPO / "config" / "controller.yaml"], "compliance_controller"
+    )
     geometry = {k: v for k, v in params.items() if k.startswith("geometry.")}
     settings = ControllerSettings.from_params(params)
     live = ComplianceController(FiveBarGeometry.from_params(geometry), settings)
-    msgs: list[Message] = [(SETTINGS, T0, settings_document(0, 0, 0, None, geometry, settings.to_params()))]
+    msgs: list[Message] = [
+        (SETTINGS, T0, settings_document(0, 0, 0, None, geometry=geometry, settings=settings.to_params()))
+    ]
     resets = 0
     for i in range(n):
         if i == 100:
             changed = ControllerSettings.from_params({"stiffness.k_yy": 700.0}, base=settings)
             t_change = (i - 1) * 0.001
             live.apply_settings(changed, t_change)
-            doc = settings_document(1, i, resets, t_change, geometry, changed.to_params())
+            doc = settings_document(1, i, resets, t_change, geometry=geometry, settings=changed.to_params())
             msgs.append((SETTINGS, T0 + i * 1_000_000 - 500, doc))
         if i == 200:
             live.reset()
@@ -124,10 +134,16 @@ def _recorded_run(n: int = 300) -> list[Message]:
 
 
 def test_settings_document_round_trips_the_settings_exactly() -> None:
-    params = load_params([REPO / "config" / "finger.yaml", REPO / "config" / "controller.yaml"], "compliance_controller")
-    settings = ControllerSettings.from_params({"stiffness.k_xy": 0.1 + 0.2}, base=ControllerSettings.from_params(params))
+    params = load_params(
+        [REPO / "config" / "finger.yaml", REPO / "config" / "controller.yaml"], "compliance_controller"
+    )
+    settings = ControllerSettings.from_params(
+        {"stiffness.k_xy": 0.1 + 0.2}, base=ControllerSettings.from_params(params)
+    )
     geometry = {k: v for k, v in params.items() if k.startswith("geometry.")}
-    doc = parse_settings_document(settings_document(3, 1234, 2, 1.0 / 3.0, geometry, settings.to_params()))
+    doc = parse_settings_document(
+        settings_document(3, 1234, 2, 1.0 / 3.0, geometry=geometry, settings=settings.to_params())
+    )
     assert (doc.change, doc.after_updates, doc.after_resets, doc.t) == (3, 1234, 2, 1.0 / 3.0)
     assert ControllerSettings.from_params(doc.settings) == settings
     assert FiveBarGeometry.from_params(doc.geometry) == FiveBarGeometry.from_params(geometry)
@@ -227,7 +243,9 @@ def test_a_real_run_with_a_live_stiffness_change_replays_within_1e_6(
         assert spin_until(executor, lambda: bool(updates) and updates[-1] > 2500, timeout=90.0), updates[-3:]
         client = node.create_client(SetParameters, "/compliance_controller/set_parameters")
         assert client.wait_for_service(timeout_sec=10.0)
-        request = SetParameters.Request(parameters=[Parameter("stiffness.k_yy", value=700.0).to_parameter_msg()])
+        request = SetParameters.Request(
+            parameters=[Parameter("stiffness.k_yy", value=700.0).to_parameter_msg()]
+        )
         future = client.call_async(request)
         assert spin_until(executor, future.done, timeout=10.0)
         answer = future.result().results[0]
