@@ -222,11 +222,13 @@ def test_a_real_run_with_a_live_stiffness_change_replays_within_1e_6(
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64MultiArray
 
+    from finger_control.ros_env import ensure_local_ros_env
     from finger_sim.stack import main as stack_main
 
     out = tmp_path / "run"
     codes: list[int] = []
     argv = ["--lockstep", "--duration", "8", "--output", str(out), "--config-dir", str(config_dir)]
+    ensure_local_ros_env()  # here, in the main thread: the stack's own call may set a signal handler
     stack = threading.Thread(target=lambda: codes.append(stack_main(argv)), daemon=True)
     stack.start()
     node = rclpy.create_node("replay_test", context=ros_context)
