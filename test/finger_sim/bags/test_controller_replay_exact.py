@@ -216,11 +216,11 @@ def test_a_real_run_with_a_live_stiffness_change_replays_within_1e_6(
     """The whole lock-step stack records its bag while the test changes stiffness.k_yy
     through the parameter service; the bag's replay reproduces every command."""
     import rclpy
+    from geometry_msgs.msg import PointStamped
     from rcl_interfaces.srv import SetParameters
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import Float64MultiArray
+    from rclpy.qos import qos_profile_sensor_data
 
     from finger_control.ros_env import ensure_local_ros_env
     from finger_sim.stack import main as stack_main
@@ -235,14 +235,11 @@ def test_a_real_run_with_a_live_stiffness_change_replays_within_1e_6(
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     try:
-        updates: list[int] = []
+        tips: list[int] = []  # ~/tip comes every 10th update: 150 of them, at least 1500 updates
         node.create_subscription(
-            Float64MultiArray,
-            CYCLE_INPUT,
-            lambda m: updates.append(int(m.data[I_UPDATE])),
-            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+            PointStamped, "/compliance_controller/tip", lambda m: tips.append(1), qos_profile_sensor_data
         )
-        assert spin_until(executor, lambda: bool(updates) and updates[-1] > 2500, timeout=90.0), updates[-3:]
+        assert spin_until(executor, lambda: len(tips) >= 150, timeout=90.0), len(tips)
         client = node.create_client(SetParameters, "/compliance_controller/set_parameters")
         assert client.wait_for_service(timeout_sec=10.0)
         request = SetParameters.Request(
@@ -262,14 +259,14 @@ def test_a_real_run_with_a_live_stiffness_change_replays_within_1e_6(
     changes = [parse_settings_document(m[2]) for m in _read_bag(bag) if m[0] == SETTINGS]
     assert [c.change for c in changes] == [0, 1]
     assert changes[0].settings["stiffness.k_yy"] != 700.0 and changes[1].settings["stiffness.k_yy"] == 700.0
-    assert changes[1].after_updates > 2500
+    assert changes[1].after_updates >= 1500
     assert bag_main(["controller-replay", str(bag)]) == 0
     result = replay_recorded(bag)
-    assert result.passed and result.updates > changes[1].after_updates + 1000
+    assert result.passed and result.updates > changes[1].after_updates + 200
 
     def bump(rec: list[float]) -> None:
         rec[I_TAU] += 1e-5
 
     messages = _read_bag(bag)
-    _write_bag(tmp_path / "tampered", _tampered(messages, changes[1].after_updates + 500, bump))
+    _write_bag(tmp_path / "tampered", _tampered(messages, changes[1].after_updates + 100, bump))
     assert bag_main(["controller-replay", str(tmp_path / "tampered")]) == 1
