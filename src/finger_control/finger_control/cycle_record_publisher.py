@@ -14,13 +14,11 @@ parameters change in the executor's), so the counters order the events exactly.
 from __future__ import annotations
 
 from array import array
-from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
@@ -38,11 +36,6 @@ from finger_control.cycle_record import (
 )
 
 CYCLE_TOPIC = "~/cycle_input"
-_NO_WAIT = Duration(nanoseconds=0)
-#: While no subscriber is matched, the subscriber count is read every this many updates.
-PROBE_EVERY = 32
-#: Held-back records sent per update once a subscriber matched (oldest first).
-BACKLOG_PER_UPDATE = 2
 SETTINGS_TOPIC = "~/settings"
 
 
@@ -91,13 +84,6 @@ class CycleRecordPublisher:
         self._resets = 0
         self._changes = 0
         self._unpublished = False
-        #: records held back until the first subscriber matched (None: sending live).
-        self._held: deque[array[float]] | None = deque(maxlen=CYCLE_HISTORY)
-        self._backlog: deque[array[float]] = deque()
-        self._backlog_msg = Float64MultiArray()
-        self._backlog_msg.layout = self._msg.layout
-        self._probe = 0
-        self._probing = False
         self.publish_settings(ChangeMark(0, 0, 0, float("nan")), settings)
 
     def on_update(
@@ -113,7 +99,7 @@ class CycleRecordPublisher:
         """Fill the record of the update just run (lock held). A record still
         unpublished (an update whose command never went out) is published first."""
         if self._unpublished:
-            self._send()
+            self._cycle_pub.publish(self._msg)
         self._updates += 1
         b = self._buf
         b[0] = self._updates
@@ -161,40 +147,4 @@ class CycleRecordPublisher:
         """Publish the last update's record (after its command went out)."""
         if self._unpublished:
             self._unpublished = False
-            self._send()
-
-    def _send(self) -> None:
-        """Publish the filled record; until a subscriber matched, hold it back instead
-        (the recorder discovers the topic only after the first updates, and the DDS
-        history of a late match lost records in tests: held records are sent, oldest
-        first, once it matched, a few per update)."""
-        held = self._held
-        if held is not None:
-            held.append(array("d", self._buf))
-            self._probe -= 1
-            if self._probe > 0:
-                return
-            self._probe = PROBE_EVERY
-            pub = self._cycle_pub
-            if not self._probing:
-                if pub.get_subscription_count() > 0:
-                    # matched: send the oldest record and wait until it is acknowledged
-                    # (a record sent before the subscriber's side is ready can be lost).
-                    self._probing = True
-                    self._backlog_msg.data = held.popleft()
-                    pub.publish(self._backlog_msg)
-                return
-            if not pub.wait_for_all_acked(_NO_WAIT):
-                return
-            self._held = None
-            self._backlog = held
-            return
-        backlog = self._backlog
-        if backlog:
-            backlog.append(array("d", self._buf))
-            msg, pub = self._backlog_msg, self._cycle_pub
-            for _ in range(min(BACKLOG_PER_UPDATE, len(backlog))):
-                msg.data = backlog.popleft()
-                pub.publish(msg)
-            return
-        self._cycle_pub.publish(self._msg)
+            self._cycle_pub.publish(self._msg)
