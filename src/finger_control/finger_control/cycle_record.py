@@ -3,8 +3,10 @@
 The node publishes two topics for it (``finger_control.cycle_record_publisher``):
 
 ``~/cycle_input`` (std_msgs/Float64MultiArray, reliable, transient-local keep-last
-:data:`CYCLE_HISTORY`: a recorder joining up to that many updates late still gets the
-run from its first update), one message per
+:data:`CYCLE_HISTORY`: a recorder joining up to that many updates late can still get the
+run from its first update; on a heavily loaded machine the DDS late-join and recorder
+stalls can still lose records, and the replay then refuses the bag naming the gap),
+one message per
 law update, published after the command (:data:`CYCLE_LABELS`, in this order):
 
 * ``update``: the update's number, 1 for the node's first (no gaps: a gap in a bag
