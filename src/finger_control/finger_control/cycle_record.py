@@ -66,8 +66,8 @@ I_UPDATE, I_RESETS, I_T, I_Q, I_QD, I_FX, I_FY, I_FLAGS, I_TAU = 0, 1, 2, 3, 7, 
 FLAG_VELOCITIES = 1
 FLAG_WRENCH = 2
 FLAG_COMMANDED = 4
-#: Keep-last depth of the transient-local ``~/cycle_input`` [records] (2 s at 1 kHz).
-CYCLE_HISTORY = 2000
+#: Keep-last depth of the transient-local ``~/cycle_input`` [records] (10 s at 1 kHz).
+CYCLE_HISTORY = 10000
 #: Keep-last depth of the transient-local ``~/settings``: a recorder that joins late
 #: still gets the last this many documents (the first one included in any usual run).
 SETTINGS_DEPTH = 100

@@ -8,6 +8,7 @@ live stiffness change through the parameter service and replays its bag.
 
 from __future__ import annotations
 
+import shutil
 import threading
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -15,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 
 from finger_sim.bags.cli import main as bag_main
 from finger_sim.bags.controller_replay import CYCLE_INPUT, SETTINGS, has_cycle_record, replay_recorded
@@ -225,9 +227,16 @@ def test_a_real_run_with_a_live_stiffness_change_replays_within_1e_6(
     from finger_control.ros_env import ensure_local_ros_env
     from finger_sim.stack import main as stack_main
 
+    # The checkout's config with a deeper recorder queue: the recorder runs at nice 19 like
+    # the test, so on a loaded machine it stalls for seconds (records lost: the replay refuses).
+    config = tmp_path / "config"
+    shutil.copytree(config_dir, config)
+    recorder = yaml.safe_load((config / "recorder.yaml").read_text(encoding="utf-8"))
+    recorder["record"]["ros__parameters"]["subscription_depth"] = 5000
+    (config / "recorder.yaml").write_text(yaml.safe_dump(recorder), encoding="utf-8")
     out = tmp_path / "run"
     codes: list[int] = []
-    argv = ["--lockstep", "--duration", "8", "--output", str(out), "--config-dir", str(config_dir)]
+    argv = ["--lockstep", "--duration", "8", "--output", str(out), "--config-dir", str(config)]
     ensure_local_ros_env()  # here, in the main thread: the stack's own call may set a signal handler
     stack = threading.Thread(target=lambda: codes.append(stack_main(argv)), daemon=True)
     stack.start()
