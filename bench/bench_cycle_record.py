@@ -49,7 +49,9 @@ def main() -> int:
     node = rclpy.create_node("bench_cycle_record")
     record = CycleRecordPublisher(node, {"geometry.l1": 0.05}, ControllerSettings())
     cmd_pub = node.create_publisher(
-        Float64MultiArray, "/bench/effort_command", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        Float64MultiArray,
+        "/bench/effort_command",
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
     )
     cmd = Float64MultiArray()
     q, qd, w, tau = (0.1, 0.2, 0.3, 0.4), (0.0, 0.01, 0.0, -0.01), (0.1, 3.0), (0.5, -0.2, 0.1, 0.3)
@@ -69,7 +71,9 @@ def main() -> int:
             executor = SingleThreadedExecutor()
             executor.add_node(sub_node)
             deadline = time.monotonic() + 5.0
-            while node.count_subscribers("/bench_cycle_record/cycle_input") == 0 and time.monotonic() < deadline:
+            while (
+                node.count_subscribers("/bench_cycle_record/cycle_input") == 0 and time.monotonic() < deadline
+            ):
                 executor.spin_once(timeout_sec=0.01)
         fill: list[float] = []
         pub: list[float] = []
