@@ -14,6 +14,10 @@ Thin wiring around :class:`finger_control.controller.ComplianceController`:
   ``~/stiffness`` (Float64MultiArray, :data:`STIFFNESS_LABELS`), the three
   state topics stamped with the joint-state sample they come from, every
   ``state_decimation``-th cycle, and its own ``/diagnostics`` at 1 Hz.
+* publishes what an exact replay needs (``finger-bag controller-replay``):
+  ``~/cycle_input`` (one record per law update, after the command) and the
+  latched ``~/settings`` (YAML, on start and on every accepted change); the
+  format is :mod:`finger_control.cycle_record`'s.
 
 Control runs on each ``/joint_states`` message (``control_mode:
 on_message``, the default) or on a timer at ``control_rate`` (``control_mode:
@@ -75,6 +79,7 @@ from finger_control.controller_settings import (
     ControllerSettings,
     ParamSpec,
 )
+from finger_control.cycle_record_publisher import CycleRecordPublisher
 from finger_control.errors import FingerControlError
 from finger_control.kinematics import FiveBarGeometry
 from finger_control.node_config import CheckedParameters, check_names
@@ -343,6 +348,8 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         self._force_pub = self.create_publisher(WrenchStamped, "~/tip_force", qos_profile_sensor_data)
         self._k_pub = self.create_publisher(Float64MultiArray, "~/stiffness", qos_profile_sensor_data)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+        #: ~/cycle_input and ~/settings: what a replay needs (finger_control.cycle_record).
+        self._record = CycleRecordPublisher(self, shared, settings)
         sensor = qos_profile_sensor_data
         self._topic_inputs = [
             self.create_subscription(JointState, "/joint_states", self._on_joint_state, sensor),
@@ -497,6 +504,8 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             with self._lock:
                 t = self._t_last if self._t_last is not None else time.monotonic()
                 self.controller.apply_settings(candidate, t)
+                mark = self._record.mark_change(t)
+            self._record.publish_settings(mark, candidate)
         touched = {p.name for p in params}
         if not self._mirroring and (MATRIX_NAME in touched or touched & set(STIFFNESS_NAMES)):
             self._mirror_stiffness()
@@ -564,6 +573,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             self.get_logger().warning(f"stopped commanding: {reason}")
             with self._lock:
                 self.controller.reset()
+                self._record.on_reset()
             if self._published:
                 # One zero command, so the driver does not hold the last torque on a
                 # state nobody trusts until its command_timeout ramps it down.
@@ -622,6 +632,8 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         with self._lock:
             tau = self.controller.update(sample.positions, sample.velocities, wrench, t)
             self._t_last = t
+            commanded = self.controller.status is not ControllerStatus.FAULT
+            self._record.on_update(t, sample.positions, sample.velocities, wrench, tau, commanded=commanded)
         spent = time.perf_counter() - t0
         self._update_count += 1
         self._update_time_sum += spent
@@ -642,10 +654,12 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         calls it once the command frame is on the bus, so publishing never delays it."""
         pending, self._pending_publication = self._pending_publication, None
         if pending is None:
+            self._record.publish()  # an update that did not command: its record still goes out
             return
         torques, sample = pending
         self._cmd_msg.data = list(torques)
         self._cmd_pub.publish(self._cmd_msg)
+        self._record.publish()
         self._published += 1
         self.last_latency = time.monotonic() - sample.received
         self._cycles += 1
