@@ -230,8 +230,11 @@ def test_lazy_state_is_eq34_at_the_measured_pose(
     if scheme == "joint_based":
         expected = operational_stiffness(G, H, st.joint_stiffness, st.tau_spring)
     else:
+        # K_phiphi = J^T K J at the hold target (the scheduling pose), mapped at the measured pose.
         Kd = np.array(st.stiffness_desired.as_rows())
-        expected = Kd - np.einsum("i,iab->ab", np.array(st.tau_spring), H)
+        J = finger.forward_jacobian(finger.inverse((task.hold_x, task.hold_y)))
+        kphi = J.T @ Kd @ J
+        expected = G[:2].T @ kphi @ G[:2] - np.einsum("i,iab->ab", np.array(st.tau_spring), H)
     np.testing.assert_allclose(np.array(st.stiffness_realised), expected, rtol=1e-10, atol=1e-8)
     np.testing.assert_allclose(st.tip_force, G.T @ np.array(st.tau_spring), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(st.tip, finger.tip(q), atol=1e-9)

@@ -48,9 +48,13 @@ Per cycle:
    from 0 to 1 over ``ramp_time``; then the drives' dead zone is
    pre-compensated (``deadband_compensation``).
 
-Reported ``realised`` stiffness: eq 34 with the joint stiffnesses and the
-spring torques actually commanded (physics always has the ``T_phi . H``
-term, whatever the scheme leaves out). ``tip_force``: the force the spring
+Reported ``realised`` stiffness: eq 34 at the measured pose with the joint
+stiffness matrix and the spring torques actually commanded (physics always
+has the ``T_phi . H`` term, whatever the scheme leaves out): joint-based
+``G^T diag(k) G - tau . H``; operational ``G_a^T K_phiphi G_a - tau_a . H_a``
+with the ``K_phiphi`` of the scheduling pose, which is K only where ``G_a =
+J^-1`` (under load on the plant up to 3.8 % off, Frobenius norm, on the 20 mm/s wall
+slide). ``tip_force``: the force the spring
 torques make the fingertip apply, ``G^T tau`` (eq 28) [N].
 
 How the cycle is made fast (tens of microseconds in CPython, measured by
@@ -138,6 +142,7 @@ from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
 
 FloatArray = NDArray[np.float64]
 Quad = tuple[float, float, float, float]
+Triple = tuple[float, float, float]
 _ZERO4: Quad = (0.0, 0.0, 0.0, 0.0)
 _ZERO12: H12 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _PI = math.pi
@@ -171,8 +176,8 @@ class ControllerState(NamedTuple):
         tip_desired: desired fingertip (x, y) [m].
         phase: task phase.
         stiffness_desired: the (ramped) desired K [N/m].
-        stiffness_realised: eq 34 with the commanded joint stiffnesses and
-            spring torques, ((xx, xy), (yx, yy)) [N/m].
+        stiffness_realised: eq 34 at the measured pose with the commanded
+            joint stiffness matrix and spring torques, ((xx, xy), (yx, yy)) [N/m].
         joint_stiffness: k of joints 1, 3, 4, 5 [N*m/rad] (operational: the
             diagonal of K_phiphi for joints 1, 3; 0 for 4, 5).
         scheme: the active scheme (the new one during a blend).
@@ -287,19 +292,24 @@ def _joint_errors(phi_d: Quad, p0: float, p1: float, p2: float, p3: float) -> Qu
 class LawOutput(NamedTuple):
     """One law's result for one cycle (see :class:`ControllerState`).
 
-    The realised stiffness is reported lazily (it needs ``H`` at the measured
-    pose): eq 34 is ``sum_i k_springs_i g_i g_i^T + k_direct K - sum_i
-    tau_spring_i H_i``, linear in the three, so a blend of two laws blends them.
+    The realised stiffness is reported lazily (it needs ``G`` and ``H`` at the
+    measured pose): eq 34 of the joint stiffness matrix actually commanded,
+    ``G^T K_phiphi G - sum_i tau_spring_i H_i`` with ``K_phiphi =
+    diag(k_springs)`` plus ``k_base`` on joints 1, 3 (plus ``k_direct K``),
+    linear in all of them, so a blend of two laws blends them.
 
     Attributes:
         tau: torques [N*m].
         tau_spring: their stiffness part [N*m].
         k: joint stiffnesses as reported [N*m/rad].
-        k_springs: the joint stiffnesses whose ``G^T diag(k) G`` the tip sees
+        k_springs: the diagonal joint stiffnesses of joints 1, 3, 4, 5
             [N*m/rad] (joint-based: ``k``; operational: 0).
-        k_direct: the weight of the desired K in the tip stiffness
-            (operational: 1, it maps K itself; joint-based: 0).
+        k_direct: a weight of the desired K added to the tip stiffness as it
+            is (no law uses it now: 0).
         infeasible: eq 34 had no admissible solution (the previous k is kept).
+        k_base: the full stiffness matrix of joints 1, 3 ``(k11, k13, k33)``
+            [N*m/rad] on top of ``k_springs`` (operational: ``K_phiphi = J^T
+            K J`` of eq 1 at the scheduling pose; joint-based: 0).
     """
 
     tau: Quad
@@ -308,6 +318,7 @@ class LawOutput(NamedTuple):
     k_springs: Quad
     k_direct: float
     infeasible: bool
+    k_base: Triple = (0.0, 0.0, 0.0)
 
 
 class _Law(Protocol):
@@ -481,8 +492,9 @@ class OperationalLaw:
         s1 = _clip(p01 * e0 + p11 * e1, lim[1])
         d, r = cfg.damping, ctx.rates
         tau = (_clip(s0 - d[0] * r[0], lim[0]), _clip(s1 - d[1] * r[1], lim[1]), 0.0, 0.0)
-        # Realised (reported): G_a^T K_phiphi G_a - tau_a . H_a = K - tau_a . H_a.
-        return LawOutput(tau, (s0, s1, 0.0, 0.0), (p00, p11, 0.0, 0.0), _ZERO4, 1.0, False)
+        # Realised (reported, at the measured pose): G_a^T K_phiphi G_a - tau_a . H_a; equal to
+        # K - tau_a . H_a only at the scheduling pose, where G_a = J^-1.
+        return LawOutput(tau, (s0, s1, 0.0, 0.0), (p00, p11, 0.0, 0.0), _ZERO4, 0.0, False, (p00, p01, p11))
 
     def done(self, t: float) -> bool:
         """A plain law has nothing to blend."""
@@ -500,6 +512,10 @@ def _mix4(x: Quad, y: Quad, s: float) -> Quad:
         x[2] + s * (y[2] - x[2]),
         x[3] + s * (y[3] - x[3]),
     )
+
+
+def _mix3(x: Triple, y: Triple, s: float) -> Triple:
+    return x[0] + s * (y[0] - x[0]), x[1] + s * (y[1] - x[1]), x[2] + s * (y[2] - x[2])
 
 
 class BlendedLaw:
@@ -541,6 +557,7 @@ class BlendedLaw:
             _mix4(a.k_springs, b.k_springs, s),
             a.k_direct + s * (b.k_direct - a.k_direct),
             a.infeasible or b.infeasible,
+            _mix3(a.k_base, b.k_base, s),
         )
 
     def done(self, t: float) -> bool:
@@ -1030,6 +1047,13 @@ class ComplianceController:
             kyy += ki * b * b - ti * h[3 * i + 2]
             fx += a * ti
             fy += b * ti
+        k11, k13, k33 = out.k_base
+        if k11 != 0.0 or k13 != 0.0 or k33 != 0.0:
+            # The base joints' full K_phiphi (operational), mapped with G_a at the measured pose.
+            a0, b0, a1, b1 = g[0], g[1], g[2], g[3]
+            kxx += k11 * a0 * a0 + 2.0 * k13 * a0 * a1 + k33 * a1 * a1
+            kxy += k11 * a0 * b0 + k13 * (a0 * b1 + a1 * b0) + k33 * a1 * b1
+            kyy += k11 * b0 * b0 + 2.0 * k13 * b0 * b1 + k33 * b1 * b1
         kd = out.k_direct
         if kd != 0.0:
             kxx += kd * K.xx
