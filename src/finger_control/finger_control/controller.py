@@ -32,6 +32,11 @@ Per cycle:
      ``tau`` fed to eq 34 is the spring torque the actuators apply there
      (clipped to the torque limits; a fixed point over the cycles), so the
      ``T_phi . H`` term is compensated (Fig 7); without it ``tau = 0`` (Fig 6).
+     With the prestress on, a total torque (spring + prestress - damping)
+     inside the drives' dead zone (``deadband_compensation``) is pushed out to
+     at least the dead zone along the null space, the tip force unchanged
+     (:mod:`finger_control.dead_zone`; issue 10 saw 0.9 mN*m on joint 3, in
+     the compensation's linear zone, lose 13 mN at the tip).
    - ``operational`` (the former scheme, eqs 1-3): the joint-space stiffness
      ``K_phiphi = J^T K J`` of the two base joints, ``J = d(x, y)/d(theta1,
      theta3)`` at the same pose, ``tau_a = K_phiphi (theta_a,d - theta_a)
@@ -100,7 +105,9 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   (eq 40 with the bounds, written out, ``k40`` returned at once when inside
   them); the *prestress* by its last active set, tested for optimality, with
   the ten-candidate enumeration only when the active set changes
-  (:class:`finger_control.prestress.PrestressTracker`).
+  (:class:`finger_control.prestress.PrestressTracker`); the dead-zone push
+  only in the cycles with a torque inside the zone, by the first candidate
+  that is optimal (about 8 us).
 * *Reporting is lazy*: :attr:`ComplianceController.state` is built the first
   time it is read after an update, from values the cycle kept (the realised
   K of eq 34 and the tip force need ``G`` and ``H`` at the measured pose,
@@ -130,6 +137,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from finger_control.controller_settings import ControllerSettings, Scheme, StiffnessCheck
+from finger_control.dead_zone import DeadZoneGuard
 from finger_control.errors import FingerKinematicsError, StiffnessInfeasibleError
 from finger_control.estimation import EstimationError, FusedPose, JointEstimate, JointStateEstimator
 from finger_control.fivebar_scalar import G8, H12, Q5, ScalarFiveBar, hessian_planes, jacobian_rows
@@ -259,9 +267,12 @@ class _Cycle:
             prestress lives in is the null space of ``C^T``.
         hold_k: keep the previous joint stiffness this cycle (a plan cycle of a
             moving planned pose, see ``ComplianceController.update``).
+        zone: the drives' dead zone, joints 1, 3, 4, 5 [N*m]
+            (``deadband_compensation``): the prestress keeps every total torque
+            out of it (:mod:`finger_control.dead_zone`).
     """
 
-    __slots__ = ("K", "c", "err", "errp", "gp", "hold_k", "hp", "rates")
+    __slots__ = ("K", "c", "err", "errp", "gp", "hold_k", "hp", "rates", "zone")
 
     def __init__(self) -> None:
         self.err: Quad = _ZERO4
@@ -272,6 +283,7 @@ class _Cycle:
         self.errp: Quad = _ZERO4
         self.c: G8 | None = None
         self.hold_k = False
+        self.zone: Quad = _ZERO4
 
 
 #: The planned pose's (x, y_c, phi_d) key, its pose, G8, H12 (or None) and joint errors [rad].
@@ -358,6 +370,7 @@ class JointBasedLaw:
         #: the last synthesis' inputs (G8, H12, K, tau) and result: the same inputs give the same k.
         self._memo: tuple[G8, H12 | None, Stiffness2, Quad, Quad] | None = None
         self._infeasible = False
+        self._guard = DeadZoneGuard()
 
     def compute(self, ctx: _Cycle) -> LawOutput:
         """Torques of the four springs at this cycle."""
@@ -429,6 +442,22 @@ class JointBasedLaw:
             l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
             l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
         )
+        if self.needs_closure_rows:
+            # No total torque inside the drives' dead zone: pushed out along the null space.
+            z0, z1, z2, z3 = ctx.zone
+            t0, t1, t2, t3 = tau
+            if -z0 < t0 < z0 or -z1 < t1 < z1 or -z2 < t2 < z2 or -z3 < t3 < z3:
+                c = ctx.c
+                assert c is not None
+                tracker = self._prestress
+                v0, v1, v2, v3 = self._guard.push(c, tau, ctx.zone, tracker.signs if tracker else None)
+                tau = (
+                    l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
+                    l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
+                    l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
+                    l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
+                )
+            self._guard.remember(tau)
         return LawOutput(tau, (s0, s1, s2, s3), kq, kq, 0.0, infeasible)
 
     def _fallback(self, gp: G8, hp: H12, K: Stiffness2) -> Quad:
@@ -855,7 +884,7 @@ class ComplianceController:
         law = self._law
         need_h = law.needs_hessian
         ctx = self._ctx
-        ctx.err, ctx.rates, ctx.K = err4, rates, K
+        ctx.err, ctx.rates, ctx.K, ctx.zone = err4, rates, K, settings.deadband_compensation
         plan = None
         hold_k = False
         if settings.stiffness_pose != "measured":
