@@ -772,9 +772,34 @@ class ComplianceController:
         self._plan = None
 
     def reset(self) -> None:
-        """Start afresh at the next update: task from the measured tip, torques ramped in from 0."""
+        """Stop, and start afresh at the next update: task from the measured tip, torques ramped in from 0.
+
+        For a stop of the drives (estop, fault, disabled) as for any other:
+        everything that integrates or ramps is reset now, so nothing carries
+        over the stop: the force correction, the torque scale (back to 0), a
+        law blend (the law of the settings in force, fresh: no joint
+        stiffness or prestress memory), the stiffness and force-target ramps
+        (at their targets: the torques ramp in from 0 anyway), the velocity
+        filter, the plan and the estimator's warm start (the next estimate
+        starts from the pots). ``state`` keeps the last update's values.
+        """
+        settings = self._settings
         self._running = False
         self._task = None
+        self._pending_task = False
+        self._corr = 0.0
+        self._scale = ScalarRamp(0.0, settings.ramp_time)
+        self._law = self._make_law(settings)
+        self._kramp = StiffnessRamp(self._kramp.target, settings.ramp_time)
+        self._force = ScalarRamp(self._force.target, settings.ramp_time)
+        self._t_prev = None
+        self._qa_prev = None
+        self._phi_d = None
+        self._qa_rate = (0.0, 0.0)
+        self._qa_rate_prev = None
+        self._plan = None
+        self._plan_fresh = False
+        self._target_memo = None
 
     # --------------------------------------------------------------- update
     def update(
