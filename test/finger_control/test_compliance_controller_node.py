@@ -250,3 +250,41 @@ def test_stale_joint_states_and_driver_fault_stop_commanding(rig: Rig) -> None:
     status.level = DiagnosticStatus.OK
     rig.diag_pub.publish(fault)
     assert rig.spin_until(lambda: rig.controller.commanding, 2.0)
+
+
+def test_drives_off_in_the_driver_diagnostics_stop_commanding_and_reset(rig: Rig) -> None:
+    """The driver's estop is only a WARN on /diagnostics; its ``mode`` says the drives are off."""
+    from diagnostic_msgs.msg import KeyValue
+
+    steady = rig.steady_command()
+    assert np.abs(steady).max() > 0.0
+    array = DiagnosticArray()
+    status = DiagnosticStatus(name="actuator_driver: driver", message="estop latched (torque off)")
+    status.level = DiagnosticStatus.WARN
+    status.values = [KeyValue(key="lifecycle", value="active"), KeyValue(key="mode", value="estop")]
+    array.status = [status]
+    assert rig.spin_until(lambda: rig.diag_pub.get_subscription_count() > 0, 3.0)
+    rig.diag_pub.publish(array)
+    assert rig.spin_until(lambda: not rig.controller.commanding, 2.0)
+    assert "drives off (estop)" in (rig.controller.stop_reason or "")
+    assert rig.spin_until(lambda: bool(rig.commands) and list(rig.commands[-1]) == [0.0] * 4, 2.0)
+    n = len(rig.commands)
+    rig.spin_until(lambda: False, 0.1)
+    assert len(rig.commands) == n  # nothing commanded while the drives are off
+    status.level = DiagnosticStatus.OK
+    status.message = "enabled"
+    status.values = [KeyValue(key="lifecycle", value="active"), KeyValue(key="mode", value="enabled")]
+    rig.diag_pub.publish(array)
+    assert rig.spin_until(lambda: rig.controller.commanding and len(rig.commands) > n, 2.0)
+    # Afresh: the first torques after the drives return are ramped in from zero.
+    assert np.abs(np.array(rig.commands[n])).max() < 0.5 * np.abs(steady).max()
+    np.testing.assert_allclose(rig.steady_command(), steady, atol=1e-9)
+
+
+def test_drives_off_modes_are_the_drivers() -> None:
+    """The node's list of drives-off modes matches finger_driver's DriverMode (its /diagnostics ``mode``)."""
+    from finger_control.compliance_controller_node import DRIVES_OFF_MODES
+    from finger_driver.actuator_core import DriverMode
+
+    on = {DriverMode.ENABLED, DriverMode.ENABLING}
+    assert {m.value for m in DriverMode if m not in on} == DRIVES_OFF_MODES

@@ -27,8 +27,9 @@ period), no executor wake-ups without new data (CPU the loaded machine lacks),
 and stops commanding by itself when the samples stop.
 
 No joint state for ``joint_state_timeout``, a driver status at ERROR or
-STALE on ``/diagnostics`` (name starting with ``driver_diagnostic_name``) or
-an inconsistent pose stop commanding (nothing is published: the driver's own
+STALE on ``/diagnostics`` (name starting with ``driver_diagnostic_name``),
+one whose ``mode`` says the drives are off (``estop``, ``fault``,
+``disabled``) or an inconsistent pose stop commanding (nothing is published: the driver's own
 command timeout ramps the torques to zero); commanding resumes with the
 torques ramped in from zero.
 
@@ -91,6 +92,8 @@ STIFFNESS_LABELS = (
     "k_joint5",  # [N*m/rad]
 )
 CONTROL_MODES = ("on_message", "timer")
+#: The driver's ``mode`` values (its /diagnostics ``driver`` status) with the drives off.
+DRIVES_OFF_MODES = frozenset({"disabled", "estop", "fault"})
 _CORE_NAMES = frozenset(spec.name for spec in PARAMETERS)
 #: Changes of these may change what is realisable: they are checked against the kinematics.
 _STIFFNESS_RELEVANT = (
@@ -462,8 +465,11 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
                 continue
             level = status.level
             lvl = level[0] if isinstance(level, (bytes, bytearray)) else int(level)
+            mode = next((kv.value for kv in status.values if kv.key == "mode"), None)
             if lvl >= DiagnosticStatus.ERROR[0]:
                 self._driver_faults[status.name] = status.message
+            elif mode in DRIVES_OFF_MODES:  # the estop is only a WARN
+                self._driver_faults[status.name] = f"drives off ({mode}): {status.message}"
             else:
                 self._driver_faults.pop(status.name, None)
 
