@@ -288,3 +288,25 @@ def test_drives_off_modes_are_the_drivers() -> None:
 
     on = {DriverMode.ENABLED, DriverMode.ENABLING}
     assert {m.value for m in DriverMode if m not in on} == DRIVES_OFF_MODES
+
+
+def test_in_cycle_law_stops_and_resets_when_the_drives_go_off(rig: Rig) -> None:
+    """One-process stack: the driver tells the law; the next cycle with the drives on starts afresh."""
+    from types import SimpleNamespace
+
+    law = rig.controller.in_cycle_law(0.001)
+    pose = [float(v) for v in POSE]
+
+    def sample(cycle: int) -> SimpleNamespace:
+        return SimpleNamespace(position=pose, velocity=[0.0] * 5, stamp=0.0, time=0.0, cycle=cycle)
+
+    torques = None
+    for k in range(400):  # past the approach and the soft start
+        torques = law.on_cycle(sample(k))
+    assert torques is not None and max(abs(v) for v in torques) > 0.0
+    law.on_drives_off("drives estop")
+    assert not rig.controller.commanding
+    assert "drives off: drives estop" in (rig.controller.stop_reason or "")
+    first = law.on_cycle(sample(5000))  # the drives are back
+    assert rig.controller.commanding
+    assert first == (0.0, 0.0, 0.0, 0.0)  # ramped in afresh from zero
