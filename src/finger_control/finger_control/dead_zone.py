@@ -21,6 +21,10 @@ inside its zone), the optimum has one active bound ``i``, ``delta = s_i b_i
 P e_i / P_ii``, or two, ``i, j``, ``delta = P[:, ij] P[ij, ij]^-1 (s_i b_i,
 s_j b_j)``; it is the smallest admissible one of the ten candidates.
 
+Because ``G(u)^T delta(u) = 0`` at every pose (it is solved again every
+cycle), the push adds no tip force anywhere, hence no tip stiffness: eq 34
+and ``tip_force`` stay those of the spring torques.
+
 Sides: a torque outside its zone keeps its sign; one inside keeps the sign
 it had the cycle before (so a torque crossing zero is held on the side it
 came from until it leaves the zone on the other side: no chattering between
