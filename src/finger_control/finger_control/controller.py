@@ -32,6 +32,11 @@ Per cycle:
      ``tau`` fed to eq 34 is the spring torque the actuators apply there
      (clipped to the torque limits; a fixed point over the cycles), so the
      ``T_phi . H`` term is compensated (Fig 7); without it ``tau = 0`` (Fig 6).
+     With the prestress on, a total torque (spring + prestress - damping)
+     inside the drives' dead zone (``deadband_compensation``) is pushed out to
+     at least the dead zone along the null space, the tip force unchanged
+     (:mod:`finger_control.dead_zone`; issue 10 saw 0.9 mN*m on joint 3, in
+     the compensation's linear zone, lose 13 mN at the tip).
    - ``operational`` (the former scheme, eqs 1-3): the joint-space stiffness
      ``K_phiphi = J^T K J`` of the two base joints, ``J = d(x, y)/d(theta1,
      theta3)`` at the same pose, ``tau_a = K_phiphi (theta_a,d - theta_a)
@@ -48,9 +53,13 @@ Per cycle:
    from 0 to 1 over ``ramp_time``; then the drives' dead zone is
    pre-compensated (``deadband_compensation``).
 
-Reported ``realised`` stiffness: eq 34 with the joint stiffnesses and the
-spring torques actually commanded (physics always has the ``T_phi . H``
-term, whatever the scheme leaves out). ``tip_force``: the force the spring
+Reported ``realised`` stiffness: eq 34 at the measured pose with the joint
+stiffness matrix and the spring torques actually commanded (physics always
+has the ``T_phi . H`` term, whatever the scheme leaves out): joint-based
+``G^T diag(k) G - tau . H``; operational ``G_a^T K_phiphi G_a - tau_a . H_a``
+with the ``K_phiphi`` of the scheduling pose, which is K only where ``G_a =
+J^-1`` (under load on the plant up to 3.8 % off, Frobenius norm, on the 20 mm/s wall
+slide). ``tip_force``: the force the spring
 torques make the fingertip apply, ``G^T tau`` (eq 28) [N].
 
 How the cycle is made fast (tens of microseconds in CPython, measured by
@@ -96,7 +105,9 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   (eq 40 with the bounds, written out, ``k40`` returned at once when inside
   them); the *prestress* by its last active set, tested for optimality, with
   the ten-candidate enumeration only when the active set changes
-  (:class:`finger_control.prestress.PrestressTracker`).
+  (:class:`finger_control.prestress.PrestressTracker`); the dead-zone push
+  only in the cycles with a torque inside the zone, by the first candidate
+  that is optimal (about 8 us).
 * *Reporting is lazy*: :attr:`ComplianceController.state` is built the first
   time it is read after an update, from values the cycle kept (the realised
   K of eq 34 and the tip force need ``G`` and ``H`` at the measured pose,
@@ -126,6 +137,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from finger_control.controller_settings import ControllerSettings, Scheme, StiffnessCheck
+from finger_control.dead_zone import DeadZoneGuard
 from finger_control.errors import FingerKinematicsError, StiffnessInfeasibleError
 from finger_control.estimation import EstimationError, FusedPose, JointEstimate, JointStateEstimator
 from finger_control.fivebar_scalar import G8, H12, Q5, ScalarFiveBar, hessian_planes, jacobian_rows
@@ -138,6 +150,7 @@ from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
 
 FloatArray = NDArray[np.float64]
 Quad = tuple[float, float, float, float]
+Triple = tuple[float, float, float]
 _ZERO4: Quad = (0.0, 0.0, 0.0, 0.0)
 _ZERO12: H12 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _PI = math.pi
@@ -171,8 +184,8 @@ class ControllerState(NamedTuple):
         tip_desired: desired fingertip (x, y) [m].
         phase: task phase.
         stiffness_desired: the (ramped) desired K [N/m].
-        stiffness_realised: eq 34 with the commanded joint stiffnesses and
-            spring torques, ((xx, xy), (yx, yy)) [N/m].
+        stiffness_realised: eq 34 at the measured pose with the commanded
+            joint stiffness matrix and spring torques, ((xx, xy), (yx, yy)) [N/m].
         joint_stiffness: k of joints 1, 3, 4, 5 [N*m/rad] (operational: the
             diagonal of K_phiphi for joints 1, 3; 0 for 4, 5).
         scheme: the active scheme (the new one during a blend).
@@ -254,9 +267,12 @@ class _Cycle:
             prestress lives in is the null space of ``C^T``.
         hold_k: keep the previous joint stiffness this cycle (a plan cycle of a
             moving planned pose, see ``ComplianceController.update``).
+        zone: the drives' dead zone, joints 1, 3, 4, 5 [N*m]
+            (``deadband_compensation``): the prestress keeps every total torque
+            out of it (:mod:`finger_control.dead_zone`).
     """
 
-    __slots__ = ("K", "c", "err", "errp", "gp", "hold_k", "hp", "rates")
+    __slots__ = ("K", "c", "err", "errp", "gp", "hold_k", "hp", "rates", "zone")
 
     def __init__(self) -> None:
         self.err: Quad = _ZERO4
@@ -267,6 +283,7 @@ class _Cycle:
         self.errp: Quad = _ZERO4
         self.c: G8 | None = None
         self.hold_k = False
+        self.zone: Quad = _ZERO4
 
 
 #: The planned pose's (x, y_c, phi_d) key, its pose, G8, H12 (or None) and joint errors [rad].
@@ -287,19 +304,24 @@ def _joint_errors(phi_d: Quad, p0: float, p1: float, p2: float, p3: float) -> Qu
 class LawOutput(NamedTuple):
     """One law's result for one cycle (see :class:`ControllerState`).
 
-    The realised stiffness is reported lazily (it needs ``H`` at the measured
-    pose): eq 34 is ``sum_i k_springs_i g_i g_i^T + k_direct K - sum_i
-    tau_spring_i H_i``, linear in the three, so a blend of two laws blends them.
+    The realised stiffness is reported lazily (it needs ``G`` and ``H`` at the
+    measured pose): eq 34 of the joint stiffness matrix actually commanded,
+    ``G^T K_phiphi G - sum_i tau_spring_i H_i`` with ``K_phiphi =
+    diag(k_springs)`` plus ``k_base`` on joints 1, 3 (plus ``k_direct K``),
+    linear in all of them, so a blend of two laws blends them.
 
     Attributes:
         tau: torques [N*m].
         tau_spring: their stiffness part [N*m].
         k: joint stiffnesses as reported [N*m/rad].
-        k_springs: the joint stiffnesses whose ``G^T diag(k) G`` the tip sees
+        k_springs: the diagonal joint stiffnesses of joints 1, 3, 4, 5
             [N*m/rad] (joint-based: ``k``; operational: 0).
-        k_direct: the weight of the desired K in the tip stiffness
-            (operational: 1, it maps K itself; joint-based: 0).
+        k_direct: a weight of the desired K added to the tip stiffness as it
+            is (no law uses it now: 0).
         infeasible: eq 34 had no admissible solution (the previous k is kept).
+        k_base: the full stiffness matrix of joints 1, 3 ``(k11, k13, k33)``
+            [N*m/rad] on top of ``k_springs`` (operational: ``K_phiphi = J^T
+            K J`` of eq 1 at the scheduling pose; joint-based: 0).
     """
 
     tau: Quad
@@ -308,6 +330,7 @@ class LawOutput(NamedTuple):
     k_springs: Quad
     k_direct: float
     infeasible: bool
+    k_base: Triple = (0.0, 0.0, 0.0)
 
 
 class _Law(Protocol):
@@ -347,6 +370,7 @@ class JointBasedLaw:
         #: the last synthesis' inputs (G8, H12, K, tau) and result: the same inputs give the same k.
         self._memo: tuple[G8, H12 | None, Stiffness2, Quad, Quad] | None = None
         self._infeasible = False
+        self._guard = DeadZoneGuard()
 
     def compute(self, ctx: _Cycle) -> LawOutput:
         """Torques of the four springs at this cycle."""
@@ -418,6 +442,22 @@ class JointBasedLaw:
             l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
             l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
         )
+        if self.needs_closure_rows:
+            # No total torque inside the drives' dead zone: pushed out along the null space.
+            z0, z1, z2, z3 = ctx.zone
+            t0, t1, t2, t3 = tau
+            if -z0 < t0 < z0 or -z1 < t1 < z1 or -z2 < t2 < z2 or -z3 < t3 < z3:
+                c = ctx.c
+                assert c is not None
+                tracker = self._prestress
+                v0, v1, v2, v3 = self._guard.push(c, tau, ctx.zone, tracker.signs if tracker else None)
+                tau = (
+                    l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
+                    l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
+                    l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
+                    l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
+                )
+            self._guard.remember(tau)
         return LawOutput(tau, (s0, s1, s2, s3), kq, kq, 0.0, infeasible)
 
     def _fallback(self, gp: G8, hp: H12, K: Stiffness2) -> Quad:
@@ -481,8 +521,9 @@ class OperationalLaw:
         s1 = _clip(p01 * e0 + p11 * e1, lim[1])
         d, r = cfg.damping, ctx.rates
         tau = (_clip(s0 - d[0] * r[0], lim[0]), _clip(s1 - d[1] * r[1], lim[1]), 0.0, 0.0)
-        # Realised (reported): G_a^T K_phiphi G_a - tau_a . H_a = K - tau_a . H_a.
-        return LawOutput(tau, (s0, s1, 0.0, 0.0), (p00, p11, 0.0, 0.0), _ZERO4, 1.0, False)
+        # Realised (reported, at the measured pose): G_a^T K_phiphi G_a - tau_a . H_a; equal to
+        # K - tau_a . H_a only at the scheduling pose, where G_a = J^-1.
+        return LawOutput(tau, (s0, s1, 0.0, 0.0), (p00, p11, 0.0, 0.0), _ZERO4, 0.0, False, (p00, p01, p11))
 
     def done(self, t: float) -> bool:
         """A plain law has nothing to blend."""
@@ -500,6 +541,10 @@ def _mix4(x: Quad, y: Quad, s: float) -> Quad:
         x[2] + s * (y[2] - x[2]),
         x[3] + s * (y[3] - x[3]),
     )
+
+
+def _mix3(x: Triple, y: Triple, s: float) -> Triple:
+    return x[0] + s * (y[0] - x[0]), x[1] + s * (y[1] - x[1]), x[2] + s * (y[2] - x[2])
 
 
 class BlendedLaw:
@@ -541,6 +586,7 @@ class BlendedLaw:
             _mix4(a.k_springs, b.k_springs, s),
             a.k_direct + s * (b.k_direct - a.k_direct),
             a.infeasible or b.infeasible,
+            _mix3(a.k_base, b.k_base, s),
         )
 
     def done(self, t: float) -> bool:
@@ -726,9 +772,34 @@ class ComplianceController:
         self._plan = None
 
     def reset(self) -> None:
-        """Start afresh at the next update: task from the measured tip, torques ramped in from 0."""
+        """Stop, and start afresh at the next update: task from the measured tip, torques ramped in from 0.
+
+        For a stop of the drives (estop, fault, disabled) as for any other:
+        everything that integrates or ramps is reset now, so nothing carries
+        over the stop: the force correction, the torque scale (back to 0), a
+        law blend (the law of the settings in force, fresh: no joint
+        stiffness or prestress memory), the stiffness and force-target ramps
+        (at their targets: the torques ramp in from 0 anyway), the velocity
+        filter, the plan and the estimator's warm start (the next estimate
+        starts from the pots). ``state`` keeps the last update's values.
+        """
+        settings = self._settings
         self._running = False
         self._task = None
+        self._pending_task = False
+        self._corr = 0.0
+        self._scale = ScalarRamp(0.0, settings.ramp_time)
+        self._law = self._make_law(settings)
+        self._kramp = StiffnessRamp(self._kramp.target, settings.ramp_time)
+        self._force = ScalarRamp(self._force.target, settings.ramp_time)
+        self._t_prev = None
+        self._qa_prev = None
+        self._phi_d = None
+        self._qa_rate = (0.0, 0.0)
+        self._qa_rate_prev = None
+        self._plan = None
+        self._plan_fresh = False
+        self._target_memo = None
 
     # --------------------------------------------------------------- update
     def update(
@@ -838,7 +909,7 @@ class ComplianceController:
         law = self._law
         need_h = law.needs_hessian
         ctx = self._ctx
-        ctx.err, ctx.rates, ctx.K = err4, rates, K
+        ctx.err, ctx.rates, ctx.K, ctx.zone = err4, rates, K, settings.deadband_compensation
         plan = None
         hold_k = False
         if settings.stiffness_pose != "measured":
@@ -1030,6 +1101,13 @@ class ComplianceController:
             kyy += ki * b * b - ti * h[3 * i + 2]
             fx += a * ti
             fy += b * ti
+        k11, k13, k33 = out.k_base
+        if k11 != 0.0 or k13 != 0.0 or k33 != 0.0:
+            # The base joints' full K_phiphi (operational), mapped with G_a at the measured pose.
+            a0, b0, a1, b1 = g[0], g[1], g[2], g[3]
+            kxx += k11 * a0 * a0 + 2.0 * k13 * a0 * a1 + k33 * a1 * a1
+            kxy += k11 * a0 * b0 + k13 * (a0 * b1 + a1 * b0) + k33 * a1 * b1
+            kyy += k11 * b0 * b0 + 2.0 * k13 * b0 * b1 + k33 * b1 * b1
         kd = out.k_direct
         if kd != 0.0:
             kxx += kd * K.xx
