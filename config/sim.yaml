@@ -46,6 +46,9 @@ sim:
       margin: 0.2                # [rad]
       stiffness: 50.0            # [N*m/rad] (1.5 N*m: 0.03 rad into the stop)
       damping: 0.03              # [N*m*s/rad]
+      impact_substeps: 10        # RK4 steps per integrator step while a stop is engaged or within two
+                                 # steps (~2.2e3 rad/s stop contact): an undamped impact keeps 99.9 % of
+                                 # its energy over 1 s, against 77-85 % unrefined (test_plant_impacts.py)
     actuator_model:
       # Ultrasonic motors (actuator order: joints 1, 3, 4, 5), joint side of the ~15:1
       # gears (ratios in config/hardware.yaml).

@@ -289,6 +289,17 @@ class FiveBarDynamics:
         self._c_stop = params.stop_damping
         self._tj = [0.0] * 5
 
+    def near_stop(self, terms: FiveBarTerms, horizon: float) -> bool:
+        """Is a joint stop engaged in ``terms``, or reached within ``horizon`` [s] at the
+        present joint rates? The plant refines its step then (an end-stop impact is a
+        stiff, short event the fixed step would otherwise smear, losing its energy)."""
+        q, qd = terms.q, terms.qd
+        for j, lo, hi in self._stops:
+            ahead = q[j] + qd[j] * horizon
+            if not (lo < q[j] < hi and lo < ahead < hi):
+                return True
+        return False
+
     def closure(self, theta1: float, theta3: float) -> tuple[float, float, float, float, float]:
         """All five joint angles [rad] from the closed-form closure.
 

@@ -9,6 +9,10 @@ benchmarks drive, without ROS::
     plant.step(0.001)                      # 1 ms, in fixed internal substeps
     counts = plant.pot_counts()            # what the bridge puts on the bus
 
+Impacts: while a joint stop is engaged, or is reached within two substeps at the
+present rates, each substep is cut into ``joint_limits.impact_substeps`` finer RK4
+steps (the stop contact is far stiffer than anything else the 2 kHz step resolves).
+
 State integrated (fixed-step RK4, :class:`finger_sim.dynamics.Rk4`):
 theta1, theta3 [rad], their rates [rad/s], and the four rotor angles and
 rates [rad, rad/s, joint side]. The dependent joints come from the closure
@@ -60,6 +64,11 @@ NODE_NAME = "sim"
 #: Indices of the actuated joints 1, 3, 4, 5 in the joint vector.
 ACTUATED = (0, 2, 3, 4)
 _STATES = 12  # theta1, theta3, w1, w3, rotor angles (4), rotor rates (4)
+#: Finer RK4 steps per substep while a joint stop is engaged or about to be
+#: (``joint_limits.impact_substeps``): 10 at 2 kHz integrates the ~2e3 rad/s stop
+#: contact at 20 kHz, where an undamped impact keeps > 99 % of its energy
+#: (test_plant.py) against ~50 % at 2 kHz.
+DEFAULT_IMPACT_SUBSTEPS = 10
 
 
 @dataclass(frozen=True)
@@ -127,6 +136,10 @@ class FingerPlant:
         if rate < 2000.0:
             raise SimConfigError(f"integrator_rate must be >= 2000 Hz, got {rate}")
         self.integrator_rate = rate
+        substeps = params.get("joint_limits.impact_substeps", DEFAULT_IMPACT_SUBSTEPS)
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise SimConfigError(f"joint_limits.impact_substeps must be an integer >= 1, got {substeps!r}")
+        self._impact_substeps = substeps
         self._x = [0.0] * _STATES
         self._scratch = [0.0] * _STATES
         self._terms = FiveBarTerms()
@@ -219,23 +232,36 @@ class FingerPlant:
             raise SimConfigError(f"step dt must be > 0 [s], got {dt!r}")
         n = max(1, math.ceil(dt * self.integrator_rate - 1e-9))
         h = dt / n
-        x = self._x
         act = self.actuators
-        rates = self._rates
+        refine = self._impact_substeps
+        near_stop = self.dynamics.near_stop
         for _ in range(n):
             act.update_drive(h)
-            self._first_stage = True
-            self._rk4.step(x, h)
-            massless = self._massless
-            for i in range(COUNT):
-                if massless[i]:
-                    x[8 + i] = self._rotor_rate[i]
-            rates[0], rates[1], rates[2], rates[3] = x[8], x[9], x[10], x[11]
-            act.settle_slip(rates)
-            x[8], x[9], x[10], x[11] = rates
+            # self._terms holds the last stage's evaluation (within h of now): near a joint
+            # stop, cut this substep into `refine` finer ones (energy-consistent impacts).
+            if refine > 1 and near_stop(self._terms, 2.0 * h):
+                hs = h / refine
+                for _ in range(refine):
+                    self._substep(hs)
+            else:
+                self._substep(h)
             self.time += h
         act.update_temperature(dt)
         self._dirty = True
+
+    def _substep(self, h: float) -> None:
+        """One RK4 step of ``h`` [s] with the rotor modes chosen at its start and slip settled after."""
+        x = self._x
+        rates = self._rates
+        self._first_stage = True
+        self._rk4.step(x, h)
+        massless = self._massless
+        for i in range(COUNT):
+            if massless[i]:
+                x[8 + i] = self._rotor_rate[i]
+        rates[0], rates[1], rates[2], rates[3] = x[8], x[9], x[10], x[11]
+        self.actuators.settle_slip(rates)
+        x[8], x[9], x[10], x[11] = rates
 
     def _derivative(self, x: list[float], dx: list[float]) -> None:
         # Hot path (4 calls per substep): the laws of UltrasonicActuators.mesh_torque,
@@ -284,13 +310,16 @@ class FingerPlant:
                 b = droop[i] + visc[i]
                 drive = law_torque[i]
                 gap, h = gaps[i], half[i]
-                edge = h if gap > h else (-h if gap < -h else 0.0)
+                # side: +1 / -1 teeth on the upper / lower flank, 0 inside the gap. Without
+                # backlash (h = 0) the mesh is a bilateral spring: always in contact.
+                side = 1.0 if gap > h else (-1.0 if gap < -h else 0.0)
+                edge = h * side
                 w = drive / b
                 m = 0.0
-                if edge != 0.0:
+                if side != 0.0 or h == 0.0:
                     w_contact = (drive - kg[i] * (gap - edge) + cg[i] * qdj) / (b + cg[i])
                     m_contact = kg[i] * (gap - edge) + cg[i] * (w_contact - qdj)
-                    if m_contact * edge > 0.0:  # teeth pressed in the gap's direction
+                    if h == 0.0 or m_contact * side > 0.0:  # teeth pressed in the gap's direction
                         w, m = w_contact, m_contact
                 meshes[i] = m
                 self._rotor_rate[i] = w
