@@ -43,6 +43,16 @@ compliance_controller:
     force:                       # target [N] defaults to experiment.force (6 mm penetration at K_yy, eq 41)
       feedback_gain: 0.0         # [m/(N*s)] closed-loop force correction from /ft_sensor/wrench; 0 = open loop
       correction_limit: 0.005    # [m] bound on that correction
+    # --- stability validation (finger_control.stiffness_guard): a stiffness whose sampled closed loop
+    # (plant inertia and damping, one cycle of delay at control_rate) is unstable is rejected with the
+    # nearest stable K. The plant: links.*, friction.viscous, actuator_model.{rotor_inertia, rotor_viscous,
+    # speed_droop, time_constant, gear_stiffness, gear_damping} of sim.yaml and actuators.gear_ratio of
+    # hardware.yaml in plant_config. Read-only.
+    stability:
+      check: true                # false: realisability only
+      plant_config: ""           # folder with sim.yaml and hardware.yaml ("": the project's config/)
+      without_droop: false       # validate against that plant with speed_droop = 0
+      min_decay_rate: 1.0        # [1/s] every closed-loop mode must decay at least this fast
     # --- node
     control_mode: on_message     # on_message | timer: equal median latency (bench/bench_controller.py);
                                  # on_message has no timer-phase wait and no idle wake-ups

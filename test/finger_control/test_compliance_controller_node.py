@@ -47,7 +47,7 @@ HOLD = (-0.010, WALL_Y - 0.008)
 class Rig:
     """Controller node + test node (joint-state publisher, command listener, parameter client)."""
 
-    def __init__(self, context: Any) -> None:
+    def __init__(self, context: Any, extra: dict[str, Any] | None = None) -> None:
         values = load_params([CONFIG / "finger.yaml", CONFIG / "controller.yaml"], NODE_NAME)
         values.update(
             {
@@ -59,6 +59,7 @@ class Rig:
                 "joint_state_timeout": 0.2,
             }
         )
+        values.update(extra or {})
         overrides = [Parameter(k, value=v) for k, v in values.items()]
         self.controller = ComplianceControllerNode(context=context, parameter_overrides=overrides)
         self.node = Node("controller_test_client", context=context)
@@ -205,17 +206,39 @@ def test_invalid_single_change_is_rejected_and_changes_nothing(
 
 
 def test_atomic_batch_accepted_as_a_whole(rig: Rig) -> None:
-    # K_yy = 60000 N/m is beyond the joint springs' bounds, so alone it is rejected; the former
-    # operational scheme maps any positive definite K, so together with it the batch is valid.
-    (alone,) = rig.set(stiffness__k_yy=60000.0)
-    assert not alone.successful
-    res = rig.set_atomically(scheme="operational", stiffness__k_yy=60000.0, stiffness__k_xy=100.0)
+    # K = [[5000, 2000], [2000, 9000]] N/m is beyond the joint springs' bounds, so in the joint-based
+    # scheme it is rejected; the former operational scheme maps any positive definite K (and this one's
+    # loop is stable on the simulated plant), so together with it the batch is valid.
+    alone = rig.set_atomically(stiffness__k_yy=9000.0, stiffness__k_xy=2000.0)
+    assert not alone.successful and "nearest achievable" in alone.reason
+    res = rig.set_atomically(scheme="operational", stiffness__k_yy=9000.0, stiffness__k_xy=2000.0)
     assert res.successful, res.reason
-    assert rig.get("scheme", "stiffness.k_yy", "stiffness.k_xy") == ["operational", 60000.0, 100.0]
+    assert rig.get("scheme", "stiffness.k_yy", "stiffness.k_xy") == ["operational", 9000.0, 2000.0]
     # ... and going back to joint_based alone is now the unrealisable change.
     (back,) = rig.set(scheme="joint_based")
     assert not back.successful and "nearest achievable" in back.reason
     assert rig.get("scheme") == ["operational"]
+
+
+@pytest.mark.parametrize("without_droop", [True, False])
+def test_unstable_stiffness_is_rejected_with_the_nearest_stable(ros_context: Any, without_droop: bool) -> None:
+    """Issue 10: K = [[1500, -200], [-200, 2500]] N/m in the operational scheme is realisable,
+    but its loop is unstable on a plant without motor speed droop (stability.without_droop):
+    rejected with the reason and the nearest stable K; on the configured plant (droop) accepted."""
+    rig = Rig(ros_context, {"stability.without_droop": without_droop})
+    try:
+        res = rig.set_atomically(
+            scheme="operational", stiffness__k_xx=1500.0, stiffness__k_xy=-200.0, stiffness__k_yy=2500.0
+        )
+        if without_droop:
+            assert not res.successful
+            assert "unstable" in res.reason and "nearest stable" in res.reason, res.reason
+            assert rig.get("scheme", "stiffness.k_xx") == ["joint_based", 5000.0]
+        else:
+            assert res.successful, res.reason
+            assert rig.get("scheme", "stiffness.k_xx") == ["operational", 1500.0]
+    finally:
+        rig.close()
 
 
 def test_rejected_atomic_batch_changes_nothing(rig: Rig) -> None:

@@ -36,7 +36,11 @@ Live tuning, e.g. ``ros2 param set /compliance_controller stiffness.k_yy 800.0``
 the on-set callback builds the candidate settings as a whole (no side effect)
 and rejects, with a reason naming the nearest achievable value, a stiffness
 that is not symmetric positive definite, not finite, or not realisable by the
-bounded joint springs at the current pose and along the active task; the
+bounded joint springs at the current pose and along the active task, or
+whose closed loop is unstable (``stability.*``: the plant model of
+``stability.plant_config``'s sim.yaml and hardware.yaml, see
+:mod:`finger_control.stiffness_guard`; the reason names the nearest stable K;
+a configured stiffness that fails is logged as an error at start-up); the
 post-set callback applies it (ramped). ``set_parameters_atomically`` checks
 a batch as one candidate: a rejected batch changes nothing.
 """
@@ -71,6 +75,7 @@ from finger_control.errors import FingerControlError
 from finger_control.kinematics import FiveBarGeometry
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.ros_spin import run_node
+from finger_control.stiffness_guard import StiffnessGuard
 
 NODE_NAME = "compliance_controller"
 #: Joint names of the actuated joints in /joint_states, actuator order.
@@ -163,7 +168,50 @@ NODE_PARAMETERS: tuple[tuple[ParamSpec, Any], ...] = (
         10,
     ),
 )
+#: Stability validation (finger_control.stiffness_guard): the plant model the loop is checked on.
+NODE_PARAMETERS += (
+    (
+        ParamSpec(
+            "stability.check",
+            "bool",
+            "reject a stiffness whose closed loop (plant, damping, one cycle of delay) is unstable",
+            read_only=True,
+        ),
+        True,
+    ),
+    (
+        ParamSpec(
+            "stability.plant_config",
+            "string",
+            "folder with the sim.yaml and hardware.yaml of the plant validated against (empty: config/)",
+            read_only=True,
+        ),
+        "",
+    ),
+    (
+        ParamSpec(
+            "stability.without_droop",
+            "bool",
+            "validate against that plant with the motors' speed_droop set to 0",
+            read_only=True,
+        ),
+        False,
+    ),
+    (
+        ParamSpec(
+            "stability.min_decay_rate",
+            "double",
+            "margin: every closed-loop mode must decay at least this fast [1/s]",
+            0.0,
+            1000.0,
+            read_only=True,
+        ),
+        1.0,
+    ),
+)
 _NODE_NAMES = frozenset(spec.name for spec, _ in NODE_PARAMETERS)
+#: Changes of these may change whether the loop is stable (besides _STIFFNESS_RELEVANT).
+_STABILITY_RELEVANT = ("damping", "velocity_cutoff")
 _ZERO_STAMP = RosTime().to_msg()
 
 
@@ -299,6 +347,18 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
         self._diag_name = str(p("driver_diagnostic_name").value)
         self._frame_id = str(p("frame_id").value)
         self._decimation = int(p("state_decimation").value)
+        self._guard: StiffnessGuard | None = None
+        if bool(p("stability.check").value):
+            self._guard = StiffnessGuard.from_config(
+                self.controller.finger,
+                str(p("stability.plant_config").value) or None,
+                without_droop=bool(p("stability.without_droop").value),
+                rate=self._rate,
+                min_decay_rate=float(p("stability.min_decay_rate").value),
+            )
+            verdict = self._guard.check(settings)
+            if not verdict.ok:
+                self.get_logger().error(f"the configured stiffness: {verdict.reason}")
 
         self._sample: _Sample | None = None
         self._lock = threading.RLock()  # the law runs in the driver's thread in the one-process stack
@@ -400,6 +460,11 @@ class ComplianceControllerNode(Node):  # type: ignore[misc]  # rclpy has no type
             check = self.controller.check_settings(candidate)
             if not check.ok:
                 return SetParametersResult(successful=False, reason=check.reason)
+        relevant = relevant or any(p.name.split(".")[0] in _STABILITY_RELEVANT for p in params)
+        if self._guard is not None and relevant and candidate != self.controller.settings:
+            stable = self._guard.check(candidate)
+            if not stable.ok:
+                return SetParametersResult(successful=False, reason=stable.reason)
         return SetParametersResult(successful=True)
 
     def _post_set(self, params: list[Parameter]) -> None:
