@@ -24,6 +24,7 @@ data_files = [
     ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
     ("share/" + package_name, ["package.xml"]),
     ("lib/" + package_name, sorted(glob("scripts/*"))),
+    ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
 ]
 
 

@@ -221,7 +221,9 @@ def test_atomic_batch_accepted_as_a_whole(rig: Rig) -> None:
 
 
 @pytest.mark.parametrize("without_droop", [True, False])
-def test_unstable_stiffness_is_rejected_with_the_nearest_stable(ros_context: Any, without_droop: bool) -> None:
+def test_unstable_stiffness_is_rejected_with_the_nearest_stable(
+    ros_context: Any, without_droop: bool
+) -> None:
     """Issue 10: K = [[1500, -200], [-200, 2500]] N/m in the operational scheme is realisable,
     but its loop is unstable on a plant without motor speed droop (stability.without_droop):
     rejected with the reason and the nearest stable K; on the configured plant (droop) accepted."""

@@ -14,12 +14,15 @@ from finger_sim.plant import FingerPlant
 
 
 def _params(config_dir: Path, **overrides: Any) -> dict[str, Any]:
-    params = load_params([config_dir / n for n in ("finger.yaml", "hardware.yaml", "sim.yaml")], node_name="sim")
+    files = [config_dir / n for n in ("finger.yaml", "hardware.yaml", "sim.yaml")]
+    params = load_params(files, node_name="sim")
     params.update(overrides)
     return params
 
 
-def _undamped_impact(config_dir: Path, substeps: int, rates: tuple[float, float]) -> tuple[float, float, bool]:
+def _undamped_impact(
+    config_dir: Path, substeps: int, rates: tuple[float, float]
+) -> tuple[float, float, bool]:
     """Links flung at ``rates`` [rad/s] (theta1, theta3) into a joint stop with every
     dissipation off (joint friction, stop damping, gear losses, droop, wall) and the
     gears decoupled (a negligible mesh stiffness): only the links and the stops store

@@ -107,7 +107,9 @@ class StiffnessGuard:
         return [np.asarray(self.finger.inverse(p), dtype=float)
                 for p in settings.task.contact_points(STABILITY_SAMPLES)]
 
-    def worst(self, settings: ControllerSettings, K: np.ndarray, poses: Sequence[np.ndarray]) -> StabilityResult:
+    def worst(
+        self, settings: ControllerSettings, K: np.ndarray, poses: Sequence[np.ndarray]
+    ) -> StabilityResult:
         """The least stable loop over ``poses`` for the tip stiffness ``K`` (2, 2) [N/m].
 
         Raises:
