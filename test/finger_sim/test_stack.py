@@ -18,6 +18,7 @@ from finger_sim.stack import (
     StackOptions,
     build_options,
     free_port,
+    parse_set,
     judge_bag,
     main,
     process_specs,
@@ -161,3 +162,35 @@ def test_a_locked_actuator_fails_the_run_with_the_reason(
     assert code == 1, printed
     assert verdict.startswith("FAILED")
     assert "never pressed" in verdict or "driver fault" in verdict
+
+
+def test_set_option_writes_node_parameters_into_the_stack_file(tmp_path: Path, config_dir: Path) -> None:
+    sets = (
+        parse_set("compliance_controller:force.feedback_gain=0.01"),
+        parse_set("sim:actuator_model.efficiency=[1.0, 1.0, 1.0, 1.0]"),
+        parse_set("compliance_controller:scheme=operational"),
+        parse_set("newnode:flag=true"),
+    )
+    assert sets[0] == ("compliance_controller", "force.feedback_gain", 0.01)
+    params = stack_params(_options(tmp_path, config_dir, sets=sets), 1234)
+    ctl = params["compliance_controller"]["ros__parameters"]  # type: ignore[index]
+    assert ctl["force.feedback_gain"] == 0.01
+    assert ctl["scheme"] == "operational"  # after the stack's own value: the --set wins
+    assert params["sim"]["ros__parameters"]["actuator_model.efficiency"] == [1.0] * 4  # type: ignore[index]
+    assert params["sim"]["ros__parameters"]["transport"] == "hub"  # type: ignore[index]  # the rest kept
+    assert params["newnode"] == {"ros__parameters": {"flag": True}}
+
+
+@pytest.mark.parametrize("text", ["no_colon=1", "node:param", "node:=1", ":p=1", "node:p="])
+def test_set_option_refuses_malformed_text(text: str) -> None:
+    with pytest.raises(StackConfigError, match="NODE:PARAM=VALUE"):
+        parse_set(text)
+
+
+def test_set_option_from_the_command_line(tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    code = main(["--print-commands", "--output", str(out), "--config-dir", str(config_dir),
+                 "--set", "compliance_controller:damping=[0.02, 0.02, 0.02, 0.02]"])
+    assert code == 0
+    assert "damping:" in capsys.readouterr().out
+    assert main(["--set", "bad", "--output", str(out), "--config-dir", str(config_dir)]) == 2

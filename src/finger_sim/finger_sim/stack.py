@@ -80,6 +80,13 @@ class StackOptions:
         check: the bounds of a good run.
         sim_faults: faults the simulator injects from the start (``finger_sim.faults``
             specs, e.g. ``locked_actuator actuator=1``).
+        sets: parameter overrides ``(node, name, value)`` written into the run's
+            stack.yaml after the stack's own (``--set NODE:PARAM=VALUE``).
+        probes: ``(t, fx, fy)``: from ``t`` [s of simulated time after the controller's
+            first command] on, the tip is pushed by ``(fx, fy)`` [N, base frame] through
+            ``/sim/external_wrench`` (the experiment's stiffness probes).
+        end_time: [s of simulated time after the first command] stop then (``duration``
+            still bounds the wall time); None: run for ``duration``.
     """
 
     duration: float
@@ -100,6 +107,9 @@ class StackOptions:
     progress_period: float = 1.0
     check: RunCheckConfig = field(default_factory=RunCheckConfig)
     sim_faults: tuple[str, ...] = ()
+    sets: tuple[tuple[str, str, Any], ...] = ()
+    probes: tuple[tuple[float, float, float], ...] = ()
+    end_time: float | None = None
 
     def __post_init__(self) -> None:
         if not (self.duration > 0.0):
@@ -185,6 +195,9 @@ def stack_params(options: StackOptions, port: int) -> dict[str, object]:
         },
         "record": {"ros__parameters": {"output": str(options.output / "bag")}},
     }
+    for node, name, value in options.sets:
+        section = params.setdefault(node, {"ros__parameters": {}})
+        section["ros__parameters"][name] = value  # type: ignore[index]
     if options.lockstep:
         params["/**"] = {"ros__parameters": {"use_sim_time": True}}
         # The simulator pauses for late answers: the host's silence timeouts must outlast that.
@@ -256,7 +269,7 @@ def run_stack(options: StackOptions) -> int:
           f"CAN hub 127.0.0.1:{port}, cycle {options.cycle_rate:.0f} Hz, {options.layout}, {mode}")
     specs = process_specs(options, params)
     os.environ.update({k: v for k, v in env.items() if k.startswith("ROS_")})
-    monitor = _start_monitor()
+    monitor = _start_monitor(options)
     problems: list[str] = []
     codes: dict[str, int] = {}
     try:
@@ -287,7 +300,7 @@ def run_stack(options: StackOptions) -> int:
     return status
 
 
-def _start_monitor() -> Any:
+def _start_monitor(options: StackOptions) -> Any:
     """The progress monitor node and its executor (in this process)."""
     import rclpy
     import rclpy.executors
@@ -295,7 +308,7 @@ def _start_monitor() -> Any:
     from finger_sim.stack_monitor import StackMonitor
 
     rclpy.init(args=[])
-    node = StackMonitor()
+    node = StackMonitor(probes=options.probes)
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
     return node, executor
@@ -320,7 +333,10 @@ def _watch(group: ProcessGroup, monitor: Any, options: StackOptions) -> list[str
             group.check_alive()
         except ProcessExitedError as err:
             return [str(err).splitlines()[0]]
-        executor.spin_once(timeout_sec=0.05)
+        executor.spin_once(timeout_sec=0.02 if options.probes else 0.05)
+        node.update_probes()
+        if options.end_time is not None and node.task_time() >= options.end_time:
+            return []
         if node.faults:
             print(f"finger-stack: driver fault: {node.faults[0]}; stopping")
             return [f"driver fault: {node.faults[0]}"]
@@ -421,8 +437,29 @@ def build_options(args: argparse.Namespace) -> StackOptions:
         progress_period=float(stack.get("progress_period", 1.0)),
         check=check,
         sim_faults=tuple(args.sim_fault),
+        sets=tuple(parse_set(text) for text in getattr(args, "set", None) or ()),
     )
     return options
+
+
+def parse_set(text: str) -> tuple[str, str, Any]:
+    """``NODE:PARAM=VALUE`` as ``(node, param, value)``; the value is read as YAML
+    (``0.01``, ``true``, ``[0.0, 0.0, 0.0, 0.0]``, a string otherwise).
+
+    Raises:
+        StackConfigError: not of that form.
+    """
+    node, sep, rest = text.partition(":")
+    name, eq, raw = rest.partition("=")
+    if not (sep and eq and node.strip() and name.strip() and raw.strip()):
+        raise StackConfigError(
+            f"--set wants NODE:PARAM=VALUE (e.g. compliance_controller:force.feedback_gain=0.01): {text!r}"
+        )
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError as err:
+        raise StackConfigError(f"--set {text!r}: the value is not YAML: {err}") from err
+    return node.strip(), name.strip(), value
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -448,6 +485,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--sim-fault", action="append", default=[], metavar="SPEC",
                         help="a fault the simulator injects from the start, e.g. 'locked_actuator "
                         "actuator=1' (repeatable; README: fault injection)")
+    parser.add_argument("--set", action="append", default=[], metavar="NODE:PARAM=VALUE",
+                        help="a parameter of one node, written into the run's stack.yaml, e.g. "
+                        "compliance_controller:force.feedback_gain=0.01 (repeatable)")
     parser.add_argument("--print-commands", action="store_true",
                         help="print the commands that start the same graph by hand, and exit")
     args = parser.parse_args(argv)
