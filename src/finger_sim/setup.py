@@ -48,6 +48,7 @@ setup(
             "finger-replay = finger_sim.bags.replay_node:main",
             "finger-bag = finger_sim.bags.cli:main",
             "finger-stack = finger_sim.stack:main",
+            "finger-experiment = finger_sim.experiment:main",
         ],
     },
 )

@@ -87,6 +87,7 @@ class StackOptions:
             ``/sim/external_wrench`` (the experiment's stiffness probes).
         end_time: [s of simulated time after the first command] stop then (``duration``
             still bounds the wall time); None: run for ``duration``.
+        figures: write the bag's figures after the run.
     """
 
     duration: float
@@ -110,6 +111,7 @@ class StackOptions:
     sets: tuple[tuple[str, str, Any], ...] = ()
     probes: tuple[tuple[float, float, float], ...] = ()
     end_time: float | None = None
+    figures: bool = True
 
     def __post_init__(self) -> None:
         if not (self.duration > 0.0):
@@ -382,6 +384,8 @@ def report(options: StackOptions) -> RunVerdict | None:
         return RunVerdict(False, (f"no readable bag: {err}",), False, 0.0, None, 0.0, 0.0, 0.0, 0, ())
     print(f"finger-stack: check (ground truth /sim/contact_wrench, target {options.check.target:g} N, "
           f"band +-{options.check.force_band:g} N): {verdict.summary()}")
+    if not options.figures:
+        return verdict
     try:
         result = plot_bag(bag, options.output / "figures", target_force=options.check.target)
     except Exception as err:  # figures are a by-product: say why, keep the verdict

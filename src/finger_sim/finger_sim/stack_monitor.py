@@ -67,11 +67,11 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
         self._probes = sorted((float(t), float(fx), float(fy)) for t, fx, fy in probes)
         self._probe_sent: tuple[float, float] | None = None
         self._probe_wall = 0.0
+        self._stamp: Any = None
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         depth10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self._probe_pub = self.create_publisher(WrenchStamped, "/sim/external_wrench", depth10)
-        if self._probes:
-            self.create_subscription(Float64MultiArray, "/finger/effort_command", self._on_command, depth10)
+        self.create_subscription(Float64MultiArray, "/finger/effort_command", self._on_command, depth10)
         self.create_subscription(
             WrenchStamped, "/sim/contact_wrench", self._on_wrench, qos_profile_sensor_data
         )
@@ -100,12 +100,15 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
         if force == self._probe_sent and now - self._probe_wall < 0.2:
             return
         msg = WrenchStamped()
+        if self._stamp is not None:
+            msg.header.stamp = self._stamp  # the simulated time it is meant for (recorded: the analysis's clock)
         msg.wrench.force.x, msg.wrench.force.y = force
         self._probe_pub.publish(msg)
         self._probe_sent, self._probe_wall = force, now
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
         stamp = msg.header.stamp
+        self._stamp = stamp
         self.sim_time = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
         self.fy = float(msg.wrench.force.y)
         self.fy_max = max(self.fy_max, self.fy)
