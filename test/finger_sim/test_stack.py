@@ -18,9 +18,9 @@ from finger_sim.stack import (
     StackOptions,
     build_options,
     free_port,
-    parse_set,
     judge_bag,
     main,
+    parse_set,
     process_specs,
     stack_params,
 )
@@ -187,7 +187,9 @@ def test_set_option_refuses_malformed_text(text: str) -> None:
         parse_set(text)
 
 
-def test_set_option_from_the_command_line(tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_set_option_from_the_command_line(
+    tmp_path: Path, config_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "run"
     code = main(["--print-commands", "--output", str(out), "--config-dir", str(config_dir),
                  "--set", "compliance_controller:damping=[0.02, 0.02, 0.02, 0.02]"])

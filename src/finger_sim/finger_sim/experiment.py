@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import sys
@@ -213,11 +214,26 @@ def _task_sets(task: TaskSettings) -> list[tuple[str, str, Any]]:
     ]
 
 
+def run_checked(setup: Setup, name: str, attempt: Any, tries: int = 2) -> Any:
+    """``attempt(name)`` (a run and its analysis), once more under ``name_retry`` when
+    its bag misses part of the task (ValueError): a late recorder is the machine's
+    load, not the stack's behaviour. The last error propagates."""
+    for i in range(tries):
+        try:
+            return attempt(name if i == 0 else f"{name}_retry{i}")
+        except ValueError as err:
+            if i == tries - 1:
+                raise
+            print(f"finger-experiment: {name}: {err}; running it again")
+    raise AssertionError("unreachable")
+
+
 def run_once(
     setup: Setup,
     name: str,
     case: Case,
     task: TaskSettings,
+    *,
     end: float,
     sets: Sequence[tuple[str, str, Any]] = (),
     probes: Sequence[Probe] = (),
@@ -282,7 +298,8 @@ def read_signals(bag: Path) -> Signals:
     """
     from finger_sim.bags.series import iter_decoded
 
-    rows: dict[str, list[tuple[float, list[float]]]] = {k: [] for k in (*STAMPED.values(), *UNSTAMPED.values())}
+    names = (*STAMPED.values(), *UNSTAMPED.values())
+    rows: dict[str, list[tuple[float, list[float]]]] = {k: [] for k in names}
     clock: list[tuple[float, float]] = []  # (receive [s], stamp [s]) of /sim/tip
     for item in iter_decoded(bag, [*STAMPED, *UNSTAMPED]):
         received = item.t_ns * 1e-9
@@ -316,14 +333,28 @@ def read_signals(bag: Path) -> Signals:
 
 
 def aligned(sig: Signals, task: TaskSettings) -> tuple[Signals, float]:
-    """``sig`` with t = 0 at the fitted task start (:func:`task_origin`), and that start [s]."""
+    """``sig`` with t = 0 at the fitted task start (:func:`task_origin`), and that start [s].
+
+    Raises:
+        ValueError: the bag does not hold the task from its first dwell to its end
+            (the recorder subscribed late, e.g. on a starved machine).
+    """
     origin = task_origin(task, sig.tip[0], sig.tip[1][:, 0])
+    t = sig.tip[0] - origin
+    if t.size == 0 or t[0] > task.approach_time or t[-1] < task_end(task) - task.dwell_time:
+        first, last = (t[0], t[-1]) if t.size else (math.nan, math.nan)
+        raise ValueError(
+            f"the bag holds task time {first:.2f} .. {last:.2f} s, not the slides "
+            f"({task.approach_time:g} .. {task_end(task) - task.dwell_time:.2f} s)"
+        )
 
     def shift(pair: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         return pair[0] - origin, pair[1]
 
-    shifted = Signals(shift(sig.ft), shift(sig.truth), shift(sig.tip), shift(sig.torques), shift(sig.stiffness),
-                      shift(sig.probe))
+    shifted = Signals(
+        shift(sig.ft), shift(sig.truth), shift(sig.tip), shift(sig.torques), shift(sig.stiffness),
+        shift(sig.probe),
+    )
     return shifted, origin
 
 
@@ -342,7 +373,7 @@ def _preload_along(finger: FiveBar, sig: Signals, start: float, end: float) -> n
 
 
 def slide_results(
-    setup: Setup, finger: FiveBar, case: Case, task: TaskSettings, sig: Signals, source: str = ""
+    setup: Setup, finger: FiveBar, case: Case, task: TaskSettings, sig: Signals, *, source: str = ""
 ) -> list[SlideResult]:
     """Both directions' figures of merit of one slide run."""
     results = []
@@ -367,14 +398,18 @@ def applied_probes(sig: Signals, planned: Sequence[Probe]) -> list[Probe]:
     """The probes as applied: the recorded ``/sim/external_wrench`` changes, on the
     stamps the stack's monitor gave them (simulated time), ending with the rest after
     the last; the monitor schedules from the first command it sees, which it may see
-    late. Without a record: ``planned``."""
+    late.
+
+    Raises:
+        ValueError: fewer changes recorded than ``planned`` has.
+    """
     t, f = sig.probe
     out: list[Probe] = []
     for ti, (fx, fy) in zip(t, f, strict=True):
         if not out or (out[-1].fx, out[-1].fy) != (fx, fy):
             out.append(Probe(float(ti), float(fx), float(fy)))
     if len(out) < len(planned) - 1:
-        return list(planned)
+        raise ValueError(f"{len(out)} probe changes recorded, {len(planned) - 1} planned")
     if out[0].fx or out[0].fy:
         out.insert(0, Probe(out[0].t - PROBE_DWELL, 0.0, 0.0))
     elif len(out) > 1:  # the monitor sends zero from the start: the rest is the dwell before the first probe
@@ -391,7 +426,7 @@ def stiffness_result(
     """The probes' K against the controller's eq 34 report at rest and the desired K."""
     wall_t, wall = sig.truth
     applied = applied_probes(sig, probes)
-    K = probe_stiffness(applied, sig.tip[0], sig.tip[1], wall_t, wall, PROBE_SETTLE)
+    K = probe_stiffness(applied, sig.tip[0], sig.tip[1], wall_t, wall, settle=PROBE_SETTLE)
     k_t, k_v = sig.stiffness
     rest = applied[0]
     reported = window_mean(k_t, k_v[:, 0:4], rest.t + PROBE_SETTLE, applied[1].t).reshape(2, 2)
@@ -412,8 +447,13 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
         for speed in speeds:
             task = setup.task(speed=speed)
             name = f"{case.key}_{speed * 1e3:g}mms"
+
+            def slide(run: str, case: Case = case, task: TaskSettings = task) -> tuple[Signals, float]:
+                bag = run_once(setup, run, case, task, end=task_end(task) + 0.2)
+                return aligned(read_signals(bag), task)
+
             try:
-                sig, origin = aligned(read_signals(run_once(setup, name, case, task, task_end(task) + 0.2)), task)
+                sig, origin = run_checked(setup, name, slide)
                 print(f"finger-experiment: {name}: task start {origin * 1e3:+.0f} ms from the first command")
                 signals[name] = sig
                 outcome.slides += slide_results(setup, finger, case, task, sig)
@@ -423,14 +463,20 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
         task = setup.task(speed=SPEEDS[0])
         for source in SOURCES:
             name = f"joint_{SPEEDS[0] * 1e3:g}mms_no_{source.key}"
+            def off(run: str, source: Source = source) -> tuple[Signals, float]:
+                bag = run_once(setup, run, CASES[0], task, end=task_end(task) + 0.2, sets=source.sets)
+                return aligned(read_signals(bag), task)
+
             try:
-                bag = run_once(setup, name, CASES[0], task, task_end(task) + 0.2, source.sets)
-                sig, _ = aligned(read_signals(bag), task)
-                outcome.slides += slide_results(setup, finger, CASES[0], task, sig, source.key)
+                sig, _ = run_checked(setup, name, off)
+                outcome.slides += slide_results(setup, finger, CASES[0], task, sig, source=source.key)
             except Exception as err:
                 outcome.failures.append(f"{name}: {err}")
     k = setup.shared
-    desired = np.array([[k["experiment.k_xx"], k["experiment.k_xy"]], [k["experiment.k_xy"], k["experiment.k_yy"]]])
+    desired = np.array(
+        [[k["experiment.k_xx"], k["experiment.k_xy"]], [k["experiment.k_xy"], k["experiment.k_yy"]]],
+        dtype=float,
+    )
     wall_y = float(k["experiment.wall_y"])
     x_mid = 0.5 * (float(k["experiment.x_start"]) + float(k["experiment.x_end"]))
     poses = {"free": wall_y - FREE_GAP, "wall": wall_y + CONTACT_PENETRATION}
@@ -441,9 +487,16 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
             task = setup.task(mode=TaskMode.HOLD, hold_x=x_mid, hold_y=hold_y)
             probes = probe_schedule(task.approach_time + 0.5, PROBE_DWELL, *PROBE_FORCE)
             name = f"{case.key}_probe_{pose}"
+
+            def probe(
+                run: str, case: Case = case, task: TaskSettings = task, pose: str = pose,
+                probes: list[Probe] = probes,
+            ) -> StiffnessResult:
+                bag = run_once(setup, run, case, task, end=probes[-1].t + PROBE_DWELL, probes=probes)
+                return stiffness_result(case, pose, probes, read_signals(bag), desired)
+
             try:
-                sig = read_signals(run_once(setup, name, case, task, probes[-1].t + PROBE_DWELL, probes=probes))
-                outcome.stiffness.append(stiffness_result(case, pose, probes, sig, desired))
+                outcome.stiffness.append(run_checked(setup, name, probe))
             except Exception as err:
                 outcome.failures.append(f"{name}: {err}")
     outcome.seconds = time.monotonic() - t_start
@@ -462,7 +515,8 @@ def build_setup(args: argparse.Namespace) -> Setup:
     controller = load_params([config_dir / n for n in CONFIG_FILES], node_name=CONTROLLER)
     output = args.output or Path("runs") / time.strftime("experiment_%Y%m%d_%H%M%S")
     domain = int(os.environ.get("ROS_DOMAIN_ID", "") or random.randint(1, 100))
-    recorded = tuple(str(t) for t in load_params(config_dir / "recorder.yaml", node_name="record")["topics"])
+    recorder = load_params(config_dir / "recorder.yaml", node_name="record")
+    recorded = tuple(str(t) for t in recorder["topics"])
     return Setup(output, config_dir, shared, controller, domain,
                  float(shared["can.cycle_rate"]), float(shared["can.ft_rate"]), recorded)
 

@@ -91,10 +91,13 @@ def force_stats(t: FloatArray, fy: FloatArray, window: SlideWindow, target: floa
     if not np.any(sel):
         raise ValueError(f"no force sample in the slide window {window.start:.2f}-{window.end:.2f} s")
     e = np.abs(fy[sel]) - target
-    return ForceStats(float(np.mean(e)), float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e))), int(e.size))
+    rms = float(np.sqrt(np.mean(e * e)))
+    return ForceStats(float(np.mean(e)), rms, float(np.max(np.abs(e))), int(e.size))
 
 
-def desired_x(task: TaskSettings, start: tuple[float, float], t: FloatArray, t0: float = 0.0) -> FloatArray:
+def desired_x(
+    task: TaskSettings, start: tuple[float, float], t: FloatArray, t0: float = 0.0
+) -> FloatArray:
     """The task's desired tip x [m] at task times ``t`` [s], started at ``t0`` [s] from ``start`` [m]."""
     plan = HybridTask(task, start, t0)
     return np.array([plan.point(float(ti), 0.0).x for ti in t])
@@ -188,6 +191,7 @@ def probe_stiffness(
     tip: FloatArray,
     wall_t: FloatArray,
     wall: FloatArray,
+    *,
     settle: float,
 ) -> FloatArray:
     """The tip stiffness K (2, 2) [N/m] the probes measure (module docstring).

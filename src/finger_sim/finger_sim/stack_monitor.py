@@ -101,7 +101,7 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
             return
         msg = WrenchStamped()
         if self._stamp is not None:
-            msg.header.stamp = self._stamp  # the simulated time it is meant for (recorded: the analysis's clock)
+            msg.header.stamp = self._stamp  # the simulated time it is for (recorded: the analysis's clock)
         msg.wrench.force.x, msg.wrench.force.y = force
         self._probe_pub.publish(msg)
         self._probe_sent, self._probe_wall = force, now
