@@ -51,6 +51,7 @@ from finger_sim.experiment_analysis import (
     ForceStats,
     PositionStats,
     Probe,
+    SlideWindow,
     desired_x,
     force_stats,
     position_stats,
@@ -128,6 +129,7 @@ class SlideResult:
         truth: the same from the simulator's contact force.
         x_error: tip x (true) minus the task's desired x.
         preload: mean T_phi . H (xx, xy, yy) [N/m] along the slide.
+        rest: mean F/T |F_y| - 3 N [N] at rest, over the dwell's second half before the slide.
     """
 
     case: str
@@ -138,6 +140,7 @@ class SlideResult:
     truth: ForceStats
     x_error: PositionStats
     preload: tuple[float, float, float]
+    rest: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -165,6 +168,7 @@ class Outcome:
     slides: list[SlideResult] = field(default_factory=list)
     stiffness: list[StiffnessResult] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
+    breakdown_notes: dict[str, str] = field(default_factory=dict)
     seconds: float = 0.0
 
 
@@ -180,6 +184,7 @@ class Setup:
     cycle_rate: float
     ft_rate: float
     recorded: tuple[str, ...] = ()
+    wall_stiffness: float = 20000.0
 
     @property
     def target(self) -> float:
@@ -332,6 +337,15 @@ def read_signals(bag: Path) -> Signals:
                    arrays("stiffness", 12), arrays("probe", 2))
 
 
+def dwell_before(task: TaskSettings, window: SlideWindow) -> SlideWindow:
+    """The second half of the dwell before the slide of ``window`` (the tip at rest) [s]."""
+    slide = task.slide_duration()
+    end = task.approach_time + task.dwell_time
+    if window.direction < 0:
+        end += slide + task.dwell_time
+    return SlideWindow(window.direction, end - 0.5 * task.dwell_time, end)
+
+
 def aligned(sig: Signals, task: TaskSettings) -> tuple[Signals, float]:
     """``sig`` with t = 0 at the fitted task start (:func:`task_origin`), and that start [s].
 
@@ -359,10 +373,14 @@ def aligned(sig: Signals, task: TaskSettings) -> tuple[Signals, float]:
 
 
 def _preload_along(finger: FiveBar, sig: Signals, start: float, end: float) -> np.ndarray:
-    """T_phi . H (n, 3: xx, xy, yy) [N/m] at the true tip, with the commanded torques."""
+    """T_phi . H (n, 3: xx, xy, yy) [N/m] at the true tip, with the commanded torques
+    averaged over 50 ms (they carry the damping's and the pots' noise)."""
     t, tip = sig.tip
     sel = (t >= start) & (t <= end)
-    tq_t, tq = sig.torques
+    tq_t, raw = sig.torques
+    n = max(1, min(50, len(raw)))
+    kernel = np.ones(n) / n
+    tq = np.column_stack([np.convolve(raw[:, i], kernel, mode="same") for i in range(raw.shape[1])])
     out = []
     for ti, p in zip(t[sel][::10], tip[sel][::10], strict=True):
         q = finger.inverse((float(p[0]), float(p[1])))
@@ -389,6 +407,7 @@ def slide_results(
                 truth=force_stats(sig.truth[0], sig.truth[1][:, 1], w, setup.target),
                 x_error=position_stats(tip_t, tip[:, 0], xd, w),
                 preload=(float(pre[:, 0].mean()), float(pre[:, 1].mean()), float(pre[:, 2].mean())),
+                rest=force_stats(sig.ft[0], sig.ft[1][:, 1], dwell_before(task, w), setup.target).mean,
             )
         )
     return results
@@ -470,8 +489,9 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
             try:
                 sig, _ = run_checked(setup, name, off)
                 outcome.slides += slide_results(setup, finger, CASES[0], task, sig, source=source.key)
-            except Exception as err:
-                outcome.failures.append(f"{name}: {err}")
+            except Exception as err:  # e.g. the loop without droop goes unstable: say so in the table
+                verdict = _verdict(setup.output, name)
+                outcome.breakdown_notes[source.key] = f"{verdict or err}"
     k = setup.shared
     desired = np.array(
         [[k["experiment.k_xx"], k["experiment.k_xy"]], [k["experiment.k_xy"], k["experiment.k_yy"]]],
@@ -504,6 +524,12 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
     return outcome
 
 
+def _verdict(output: Path, name: str) -> str:
+    """The last attempt's finger-stack verdict of run ``name`` ("" when none)."""
+    paths = sorted(output.glob(f"{name}*/verdict.txt"))
+    return paths[-1].read_text(encoding="utf-8").strip() if paths else ""
+
+
 def _outcome_json(outcome: Outcome) -> str:
     return json.dumps(asdict(outcome), indent=1)
 
@@ -517,8 +543,9 @@ def build_setup(args: argparse.Namespace) -> Setup:
     domain = int(os.environ.get("ROS_DOMAIN_ID", "") or random.randint(1, 100))
     recorder = load_params(config_dir / "recorder.yaml", node_name="record")
     recorded = tuple(str(t) for t in recorder["topics"])
+    wall = float(load_params(config_dir / "sim.yaml", node_name="sim")["wall.stiffness"])
     return Setup(output, config_dir, shared, controller, domain,
-                 float(shared["can.cycle_rate"]), float(shared["can.ft_rate"]), recorded)
+                 float(shared["can.cycle_rate"]), float(shared["can.ft_rate"]), recorded, wall)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -41,14 +41,16 @@ def slide_table(rows: Sequence[SlideResult], titles: Mapping[str, str]) -> list[
     """Markdown rows of the force and position figures of merit."""
     out = [
         "| case | speed [mm/s] | direction | F/T mean err [N] | F/T RMS err [N] | F/T max err [N] "
-        "| truth mean err [N] | x RMS err [mm] | x max err [mm] | mean T_phi.H yy [N/m] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| truth mean err [N] | at rest before [N] | x RMS err [mm] | x max err [mm] "
+        "| mean T_phi.H yy [N/m] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         arrow = "+x" if r.direction > 0 else "-x"
         out.append(
             f"| {titles.get(r.case, r.case)} | {r.speed * 1e3:g} | {arrow} | {r.force.mean:+.3f} | "
-            f"{r.force.rms:.3f} | {r.force.max:.3f} | {r.truth.mean:+.3f} | {r.x_error.rms * 1e3:.3f} | "
+            f"{r.force.rms:.3f} | {r.force.max:.3f} | {r.truth.mean:+.3f} | {r.rest:+.3f} | "
+            f"{r.x_error.rms * 1e3:.3f} | "
             f"{r.x_error.max * 1e3:.3f} | {r.preload[2]:+.1f} |"
         )
     return out
@@ -73,6 +75,24 @@ def breakdown_table(slides: Sequence[SlideResult], titles: Mapping[str, str]) ->
     return out
 
 
+def rest_lines(setup: Setup, slides: Sequence[SlideResult]) -> list[str]:
+    """At rest (the dwells): the measured offset from 3 N, the wall's share, the spring model's."""
+    rest = [r.rest for r in slides if r.case in ("joint", "joint_no_th")]
+    if not rest:
+        return []
+    k_yy = float(setup.shared["experiment.k_yy"])
+    mean = float(np.mean(rest))
+    force = setup.target + mean
+    wall = -k_yy * force / setup.wall_stiffness  # the tip stops force / k_wall short of the commanded point
+    return [
+        f"At rest (the dwells before each slide, joint-based runs): F/T |F_y| - 3 N = {mean:+.3f} N "
+        f"(range {min(rest):+.3f} .. {max(rest):+.3f} N). Of it, the wall's compliance at rest: "
+        f"{wall:+.3f} N (the tip stops F / k_wall = {force / setup.wall_stiffness * 1e3:.3f} mm short of the "
+        f"commanded 6 mm, times K_yy = {k_yy:g} N/m); the rest, {mean - wall:+.3f} N, is the spring model's "
+        "own nonlinearity over the 6 mm (eq 41 is first order) and the prestress and dead-zone handling.",
+    ]
+
+
 def write_report(setup: Setup, outcome: Outcome, signals: Mapping[str, Signals], finger: FiveBar) -> Path:
     """Write ``results.md`` and the figures into ``setup.output``; returns the table's path."""
     from finger_sim.experiment import CASES, SOURCES
@@ -91,9 +111,12 @@ def write_report(setup: Setup, outcome: Outcome, signals: Mapping[str, Signals],
         "",
         *slide_table(main, titles),
     ]
-    if any(r.source for r in outcome.slides):
+    if any(r.source for r in outcome.slides) or outcome.breakdown_notes:
         lines += ["", "## Force breakdown (joint-based with T_phi.H, one source off per run)", "",
                   *breakdown_table(outcome.slides, titles)]
+        for key, note in outcome.breakdown_notes.items():
+            lines.append(f"| {titles.get(key, key)} | both | no result: {note} | - |")
+        lines += ["", *rest_lines(setup, main)]
     if outcome.stiffness:
         lines += [
             "",

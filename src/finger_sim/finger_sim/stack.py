@@ -49,6 +49,7 @@ from finger_sim.run_check import RunCheckConfig, RunVerdict, check_run
 CONFIG_FILES = ("finger.yaml", "hardware.yaml", "sim.yaml", "driver.yaml", "controller.yaml", "recorder.yaml")
 STACK_FILE = "stack.yaml"
 LAYOUTS = ("one_process", "separate")
+RECORDER_NODE = "record"
 
 
 class StackConfigError(FingerControlError, ValueError):
@@ -278,6 +279,10 @@ def run_stack(options: StackOptions) -> int:
         with ProcessGroup(env=env, log_dir=options.output / "logs", stop_timeout=10.0) as group:
             for spec in specs:
                 group.start(spec)
+                if spec.name == "record":
+                    # The recorder subscribes to topics as they appear: up before the others, it
+                    # records each run from its start (a late one missed seconds on a loaded machine).
+                    wait_for(lambda: _node_up(monitor, RECORDER_NODE), 30.0, "the recorder node", group)
                 if spec.name == "sim":
                     wait_for(lambda: _accepts(port), 30.0, "the simulator's CAN hub", group)
             print(f"finger-stack: {len(specs)} processes up; running the wall experiment "
@@ -314,6 +319,13 @@ def _start_monitor(options: StackOptions) -> Any:
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
     return node, executor
+
+
+def _node_up(monitor: Any, name: str) -> bool:
+    """Spin the monitor once; is a node called ``name`` in the graph?"""
+    node, executor = monitor
+    executor.spin_once(timeout_sec=0.0)
+    return name in node.get_node_names()
 
 
 def _stop_monitor(monitor: Any) -> None:
