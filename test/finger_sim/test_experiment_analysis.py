@@ -112,3 +112,12 @@ def test_applied_probes_come_from_the_record_with_the_rest_before_the_first() ->
     assert applied[-1].t == pytest.approx(6.3 + 0.8)
     with pytest.raises(ValueError, match="planned"):  # not recorded: the run is repeated
         applied_probes(Signals(empty, empty, empty, empty, empty, empty), planned)
+
+
+def test_task_origin_refuses_a_record_without_the_slides() -> None:
+    """A bag that starts mid-slide (a late recorder) cannot place the task: refused, not fitted
+    to the part that is there (a dwell alone matches any offset)."""
+    t = np.arange(4.0, 9.0, 0.005)
+    x = desired_x(TASK, (-0.010, 0.085), t, 0.0)
+    with pytest.raises(ValueError, match="does not hold"):
+        task_origin(TASK, t, x)

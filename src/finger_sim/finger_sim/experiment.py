@@ -70,8 +70,15 @@ SPEEDS = (0.020, 0.005)  # [m/s]
 #: [m/(N*s)] force correction of the force_feedback case: K_yy * gain = 5 1/s (0.2 s time constant).
 FEEDBACK_GAIN = 0.01
 PROBE_DWELL = 0.8  # [s] per probe
+#: [s] a slide run goes on this long after the task's end on the stack monitor's clock (the
+#: controller starts its task up to ~0.5 s before the first command the monitor sees).
+END_MARGIN = 1.0
+#: [m] RMS of x against the fitted task beyond which a record counts as incomplete (a good fit: 0.1 mm).
+MAX_MISFIT = 0.001
 PROBE_SETTLE = 0.4  # [s] skipped at each probe's start
-PROBE_FORCE = (0.5, 0.5)  # [N] along x, y
+#: [N] probe forces (x, y) per pose. Pressing the wall, a y probe moves the tip only F / (K_yy + k_wall)
+#: (25 um at 0.5 N): 2 N there (the contact force swings 1-5 N, the tip stays on the wall).
+PROBE_FORCE = {"free": (0.5, 0.5), "wall": (0.5, 2.0)}
 FREE_GAP = 0.008  # [m] the free pose: this far short of the wall
 CONTACT_PENETRATION = 0.006  # [m] pressing: the hold target this far inside the wall (3 N at 500 N/m)
 
@@ -337,6 +344,14 @@ def read_signals(bag: Path) -> Signals:
                    arrays("stiffness", 12), arrays("probe", 2))
 
 
+def _rest(sig: Signals, window: SlideWindow, target: float) -> float:
+    """Mean F/T |F_y| - target [N] in ``window``; NaN when the record does not reach back to it."""
+    try:
+        return force_stats(sig.ft[0], sig.ft[1][:, 1], window, target).mean
+    except ValueError:
+        return math.nan
+
+
 def dwell_before(task: TaskSettings, window: SlideWindow) -> SlideWindow:
     """The second half of the dwell before the slide of ``window`` (the tip at rest) [s]."""
     slide = task.slide_duration()
@@ -355,11 +370,19 @@ def aligned(sig: Signals, task: TaskSettings) -> tuple[Signals, float]:
     """
     origin = task_origin(task, sig.tip[0], sig.tip[1][:, 0])
     t = sig.tip[0] - origin
-    if t.size == 0 or t[0] > task.approach_time or t[-1] < task_end(task) - task.dwell_time:
+    slides = slide_windows(task)
+    sel = (t >= slides[0].start) & (t <= slides[1].end)
+    if np.any(sel):
+        j = int(np.searchsorted(t, 0.0).clip(0, len(t) - 1))
+        xd = desired_x(task, (float(sig.tip[1][j, 0]), float(sig.tip[1][j, 1])), t[sel])
+        misfit = float(np.sqrt(np.mean((sig.tip[1][sel, 0] - xd) ** 2)))
+        if misfit > MAX_MISFIT:
+            raise ValueError(f"the task does not fit the tip record ({misfit * 1e3:.1f} mm RMS)")
+    if t.size == 0 or t[0] > slides[0].start or t[-1] < slides[1].end:
         first, last = (t[0], t[-1]) if t.size else (math.nan, math.nan)
         raise ValueError(
             f"the bag holds task time {first:.2f} .. {last:.2f} s, not the slides "
-            f"({task.approach_time:g} .. {task_end(task) - task.dwell_time:.2f} s)"
+            f"({slides[0].start:.2f} .. {slides[1].end:.2f} s)"
         )
 
     def shift(pair: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -407,7 +430,7 @@ def slide_results(
                 truth=force_stats(sig.truth[0], sig.truth[1][:, 1], w, setup.target),
                 x_error=position_stats(tip_t, tip[:, 0], xd, w),
                 preload=(float(pre[:, 0].mean()), float(pre[:, 1].mean()), float(pre[:, 2].mean())),
-                rest=force_stats(sig.ft[0], sig.ft[1][:, 1], dwell_before(task, w), setup.target).mean,
+                rest=_rest(sig, dwell_before(task, w), setup.target),
             )
         )
     return results
@@ -468,7 +491,7 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
             name = f"{case.key}_{speed * 1e3:g}mms"
 
             def slide(run: str, case: Case = case, task: TaskSettings = task) -> tuple[Signals, float]:
-                bag = run_once(setup, run, case, task, end=task_end(task) + 0.2)
+                bag = run_once(setup, run, case, task, end=task_end(task) + END_MARGIN)
                 return aligned(read_signals(bag), task)
 
             try:
@@ -483,7 +506,10 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
         for source in SOURCES:
             name = f"joint_{SPEEDS[0] * 1e3:g}mms_no_{source.key}"
             def off(run: str, source: Source = source) -> tuple[Signals, float]:
-                bag = run_once(setup, run, CASES[0], task, end=task_end(task) + 0.2, sets=source.sets)
+                bag = run_once(setup, run, CASES[0], task, end=task_end(task) + END_MARGIN, sets=source.sets)
+                verdict = _verdict(setup.output, run)
+                if "driver fault" in verdict:  # the stack's own outcome (e.g. unstable): not repeated
+                    raise RuntimeError(verdict)
                 return aligned(read_signals(bag), task)
 
             try:
@@ -505,7 +531,7 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
             if quick and (case.key != "joint" or pose != "wall"):
                 continue
             task = setup.task(mode=TaskMode.HOLD, hold_x=x_mid, hold_y=hold_y)
-            probes = probe_schedule(task.approach_time + 0.5, PROBE_DWELL, *PROBE_FORCE)
+            probes = probe_schedule(task.approach_time + 0.5, PROBE_DWELL, *PROBE_FORCE[pose])
             name = f"{case.key}_probe_{pose}"
 
             def probe(
@@ -563,7 +589,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, KeyError, ValueError) as err:
         print(f"finger-experiment: {err}", file=sys.stderr)
         return 2
-    outcome = run_experiment(setup, args.quick)
+    try:
+        outcome = run_experiment(setup, args.quick)
+    except KeyboardInterrupt:
+        print("finger-experiment: interrupted", file=sys.stderr)
+        return 130
     (setup.output / "results.json").write_text(_outcome_json(outcome), encoding="utf-8")
     print((setup.output / "results.md").read_text(encoding="utf-8"))
     for failure in outcome.failures:

@@ -109,25 +109,40 @@ def task_origin(task: TaskSettings, t: FloatArray, x: FloatArray, span: float = 
     The first recorded torque command only bounds it (the recorder subscribes to the
     topics as they appear, after the controller may have started its task), so it is
     fitted: the offset in ``[-span, span]`` [s] minimising the mean square of x minus
-    the desired x from the first dwell to the end of the slide back (10 ms grid, then
-    1 ms; the approach is left out: it starts from wherever the tip was). A genuine
-    constant lag of the tip is absorbed too: a few ms for the 5000 N/m stiffness
-    along x.
+    the desired x from the end of the first dwell to the end of the slide back (10 ms grid, then
+    1 ms; the approach is left out: it starts from wherever the tip was), among the
+    offsets whose whole span lies in the record. A genuine constant lag of the tip
+    is absorbed too: a few ms for the 5000 N/m stiffness along x.
+
+    Raises:
+        ValueError: no offset puts the task's span inside the record.
     """
-    first = task.approach_time
+    # From the last quarter of the first dwell: in lock step the plant stays frozen until the
+    # first enabled command, which may come after the task's approach time has run out.
+    first = task.approach_time + 0.75 * task.dwell_time
     last = task_end(task) - task.dwell_time
     xs_all = x[::5]
     ts_all = t[::5]
+    if ts_all.size < 10:
+        raise ValueError("too few tip samples to place the task")
 
     def cost(offset: float) -> float:
-        sel = (ts_all - offset >= first) & (ts_all - offset <= last)
-        if np.count_nonzero(sel) < 10:
+        # only offsets whose whole [first, last] lies inside the data: a partial overlap
+        # (e.g. a dwell alone) would fit anything
+        if offset + first < ts_all[0] or offset + last > ts_all[-1]:
             return math.inf
+        sel = (ts_all - offset >= first) & (ts_all - offset <= last)
         xd = desired_x(task, (task.x_start, task.wall_y), ts_all[sel], offset)
         return float(np.mean((xs_all[sel] - xd) ** 2))
 
     grid = np.arange(-span, span + 1e-9, 0.01)
-    best = float(grid[int(np.argmin([cost(o) for o in grid]))])
+    costs = [cost(o) for o in grid]
+    if not np.isfinite(min(costs)):
+        raise ValueError(
+            f"the tip record ({ts_all[0]:.2f} .. {ts_all[-1]:.2f} s) does not hold the task's "
+            f"{first:g} .. {last:.2f} s within {span:g} s of its assumed start"
+        )
+    best = float(grid[int(np.argmin(costs))])
     fine = np.arange(best - 0.01, best + 0.01 + 1e-9, 0.001)
     return float(fine[int(np.argmin([cost(o) for o in fine]))])
 

@@ -77,7 +77,7 @@ def breakdown_table(slides: Sequence[SlideResult], titles: Mapping[str, str]) ->
 
 def rest_lines(setup: Setup, slides: Sequence[SlideResult]) -> list[str]:
     """At rest (the dwells): the measured offset from 3 N, the wall's share, the spring model's."""
-    rest = [r.rest for r in slides if r.case in ("joint", "joint_no_th")]
+    rest = [r.rest for r in slides if r.case in ("joint", "joint_no_th") and np.isfinite(r.rest)]
     if not rest:
         return []
     k_yy = float(setup.shared["experiment.k_yy"])

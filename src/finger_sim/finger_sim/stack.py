@@ -285,6 +285,8 @@ def run_stack(options: StackOptions) -> int:
                     wait_for(lambda: _node_up(monitor, RECORDER_NODE), 30.0, "the recorder node", group)
                 if spec.name == "sim":
                     wait_for(lambda: _accepts(port), 30.0, "the simulator's CAN hub", group)
+                    if options.record:  # ... and the recorder has found its topics before the loop starts
+                        wait_for(lambda: _subscribed(monitor, "/sim/tip"), 30.0, "the recorder", group)
             print(f"finger-stack: {len(specs)} processes up; running the wall experiment "
                   f"for {options.duration:.1f} s")
             problems += _watch(group, monitor, options)
@@ -311,10 +313,13 @@ def _start_monitor(options: StackOptions) -> Any:
     """The progress monitor node and its executor (in this process)."""
     import rclpy
     import rclpy.executors
+    import rclpy.signals
 
     from finger_sim.stack_monitor import StackMonitor
 
-    rclpy.init(args=[])
+    # No rclpy signal handlers: Ctrl-C must raise KeyboardInterrupt here (the process group
+    # stops the children on the way out), not just shut the monitor's context down.
+    rclpy.init(args=[], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = StackMonitor(probes=options.probes)
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
@@ -326,6 +331,13 @@ def _node_up(monitor: Any, name: str) -> bool:
     node, executor = monitor
     executor.spin_once(timeout_sec=0.0)
     return name in node.get_node_names()
+
+
+def _subscribed(monitor: Any, topic: str) -> bool:
+    """Spin the monitor once; has ``topic`` a subscriber (the recorder's: the monitor has none)?"""
+    node, executor = monitor
+    executor.spin_once(timeout_sec=0.0)
+    return bool(node.count_subscribers(topic) > 0)
 
 
 def _stop_monitor(monitor: Any) -> None:
