@@ -285,8 +285,6 @@ def run_stack(options: StackOptions) -> int:
                     wait_for(lambda: _node_up(monitor, RECORDER_NODE), 30.0, "the recorder node", group)
                 if spec.name == "sim":
                     wait_for(lambda: _accepts(port), 30.0, "the simulator's CAN hub", group)
-                    if options.record:  # ... and the recorder has found its topics before the loop starts
-                        wait_for(lambda: _subscribed(monitor, "/sim/tip"), 30.0, "the recorder", group)
             print(f"finger-stack: {len(specs)} processes up; running the wall experiment "
                   f"for {options.duration:.1f} s")
             problems += _watch(group, monitor, options)
@@ -331,13 +329,6 @@ def _node_up(monitor: Any, name: str) -> bool:
     node, executor = monitor
     executor.spin_once(timeout_sec=0.0)
     return name in node.get_node_names()
-
-
-def _subscribed(monitor: Any, topic: str) -> bool:
-    """Spin the monitor once; has ``topic`` a subscriber (the recorder's: the monitor has none)?"""
-    node, executor = monitor
-    executor.spin_once(timeout_sec=0.0)
-    return bool(node.count_subscribers(topic) > 0)
 
 
 def _stop_monitor(monitor: Any) -> None:
