@@ -13,9 +13,11 @@ back (both directions in one run):
 
 each at 20 mm/s and 5 mm/s. Then the force breakdown at 20 mm/s (``joint`` with one
 source switched off per run: gear efficiency 1, controller joint damping 0, motor
-speed droop 0), and the realised stiffness measured on the stack: in ``hold`` mode at a
-free pose and pressing the wall, small tip forces through ``/sim/external_wrench``
-(:func:`finger_sim.experiment_analysis.probe_stiffness`).
+speed droop 0), and the realised stiffness measured on the stack by small tip forces
+through ``/sim/external_wrench`` (:func:`finger_sim.experiment_analysis.probe_stiffness`):
+at a free pose (``hold`` mode, 8 mm short of the wall) and pressing the wall (the wall
+slide's first dwell at x_start, lengthened for the probes: the controller plans that pose
+loaded, with its T_phi . H correction).
 
 Writes into ``--output`` (default ``runs/experiment_<time>``): one run folder per
 run (``finger-stack``'s: params, logs, bag), ``results.md`` (the table, printed too),
@@ -80,7 +82,6 @@ PROBE_SETTLE = 0.4  # [s] skipped at each probe's start
 #: (25 um at 0.5 N): 2 N there (the contact force swings 1-5 N, the tip stays on the wall).
 PROBE_FORCE = {"free": (0.5, 0.5), "wall": (0.5, 2.0)}
 FREE_GAP = 0.008  # [m] the free pose: this far short of the wall
-CONTACT_PENETRATION = 0.006  # [m] pressing: the hold target this far inside the wall (3 N at 500 N/m)
 
 
 @dataclass(frozen=True)
@@ -501,6 +502,7 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
                 outcome.slides += slide_results(setup, finger, case, task, sig)
             except Exception as err:  # one failed run is reported, the others still count
                 outcome.failures.append(f"{name}: {err}")
+                print(f"finger-experiment: {name} FAILED: {err}", flush=True)
     if not quick:
         task = setup.task(speed=SPEEDS[0])
         for source in SOURCES:
@@ -525,12 +527,14 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
     )
     wall_y = float(k["experiment.wall_y"])
     x_mid = 0.5 * (float(k["experiment.x_start"]) + float(k["experiment.x_end"]))
-    poses = {"free": wall_y - FREE_GAP, "wall": wall_y + CONTACT_PENETRATION}
     for case in cases[:3]:
-        for pose, hold_y in poses.items():
+        for pose in ("free", "wall"):
             if quick and (case.key != "joint" or pose != "wall"):
                 continue
-            task = setup.task(mode=TaskMode.HOLD, hold_x=x_mid, hold_y=hold_y)
+            if pose == "free":  # hold mode, FREE_GAP short of the wall
+                task = setup.task(mode=TaskMode.HOLD, hold_x=x_mid, hold_y=wall_y - FREE_GAP)
+            else:  # pressing: the wall slide's first dwell at x_start, made long enough for the probes
+                task = setup.task(speed=SPEEDS[0], dwell_time=0.5 + 6.5 * PROBE_DWELL)
             probes = probe_schedule(task.approach_time + 0.5, PROBE_DWELL, *PROBE_FORCE[pose])
             name = f"{case.key}_probe_{pose}"
 
@@ -545,6 +549,7 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
                 outcome.stiffness.append(run_checked(setup, name, probe))
             except Exception as err:
                 outcome.failures.append(f"{name}: {err}")
+                print(f"finger-experiment: {name} FAILED: {err}", flush=True)
     outcome.seconds = time.monotonic() - t_start
     write_report(setup, outcome, signals, finger)
     return outcome
