@@ -534,7 +534,8 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
             if pose == "free":  # hold mode, FREE_GAP short of the wall
                 task = setup.task(mode=TaskMode.HOLD, hold_x=x_mid, hold_y=wall_y - FREE_GAP)
             else:  # pressing: the wall slide's first dwell at x_start, made long enough for the probes
-                task = setup.task(speed=SPEEDS[0], dwell_time=0.5 + 6.5 * PROBE_DWELL)
+                # (+3 s: the monitor schedules them from the first command it sees, up to 2 s late)
+                task = setup.task(speed=SPEEDS[0], dwell_time=3.5 + 6.5 * PROBE_DWELL)
             probes = probe_schedule(task.approach_time + 0.5, PROBE_DWELL, *PROBE_FORCE[pose])
             name = f"{case.key}_probe_{pose}"
 
