@@ -14,10 +14,10 @@ back (both directions in one run):
 each at 20 mm/s and 5 mm/s. Then the force breakdown at 20 mm/s (``joint`` with one
 source switched off per run: gear efficiency 1, controller joint damping 0, motor
 speed droop 0), and the realised stiffness measured on the stack by small tip forces
-through ``/sim/external_wrench`` (:func:`finger_sim.experiment_analysis.probe_stiffness`):
-at a free pose (``hold`` mode, 8 mm short of the wall) and pressing the wall (the wall
-slide's first dwell at x_start, lengthened for the probes: the controller plans that pose
-loaded, with its T_phi . H correction).
+through ``/sim/external_wrench`` (:func:`finger_sim.experiment_analysis.probe_stiffness`),
+in ``hold`` mode mid-slide: at a free pose 8 mm short of the wall and pressing it (the
+target 6 mm inside; the controller plans a hold point unloaded, so there its synthesis has
+no T_phi . H correction in either joint-based case).
 
 Writes into ``--output`` (default ``runs/experiment_<time>``): one run folder per
 run (``finger-stack``'s: params, logs, bag), ``results.md`` (the table, printed too),
@@ -82,6 +82,7 @@ PROBE_SETTLE = 0.4  # [s] skipped at each probe's start
 #: (25 um at 0.5 N): 2 N there (the contact force swings 1-5 N, the tip stays on the wall).
 PROBE_FORCE = {"free": (0.5, 0.5), "wall": (0.5, 2.0)}
 FREE_GAP = 0.008  # [m] the free pose: this far short of the wall
+CONTACT_PENETRATION = 0.006  # [m] pressing: the hold target this far inside the wall (3 N at 500 N/m)
 
 
 @dataclass(frozen=True)
@@ -531,11 +532,11 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
         for pose in ("free", "wall"):
             if quick and (case.key != "joint" or pose != "wall"):
                 continue
-            if pose == "free":  # hold mode, FREE_GAP short of the wall
-                task = setup.task(mode=TaskMode.HOLD, hold_x=x_mid, hold_y=wall_y - FREE_GAP)
-            else:  # pressing: the wall slide's first dwell at x_start, made long enough for the probes
-                # (+3 s: the monitor schedules them from the first command it sees, up to 2 s late)
-                task = setup.task(speed=SPEEDS[0], dwell_time=3.5 + 6.5 * PROBE_DWELL)
+            # hold mode: FREE_GAP short of the wall, or the target CONTACT_PENETRATION inside it
+            # (3 N at K_yy). Probing the wall slide's dwell instead gave no usable displacements
+            # (not understood; see docs/RESULTS.md).
+            hold_y = wall_y - FREE_GAP if pose == "free" else wall_y + CONTACT_PENETRATION
+            task = setup.task(mode=TaskMode.HOLD, hold_x=x_mid, hold_y=hold_y)
             probes = probe_schedule(task.approach_time + 0.5, PROBE_DWELL, *PROBE_FORCE[pose])
             name = f"{case.key}_probe_{pose}"
 
