@@ -13,6 +13,7 @@ Figures (matplotlib, Agg), each against the tip's x along the wall [mm]:
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -157,7 +158,7 @@ def write_figures(setup: Setup, signals: Mapping[str, Signals], finger: FiveBar)
     plt = _pyplot()
     written = []
     for case, (name, title) in FORCE_FIGURES.items():
-        runs = {k: v for k, v in signals.items() if k.startswith(case + "_") and "_no_" not in k}
+        runs = {k: v for k, v in signals.items() if re.fullmatch(re.escape(case) + r"_[0-9.]+mms", k)}
         if not runs:
             continue
         fig, ax = plt.subplots(figsize=(7, 4))
