@@ -115,9 +115,10 @@ def test_applied_probes_come_from_the_record_with_the_rest_before_the_first() ->
 
 
 def test_task_origin_refuses_a_record_without_the_slides() -> None:
-    """A bag that starts mid-slide (a late recorder) cannot place the task: refused, not fitted
-    to the part that is there (a dwell alone matches any offset)."""
-    t = np.arange(4.0, 9.0, 0.005)
+    """A record shorter than the task's slides (a late recorder, an early stop) cannot place the
+    task: refused, not fitted to the part that is there (a dwell alone matches any offset).
+    (A longer but late record can fit a wrong offset: experiment.aligned refuses its misfit.)"""
+    t = np.arange(4.0, 7.5, 0.005)
     x = desired_x(TASK, (-0.010, 0.085), t, 0.0)
     with pytest.raises(ValueError, match="does not hold"):
         task_origin(TASK, t, x)
