@@ -24,6 +24,7 @@ data_files = [
     ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
     ("share/" + package_name, ["package.xml"]),
     ("lib/" + package_name, sorted(glob("scripts/*"))),
+    ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
 ]
 
 
@@ -47,6 +48,7 @@ setup(
             "finger-replay = finger_sim.bags.replay_node:main",
             "finger-bag = finger_sim.bags.cli:main",
             "finger-stack = finger_sim.stack:main",
+            "finger-experiment = finger_sim.experiment:main",
         ],
     },
 )

@@ -49,6 +49,7 @@ from finger_sim.run_check import RunCheckConfig, RunVerdict, check_run
 CONFIG_FILES = ("finger.yaml", "hardware.yaml", "sim.yaml", "driver.yaml", "controller.yaml", "recorder.yaml")
 STACK_FILE = "stack.yaml"
 LAYOUTS = ("one_process", "separate")
+RECORDER_NODE = "record"
 
 
 class StackConfigError(FingerControlError, ValueError):
@@ -82,6 +83,14 @@ class StackOptions:
             specs, e.g. ``locked_actuator actuator=1``).
         pin_cpus: the simulator on the first CPU, the one-process inner loop on the second
             (``stack.yaml`` ``pin_cpus``); the recorder and the rest anywhere.
+        sets: parameter overrides ``(node, name, value)`` written into the run's
+            stack.yaml after the stack's own (``--set NODE:PARAM=VALUE``).
+        probes: ``(t, fx, fy)``: from ``t`` [s of simulated time after the controller's
+            first command] on, the tip is pushed by ``(fx, fy)`` [N, base frame] through
+            ``/sim/external_wrench`` (the experiment's stiffness probes).
+        end_time: [s of simulated time after the first command] stop then (``duration``
+            still bounds the wall time); None: run for ``duration``.
+        figures: write the bag's figures after the run.
     """
 
     duration: float
@@ -103,6 +112,10 @@ class StackOptions:
     check: RunCheckConfig = field(default_factory=RunCheckConfig)
     sim_faults: tuple[str, ...] = ()
     pin_cpus: bool = True
+    sets: tuple[tuple[str, str, Any], ...] = ()
+    probes: tuple[tuple[float, float, float], ...] = ()
+    end_time: float | None = None
+    figures: bool = True
 
     def __post_init__(self) -> None:
         if not (self.duration > 0.0):
@@ -188,6 +201,9 @@ def stack_params(options: StackOptions, port: int) -> dict[str, object]:
         },
         "record": {"ros__parameters": {"output": str(options.output / "bag")}},
     }
+    for node, name, value in options.sets:
+        section = params.setdefault(node, {"ros__parameters": {}})
+        section["ros__parameters"][name] = value  # type: ignore[index]
     if options.lockstep:
         params["/**"] = {"ros__parameters": {"use_sim_time": True}}
         # The simulator pauses for late answers: the host's silence timeouts must outlast that.
@@ -296,13 +312,17 @@ def run_stack(options: StackOptions) -> int:
           f"CAN hub 127.0.0.1:{port}, cycle {options.cycle_rate:.0f} Hz, {options.layout}, {mode}")
     specs = process_specs(options, params)
     os.environ.update({k: v for k, v in env.items() if k.startswith("ROS_")})
-    monitor = _start_monitor()
+    monitor = _start_monitor(options)
     problems: list[str] = []
     codes: dict[str, int] = {}
     try:
         with ProcessGroup(env=env, log_dir=options.output / "logs", stop_timeout=10.0) as group:
             for spec in specs:
                 group.start(spec)
+                if spec.name == "record":
+                    # The recorder subscribes to topics as they appear: up before the others, it
+                    # records each run from its start (a late one missed seconds on a loaded machine).
+                    wait_for(lambda: _node_up(monitor, RECORDER_NODE), 30.0, "the recorder node", group)
                 if spec.name == "sim":
                     wait_for(lambda: _accepts(port), 30.0, "the simulator's CAN hub", group)
             print(f"finger-stack: {len(specs)} processes up; running the wall experiment "
@@ -327,18 +347,28 @@ def run_stack(options: StackOptions) -> int:
     return status
 
 
-def _start_monitor() -> Any:
+def _start_monitor(options: StackOptions) -> Any:
     """The progress monitor node and its executor (in this process)."""
     import rclpy
     import rclpy.executors
+    import rclpy.signals
 
     from finger_sim.stack_monitor import StackMonitor
 
-    rclpy.init(args=[])
-    node = StackMonitor()
+    # No rclpy signal handlers: Ctrl-C must raise KeyboardInterrupt here (the process group
+    # stops the children on the way out), not just shut the monitor's context down.
+    rclpy.init(args=[], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = StackMonitor(probes=options.probes)
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
     return node, executor
+
+
+def _node_up(monitor: Any, name: str) -> bool:
+    """Spin the monitor once; is a node called ``name`` in the graph?"""
+    node, executor = monitor
+    executor.spin_once(timeout_sec=0.0)
+    return name in node.get_node_names()
 
 
 def _stop_monitor(monitor: Any) -> None:
@@ -360,7 +390,10 @@ def _watch(group: ProcessGroup, monitor: Any, options: StackOptions) -> list[str
             group.check_alive()
         except ProcessExitedError as err:
             return [str(err).splitlines()[0]]
-        executor.spin_once(timeout_sec=0.05)
+        executor.spin_once(timeout_sec=0.02 if options.probes else 0.05)
+        node.update_probes()
+        if options.end_time is not None and node.task_time() >= options.end_time:
+            return []
         if node.faults:
             print(f"finger-stack: driver fault: {node.faults[0]}; stopping")
             return [f"driver fault: {node.faults[0]}"]
@@ -406,6 +439,8 @@ def report(options: StackOptions) -> RunVerdict | None:
         return RunVerdict(False, (f"no readable bag: {err}",), False, 0.0, None, 0.0, 0.0, 0.0, 0, ())
     print(f"finger-stack: check (ground truth /sim/contact_wrench, target {options.check.target:g} N, "
           f"band +-{options.check.force_band:g} N): {verdict.summary()}")
+    if not options.figures:
+        return verdict
     try:
         result = plot_bag(bag, options.output / "figures", target_force=options.check.target)
     except Exception as err:  # figures are a by-product: say why, keep the verdict
@@ -462,8 +497,29 @@ def build_options(args: argparse.Namespace) -> StackOptions:
         check=check,
         sim_faults=tuple(args.sim_fault),
         pin_cpus=bool(stack.get("pin_cpus", True)),
+        sets=tuple(parse_set(text) for text in getattr(args, "set", None) or ()),
     )
     return options
+
+
+def parse_set(text: str) -> tuple[str, str, Any]:
+    """``NODE:PARAM=VALUE`` as ``(node, param, value)``; the value is read as YAML
+    (``0.01``, ``true``, ``[0.0, 0.0, 0.0, 0.0]``, a string otherwise).
+
+    Raises:
+        StackConfigError: not of that form.
+    """
+    node, sep, rest = text.partition(":")
+    name, eq, raw = rest.partition("=")
+    if not (sep and eq and node.strip() and name.strip() and raw.strip()):
+        raise StackConfigError(
+            f"--set wants NODE:PARAM=VALUE (e.g. compliance_controller:force.feedback_gain=0.01): {text!r}"
+        )
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError as err:
+        raise StackConfigError(f"--set {text!r}: the value is not YAML: {err}") from err
+    return node.strip(), name.strip(), value
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -489,6 +545,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--sim-fault", action="append", default=[], metavar="SPEC",
                         help="a fault the simulator injects from the start, e.g. 'locked_actuator "
                         "actuator=1' (repeatable; README: fault injection)")
+    parser.add_argument("--set", action="append", default=[], metavar="NODE:PARAM=VALUE",
+                        help="a parameter of one node, written into the run's stack.yaml, e.g. "
+                        "compliance_controller:force.feedback_gain=0.01 (repeatable)")
     parser.add_argument("--print-commands", action="store_true",
                         help="print the commands that start the same graph by hand, and exit")
     args = parser.parse_args(argv)
