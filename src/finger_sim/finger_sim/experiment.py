@@ -337,7 +337,9 @@ def read_signals(bag: Path) -> Signals:
 
     def arrays(key: str, width: int) -> tuple[np.ndarray, np.ndarray]:
         data = sorted(rows[key], key=lambda r: r[0])
-        data = [r for r in data if len(r[1]) == width]
+        # The first ``width`` entries; a longer message carries more after them (~/stiffness:
+        # its ``commanding`` flag, 0 while not commanding, when the K entries are NaN).
+        data = [(t, v[:width]) for t, v in data if len(v) >= width and all(np.isfinite(v[:width]))]
         t = np.array([r[0] for r in data], dtype=float) - t0
         v = np.array([r[1] for r in data], dtype=float).reshape(len(data), width)
         return t, v

@@ -98,6 +98,9 @@ from finger_sim.sim_report import diagnostic_reports
 from finger_sim.sim_runner import CONFIG_FILES, Lockstep, SimBridgeRunner, open_transport
 
 NODE_NAME = "sim"
+TRUTH_DEPTH_LOCKSTEP = 4000
+"""Keep-last depth of the ground-truth publishers in lock step (20 s at 200 Hz): a recorder
+that falls behind for a while still gets every sample."""
 JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5")
 TRANSPORTS_HELP = "hub (start the CAN hub), virtual (python-can virtual bus) or a python-can interface name"
 
@@ -301,7 +304,7 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
         # Lock step is for results: the ground truth then goes out reliably (every sample
         # recorded); in real time it is sensor data like any other state.
         truth_qos = (
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+            QoSProfile(depth=TRUTH_DEPTH_LOCKSTEP, reliability=ReliabilityPolicy.RELIABLE)
             if lockstep is not None
             else qos_profile_sensor_data
         )
