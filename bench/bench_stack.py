@@ -160,7 +160,7 @@ def run_case(layout: str, rate: float, load: str, duration: float, keep: Path) -
     port = free_port()
     out = keep / f"{layout}_{int(rate)}_{load}"
     argv = [str(REPO / ".venv" / "bin" / "finger-stack"), "--duration", str(duration), "--output", str(out),
-            "--cycle-rate", str(rate), "--hub-port", str(port)]
+            "--cycle-rate", str(rate), "--hub-port", str(port), "--real-time"]
     if layout == "separate":
         argv.append("--separate-processes")
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if load == "busy" else None

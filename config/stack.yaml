@@ -4,6 +4,10 @@ finger_stack:
   ros__parameters:
     duration: 14.0               # [s] experiment time once every node is up
     layout: one_process          # one_process (driver + F/T reader + controller in one process) | separate
+    lockstep: true               # the simulated finger waits for each cycle's answer (deterministic; RTF <= 1).
+                                 # Real time (--real-time) misses 3-5 % of the 1 kHz cycles on this 2-core
+                                 # machine and then exceeds the +-1.5 N band in about half the runs
+                                 # (bench/bench_stack.py); lock step holds it whatever the load.
     realtime_priority: 50        # SCHED_FIFO priority of the inner loop and the simulator (0 = off);
                                  # refused without privileges, then logged and run at normal priority
     pin_cpus: true               # the simulator on the first CPU, the inner-loop process on the second (the

@@ -169,6 +169,11 @@ def test_build_options_reads_stack_yaml(config_dir: Path, tmp_path: Path) -> Non
     )
     options = build_options(args)
     assert options.layout == "one_process" and options.cycle_rate == 1000.0
+    assert options.lockstep  # stack.yaml: lock step unless asked for real time
+    args.real_time = True
+    assert not build_options(args).lockstep
+    args.real_time, args.separate_processes = False, True
+    assert not build_options(args).lockstep  # the separate layout cannot lock-step
     assert options.check.target == 3.0 and options.check.force_band == 1.5
 
 

@@ -458,6 +458,15 @@ def _stack_config(config_dir: Path) -> dict[str, Any]:
     return load_params(path, node_name="finger_stack") if path.is_file() else {}
 
 
+def _lockstep(args: argparse.Namespace, stack: dict[str, Any]) -> bool:
+    """``--lockstep``, else ``stack.yaml``'s ``lockstep`` unless ``--real-time`` or the
+    separate-process layout (which cannot run in lock step) is asked for."""
+    if args.lockstep:
+        return True
+    wanted = bool(stack.get("lockstep", False))
+    return wanted and not getattr(args, "real_time", False) and not args.separate_processes
+
+
 def build_options(args: argparse.Namespace) -> StackOptions:
     """The run's options from the command line over ``config/stack.yaml`` and the params files.
 
@@ -487,7 +496,8 @@ def build_options(args: argparse.Namespace) -> StackOptions:
         scheme=args.scheme, preload_correction=not args.no_preload_correction,
         record=not args.no_record, domain_id=domain,
         layout="separate" if args.separate_processes else str(stack.get("layout", "one_process")),
-        lockstep=args.lockstep, lockstep_timeout=float(stack.get("lockstep_timeout", 0.5)),
+        lockstep=_lockstep(args, stack),
+        lockstep_timeout=float(stack.get("lockstep_timeout", 0.5)),
         lockstep_host_timeout=float(stack.get("lockstep_host_timeout", 1.0)),
         hub_port=args.hub_port,
         realtime_priority=int(
@@ -537,6 +547,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="driver, F/T reader and controller as three processes (topics in the loop)")
     parser.add_argument("--lockstep", action="store_true",
                         help="deterministic: the simulator waits for each cycle's answer; sim time")
+    parser.add_argument("--real-time", action="store_true",
+                        help="real time: the simulator never waits for the host (stack.yaml lockstep: false)")
     parser.add_argument("--hub-port", type=int, default=0,
                         help="TCP port of the CAN hub (default: a free one)")
     parser.add_argument("--realtime-priority", type=int, default=None,
