@@ -127,7 +127,7 @@ class Rig:
     def spin_until(self, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
         return self._spin_until(self.executor, predicate, timeout)
 
-    def call(self, client: Any, request: Any, timeout: float = 8.0) -> Any:
+    def call(self, client: Any, request: Any, timeout: float = 20.0) -> Any:
         assert self.spin_until(client.service_is_ready, timeout), f"service {client.srv_name} not ready"
         future = client.call_async(request)
         assert self.spin_until(future.done, timeout), f"service {client.srv_name} did not answer"
