@@ -32,7 +32,8 @@ record:
     fsync: false                  # fsync every write-out (survives power loss; more I/O)
     compression: none             # MCAP chunk compression: none | zstd | lz4 (sqlite3: none)
     queue_size: 100000            # [messages] writer queue bound; beyond it messages are dropped and counted
-    subscription_depth: 1000      # [messages] keep-last depth of the recorder's subscriptions
+    subscription_depth: 5000      # [messages] keep-last depth of the recorder's subscriptions (holds the lock-step
+                                  # simulator's latched 4000-sample ground truth for a late subscription)
     diagnostics_period: 1.0       # [s] per-topic counts on /diagnostics
     start_paused: false           # start paused (resume with the ~/resume service)
 

@@ -53,3 +53,35 @@ def test_run_node_turns_a_listed_error_into_an_exit_status(capsys: pytest.Captur
     assert run_node(broken, [], (FingerControlError,), "probe", error_code=3) == 3
     assert "probe: stiffness.k_yy must be > 0" in capsys.readouterr().err
     assert not rclpy.ok()  # shut down on the way out
+
+
+class _RaisingExecutor:
+    """An executor whose spin_once fails as rclpy's does when a shutdown has begun to
+    invalidate its entities; ``shut_down_after`` [s]: when its context then reports it."""
+
+    def __init__(self, shut_down_after: float | None) -> None:
+        import threading
+
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context)
+        self._timer = threading.Timer(shut_down_after, self.context.shutdown) if shut_down_after else None
+
+    def spin_once(self, timeout_sec: float) -> None:
+        if self._timer is not None and not self._timer.is_alive() and self.context.ok():
+            self._timer.start()
+        raise RuntimeError("Unable to convert call argument '0' to Python object")
+
+
+def test_an_error_from_a_shutdown_that_has_begun_ends_the_spin() -> None:
+    executor = _RaisingExecutor(shut_down_after=0.1)  # the context says so 0.1 s later
+    spin_until_shutdown(executor, timeout_sec=0.01)  # returns instead of raising
+    assert not executor.context.ok()
+
+
+def test_an_error_without_a_shutdown_is_raised() -> None:
+    executor = _RaisingExecutor(shut_down_after=None)
+    try:
+        with pytest.raises(RuntimeError, match="Unable to convert"):
+            spin_until_shutdown(executor, timeout_sec=0.01)
+    finally:
+        shutdown(executor.context)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -41,3 +42,45 @@ def test_the_run_depends_on_its_inputs() -> None:
     base = run_lockstep(200, overrides=RATE)
     other = run_lockstep(200, overrides={**RATE, "seed": 7})
     assert _physics(base) != _physics(other)
+
+
+def _runner(config_dir: Path) -> tuple[Any, Any]:
+    import uuid
+
+    import can
+
+    from finger_sim.sim_runner import SimBridgeRunner
+
+    bus = can.Bus(interface="virtual", channel=f"forces-{uuid.uuid4().hex}")
+    return SimBridgeRunner.from_config_dir(config_dir, bus, own_bus=True), bus
+
+
+def test_a_scheduled_external_force_acts_from_its_cycle(config_dir: Path) -> None:
+    """The probe schedule of the experiment: each force from the step that starts at its
+    simulated time, in time order whatever the order it was given in."""
+    runner, _bus = _runner(config_dir)
+    with runner:
+        period = runner.period
+        runner.schedule_external_force(10 * period, 0.0, 1.5)
+        runner.schedule_external_force(5 * period, 0.5, 0.0)
+        assert runner.scheduled_forces == 2
+        seen: dict[int, tuple[float, float]] = {}
+        # After each step: the step that ended at plant time k * period started at (k - 1) * period.
+        runner.add_cycle_hook(lambda r: seen.setdefault(round(r.plant.time / period), r.plant.external_force))
+        runner.step_cycles(12)
+    assert seen[5] == (0.0, 0.0)
+    assert seen[6] == (0.5, 0.0)
+    assert seen[10] == (0.5, 0.0)
+    assert seen[11] == (0.0, 1.5)
+    assert runner.scheduled_forces == 0
+
+
+def test_a_scheduled_force_must_be_finite(config_dir: Path) -> None:
+    from finger_sim.errors import SimConfigError
+
+    runner, _bus = _runner(config_dir)
+    with runner:
+        for bad in ((float("nan"), 0.0, 0.0), (0.1, float("inf"), 0.0), (0.1, 0.0, float("nan"))):
+            with pytest.raises(SimConfigError, match="not finite"):
+                runner.schedule_external_force(*bad)
+        assert runner.scheduled_forces == 0

@@ -66,3 +66,41 @@ def test_children_stop_on_sigint_even_when_it_was_ignored(tmp_path: Path) -> Non
             assert group.stop() == {"a": 3}
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+# A child that will not stop on SIGINT or SIGTERM (a hang): only SIGABRT, then SIGKILL, end it.
+STUCK = (
+    "import signal, time\n"
+    "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+    "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+    "print('stuck', flush=True)\n"
+    "def wedged():\n"
+    "    while True:\n"
+    "        time.sleep(0.01)\n"
+    "wedged()\n"
+)
+
+
+def test_a_hung_child_leaves_its_stacks_in_its_log(tmp_path: Path) -> None:
+    import signal
+
+    env = {"ROS_DOMAIN_ID": "42", "PYTHONFAULTHANDLER": "1"}
+    with ProcessGroup(env=env, log_dir=tmp_path, stop_timeout=0.5) as group:
+        group.start(ProcessSpec("stuck", (sys.executable, "-c", STUCK)))
+        wait_for(lambda: "stuck" in _log(group, "stuck"), 10.0, "the child")
+        codes = group.stop()
+    assert codes == {"stuck": -signal.SIGABRT}
+    log = _log(group, "stuck")
+    assert "Aborted" in log and "in wedged" in log, log
+
+
+def test_a_child_gets_its_nice_value(tmp_path: Path) -> None:
+    report = "import os, time; print(os.getpriority(os.PRIO_PROCESS, 0), flush=True); time.sleep(60)"
+    base = __import__("os").getpriority(__import__("os").PRIO_PROCESS, 0)
+    with ProcessGroup(env={"ROS_DOMAIN_ID": "42"}, log_dir=tmp_path, stop_timeout=5.0) as group:
+        # A raise (positive) needs no privilege; the child reads it after its start-up.
+        code = "import time; time.sleep(0.5); " + report
+        group.start(ProcessSpec("niced", (sys.executable, "-c", code), nice=base + 5))
+        wait_for(lambda: _log(group, "niced").strip() != "", 10.0, "the child")
+        group.stop()
+    assert int(_log(group, "niced").split()[0]) == base + 5

@@ -326,3 +326,42 @@ def test_executable_serves_the_hub_and_stops_on_sigint(tmp_path: Any, repo_root:
         if process.poll() is None:
             process.kill()
             process.communicate()
+
+
+def test_lockstep_a_stamped_external_wrench_waits_for_its_simulated_time(
+    ros_context: Any, config_dir: Any, spin_until: Any
+) -> None:
+    """Lock step: a stamp is simulated time, and the force waits for it (the plant is
+    frozen at t = 0 until a host enables the drives); an unstamped one acts at once."""
+    node = SimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("transport", value="virtual"),
+            Parameter("channel", value=f"lockstep-wrench-{time.monotonic_ns()}"),
+            Parameter("config_dir", value=str(config_dir)),
+            Parameter("lockstep.enabled", value=True),
+            *SLOW,
+        ],
+    )
+    probe = Probe(ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        assert spin_until(executor, lambda: probe.wrench_pub.get_subscription_count() > 0, timeout=10.0)
+        later = WrenchStamped()
+        later.header.stamp.sec = 5
+        later.wrench.force.y = 2.0
+        probe.wrench_pub.publish(later)
+        assert spin_until(executor, lambda: node.runner.scheduled_forces == 1, timeout=10.0)
+        assert node.runner.plant.external_force == (0.0, 0.0)
+        assert node.late_wrenches == 0
+        now = WrenchStamped()
+        now.wrench.force.x = -0.5
+        probe.wrench_pub.publish(now)
+        assert spin_until(executor, lambda: node.runner.plant.external_force == (-0.5, 0.0), timeout=10.0)
+        assert node.runner.scheduled_forces == 1  # the stamped one still waits
+    finally:
+        executor.shutdown()
+        probe.node.destroy_node()
+        node.destroy_node()

@@ -7,7 +7,10 @@ a normal shutdown, not an error:
 * the signal lands between the ``ok()`` check and ``spin_once``, which then
   raises an ``RCLError`` (a ``RuntimeError``) about an invalid context;
 * the handler's shutdown runs while ``main()``'s ``finally`` calls
-  ``try_shutdown``, which then raises "rcl_shutdown already called".
+  ``try_shutdown``, which then raises "rcl_shutdown already called";
+* the shutdown invalidates the entities a ``spin_once`` is taking from a
+  moment before ``context.ok()`` turns false (seen on a loaded machine: a
+  ``RuntimeError`` from ``take_message`` while the context still said ok).
 """
 
 from __future__ import annotations
@@ -40,9 +43,26 @@ def spin_until_shutdown(
         except ExternalShutdownException:
             return
         except RuntimeError:  # rclpy's RCLError derives from RuntimeError
-            if context.ok():
-                raise
-            return
+            if _shutting_down(context):
+                return
+            raise
+
+
+SHUTDOWN_GRACE = 0.5
+"""[s] after an rclpy error in ``spin_once``, how long the context may take to report
+the shutdown that caused it before the error counts as real."""
+
+
+def _shutting_down(context: Any, grace: float = SHUTDOWN_GRACE) -> bool:
+    """Whether the context goes down within ``grace`` [s] (polled every 10 ms)."""
+    import time
+
+    deadline = time.monotonic() + grace
+    while context.ok():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def shutdown(context: Any = None) -> None:

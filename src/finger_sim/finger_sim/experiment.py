@@ -294,11 +294,13 @@ class Signals:
 
 
 PROBE_TOPIC = "/sim/external_wrench"
+LOCKSTEP_ORIGIN = 0.0
+"""[s] simulated time of the first enabled command in lock step (the plant's clock starts there)."""
 STAMPED = {"/ft_sensor/wrench": "ft", "/sim/contact_wrench": "truth", "/sim/tip": "tip", PROBE_TOPIC: "probe"}
 UNSTAMPED = {"/finger/effort_command": "torques", "/compliance_controller/stiffness": "stiffness"}
 
 
-def read_signals(bag: Path) -> Signals:
+def read_signals(bag: Path, origin: float | None = None) -> Signals:
     """The signals the figures of merit need, on simulated time.
 
     The stamped topics carry their sample's simulated time (header stamps); the
@@ -306,6 +308,13 @@ def read_signals(bag: Path) -> Signals:
     interpolating their receive time against the receive times and stamps of
     ``/sim/tip`` (in lock step the bag's receive time is the wall clock, which runs
     at a varying rate against simulated time).
+
+    Args:
+        bag: the bag folder.
+        origin: [s of simulated time] t = 0 of the result; in lock step
+            ``LOCKSTEP_ORIGIN`` (the plant's clock starts at the first enabled
+            command: exact). ``None``: the first recorded torque command (its receive
+            time mapped to simulated time: only as good as the recorder kept up).
 
     Raises:
         BagError: unreadable bag; ValueError: no torque command or no /sim/tip in it.
@@ -333,7 +342,7 @@ def read_signals(bag: Path) -> Signals:
     c = np.array(clock)
     for key in UNSTAMPED.values():
         rows[key] = [(float(np.interp(r, c[:, 0], c[:, 1])), v) for r, v in rows[key]]
-    t0 = rows["torques"][0][0]
+    t0 = rows["torques"][0][0] if origin is None else origin
 
     def arrays(key: str, width: int) -> tuple[np.ndarray, np.ndarray]:
         data = sorted(rows[key], key=lambda r: r[0])
@@ -443,8 +452,7 @@ def slide_results(
 def applied_probes(sig: Signals, planned: Sequence[Probe]) -> list[Probe]:
     """The probes as applied: the recorded ``/sim/external_wrench`` changes, on the
     stamps the stack's monitor gave them (simulated time), ending with the rest after
-    the last; the monitor schedules from the first command it sees, which it may see
-    late.
+    the last (in lock step the simulator applies each from its stamp's cycle on).
 
     Raises:
         ValueError: fewer changes recorded than ``planned`` has.
@@ -496,11 +504,12 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
 
             def slide(run: str, case: Case = case, task: TaskSettings = task) -> tuple[Signals, float]:
                 bag = run_once(setup, run, case, task, end=task_end(task) + END_MARGIN)
-                return aligned(read_signals(bag), task)
+                return aligned(read_signals(bag, LOCKSTEP_ORIGIN), task)
 
             try:
                 sig, origin = run_checked(setup, name, slide)
-                print(f"finger-experiment: {name}: task start {origin * 1e3:+.0f} ms from the first command")
+                print(f"finger-experiment: {name}: task start {origin * 1e3:+.0f} ms "
+                      "from the lock step's start")
                 signals[name] = sig
                 outcome.slides += slide_results(setup, finger, case, task, sig)
             except Exception as err:  # one failed run is reported, the others still count
@@ -515,7 +524,7 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
                 verdict = _verdict(setup.output, run)
                 if "driver fault" in verdict:  # the stack's own outcome (e.g. unstable): not repeated
                     raise RuntimeError(verdict)
-                return aligned(read_signals(bag), task)
+                return aligned(read_signals(bag, LOCKSTEP_ORIGIN), task)
 
             try:
                 sig, _ = run_checked(setup, name, off)
@@ -547,7 +556,7 @@ def run_experiment(setup: Setup, quick: bool) -> Outcome:
                 probes: list[Probe] = probes,
             ) -> StiffnessResult:
                 bag = run_once(setup, run, case, task, end=probes[-1].t + PROBE_DWELL, probes=probes)
-                return stiffness_result(case, pose, probes, read_signals(bag), desired)
+                return stiffness_result(case, pose, probes, read_signals(bag, LOCKSTEP_ORIGIN), desired)
 
             try:
                 outcome.stiffness.append(run_checked(setup, name, probe))

@@ -190,6 +190,11 @@ class FingerPlant:
         """
         self.actuators.set_commands(torques, enabled)
 
+    @property
+    def external_force(self) -> tuple[float, float]:
+        """The force applied at the fingertip now (fx, fy) [N, base frame]."""
+        return (self._f_ext[0], self._f_ext[1])
+
     def set_external_force(self, f_xy: Sequence[float]) -> None:
         """Force applied at the fingertip (fx, fy) [N, base frame], held until changed.
 

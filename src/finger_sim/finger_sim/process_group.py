@@ -23,6 +23,9 @@ from types import TracebackType
 
 from finger_sim.errors import FingerSimError
 
+ABORT_WAIT = 2.0
+"""[s] a hung child gets this long to write its stacks after SIGABRT before SIGKILL."""
+
 
 class ProcessExitedError(FingerSimError, RuntimeError):
     """A process of the group exited while the group was running."""
@@ -46,6 +49,9 @@ class ProcessSpec:
     cpus: frozenset[int] | None = None
     """CPUs the process may run on (set right after it starts, before it makes its
     threads, which inherit it); ``None``: any."""
+    nice: int = 0
+    """Nice value set the same way (negative: ahead of ordinary programs; refused
+    without the privilege, which leaves it at 0)."""
 
 
 @dataclass
@@ -56,7 +62,8 @@ class ProcessGroup:
         env: extra environment for every child (on top of this process's).
         log_dir: each child's stdout and stderr go to ``<log_dir>/<name>.log``.
         stop_timeout: [s] how long a child may take to exit after SIGINT before
-            it gets SIGTERM, then SIGKILL after as long again.
+            it gets SIGTERM, then SIGABRT after as long again (its stacks into its
+            log), then SIGKILL after ``ABORT_WAIT``.
     """
 
     env: Mapping[str, str]
@@ -80,6 +87,9 @@ class ProcessGroup:
         if spec.cpus:
             with contextlib.suppress(OSError):  # fewer CPUs than asked for, or not allowed: anywhere
                 os.sched_setaffinity(proc.pid, spec.cpus)
+        if spec.nice:
+            with contextlib.suppress(OSError):  # not allowed: ordinary priority
+                os.setpriority(os.PRIO_PROCESS, proc.pid, spec.nice)
         self._running.append((spec, proc))
         return proc
 
@@ -107,11 +117,15 @@ class ProcessGroup:
         return codes
 
     def _stop_one(self, proc: subprocess.Popen[bytes]) -> int:
+        """SIGINT, then SIGTERM after ``stop_timeout``, then SIGABRT (a Python child with
+        ``PYTHONFAULTHANDLER`` set writes every thread's stack to its log: where it hung),
+        then SIGKILL."""
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
-            for sig in (signal.SIGTERM, signal.SIGKILL):
+            for sig, wait in ((signal.SIGTERM, self.stop_timeout), (signal.SIGABRT, self.stop_timeout),
+                              (signal.SIGKILL, ABORT_WAIT)):
                 try:
-                    return proc.wait(timeout=self.stop_timeout)
+                    return proc.wait(timeout=wait)
                 except subprocess.TimeoutExpired:
                     proc.send_signal(sig)
         return proc.wait()

@@ -21,12 +21,17 @@ true angles [rad], rates [rad/s], gear torques [N*m] at the actuated joints, 0
 at the passive joint 2), ``/sim/tip`` (geometry_msgs/PointStamped, the true
 fingertip [m], frame ``base_frame``), ``/sim/contact_wrench``
 (geometry_msgs/WrenchStamped, the wrench the tip applies to the wall [N, N*m],
-frame ``ft_frame``), all sensor-data QoS at ``publish_rate``; ``/diagnostics``
+frame ``ft_frame``), all at ``publish_rate``, sensor-data QoS in real time and
+reliable, transient-local (latched) with depth ``TRUTH_DEPTH_LOCKSTEP`` in lock
+step (a late subscriber gets the run from its start); ``/diagnostics``
 (reliable, depth 10) at ``diagnostics_rate``: real-time factor, overruns,
 bridge state and counters, faults, transport. Subscribes
-``/sim/external_wrench`` (geometry_msgs/WrenchStamped, reliable depth 10): its
+``/sim/external_wrench`` (geometry_msgs/WrenchStamped, reliable depth 100): its
 force x, y [N] (base frame; ``frame_id`` empty or ``base_frame``) is applied at
-the fingertip until the next message.
+the fingertip until the next message: at once, or, in lock step when the header
+stamp is set, from that simulated time on (the plant's clock, which starts at the
+first enabled command; a whole probe schedule can be sent ahead and acts on the
+same cycles in every run; a stamp already past acts at once and is counted).
 
 Fault injection:
 
@@ -80,7 +85,7 @@ from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -98,6 +103,9 @@ from finger_sim.sim_report import diagnostic_reports
 from finger_sim.sim_runner import CONFIG_FILES, Lockstep, SimBridgeRunner, open_transport
 
 NODE_NAME = "sim"
+EXTERNAL_WRENCH_DEPTH = 100
+"""Keep-last depth of the ``/sim/external_wrench`` subscription (a whole probe schedule
+sent at once fits in it)."""
 TRUTH_DEPTH_LOCKSTEP = 4000
 """Keep-last depth of the ground-truth publishers in lock step (20 s at 200 Hz): a recorder
 that falls behind for a while still gets every sample."""
@@ -301,18 +309,29 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
         self._base_frame = str(self.get_parameter("base_frame").value)
         self._ft_frame = str(self.get_parameter("ft_frame").value)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        # Lock step is for results: the ground truth then goes out reliably (every sample
-        # recorded); in real time it is sensor data like any other state.
+        # Lock step is for results: the ground truth then goes out reliably and latched
+        # (a recorder that subscribes late, on a loaded machine, still gets the run from
+        # its first sample); in real time it is sensor data like any other state.
         truth_qos = (
-            QoSProfile(depth=TRUTH_DEPTH_LOCKSTEP, reliability=ReliabilityPolicy.RELIABLE)
+            QoSProfile(
+                depth=TRUTH_DEPTH_LOCKSTEP,
+                reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL,
+            )
             if lockstep is not None
             else qos_profile_sensor_data
         )
+        self._lockstep = lockstep is not None
         self._joint_pub = self.create_publisher(JointState, "/sim/joint_states", truth_qos)
         self._tip_pub = self.create_publisher(PointStamped, "/sim/tip", truth_qos)
         self._wrench_pub = self.create_publisher(WrenchStamped, "/sim/contact_wrench", truth_qos)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
-        self.create_subscription(WrenchStamped, "/sim/external_wrench", self._on_external_wrench, reliable)
+        self.create_subscription(
+            WrenchStamped,
+            "/sim/external_wrench",
+            self._on_external_wrench,
+            QoSProfile(depth=EXTERNAL_WRENCH_DEPTH, reliability=ReliabilityPolicy.RELIABLE),
+        )
         self.create_service(Trigger, "~/clear_faults", self._on_clear_faults)
         self.create_service(Trigger, "~/reboot_bridge", self._on_reboot)
         self.create_service(Trigger, "~/reset_plant", self._on_reset_plant)
@@ -329,6 +348,8 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
         )
         self.external_force = (0.0, 0.0)
         self.rejected_wrenches = 0
+        self.late_wrenches = 0
+        """Lock step: stamped external wrenches that arrived after their time."""
         self._joint_msg = JointState()
         self._joint_msg.name = list(JOINT_NAMES)
         self.add_on_set_parameters_callback(self._on_set)
@@ -454,7 +475,21 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
                 throttle_duration_sec=5.0,
             )
             return
-        self.runner.set_external_force(fx, fy)
+        stamp = message.header.stamp
+        at = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+        if self._lockstep and at > 0.0:
+            # Stamped on the simulated clock (lock step): it acts from that cycle on,
+            # whenever it arrives before it (the same cycle in every run).
+            if at < self.runner.plant.time:
+                self.late_wrenches += 1
+                self.get_logger().warning(
+                    f"/sim/external_wrench for t = {at:.4f} s arrived at simulated time "
+                    f"{self.runner.plant.time:.4f} s: applied at once",
+                    throttle_duration_sec=5.0,
+                )
+            self.runner.schedule_external_force(at, fx, fy)
+        else:
+            self.runner.set_external_force(fx, fy)
         self.external_force = (fx, fy)
 
     def _decimation(self, rate: float) -> int:
@@ -517,7 +552,7 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
             hub_port=hub.port if hub is not None else None,
             loop_error=self.runner.error,
             plant_error=self.runner.plant_error,
-            external_force=self.external_force,
+            external_force=self.runner.plant.external_force,
             gc_pause_max=GC_PAUSES.longest,
             answers=self.runner.answer_latency(),
         )

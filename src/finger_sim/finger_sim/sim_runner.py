@@ -42,6 +42,7 @@ one-process stack does).
 
 from __future__ import annotations
 
+import bisect
 import collections
 import copy
 import logging
@@ -242,6 +243,8 @@ class SimBridgeRunner:
         self._sim_start = 0.0
         self._samples: list[tuple[float, float]] = []
         self._hooks: list[Callable[[SimBridgeRunner], None]] = []
+        # (simulated time [s], fx [N], fy [N]) of external forces to come, in time order.
+        self._force_schedule: list[tuple[float, float, float]] = []
         self.plant_error: PlantSingularityError | None = None
         """Set when the plant jammed at a singular pose (see :meth:`step_cycle`)."""
         angles = plant.joint_angles()
@@ -430,6 +433,7 @@ class SimBridgeRunner:
                 time.monotonic() if any(f.can_id == FEEDBACK_IDS[-1] for f in frames) else None
             )
             if not frozen and self.plant_error is None:
+                self._apply_due_forces()
                 try:
                     self.plant.step(self._period)
                 except PlantSingularityError as err:
@@ -648,6 +652,35 @@ class SimBridgeRunner:
             SimConfigError: not finite.
         """
         with self.lock:
+            self.plant.set_external_force((fx, fy))
+
+    def schedule_external_force(self, at: float, fx: float, fy: float) -> None:
+        """Force (fx, fy) [N, base frame] on the fingertip from simulated time ``at`` [s,
+        the plant's clock] on, held until the next change: the step that starts at or
+        after ``at`` is the first under it (a whole cycle, the same in every lock-step
+        run). A time already past takes effect at the next step.
+
+        Raises:
+            SimConfigError: a value is not finite.
+        """
+        if not all(math.isfinite(v) for v in (at, fx, fy)):
+            raise SimConfigError(f"external force ({fx!r}, {fy!r}) N at {at!r} s: not finite")
+        with self.lock:
+            bisect.insort(self._force_schedule, (float(at), float(fx), float(fy)))
+
+    @property
+    def scheduled_forces(self) -> int:
+        """External force changes scheduled and not yet applied."""
+        with self.lock:
+            return len(self._force_schedule)
+
+    def _apply_due_forces(self) -> None:
+        """Apply the scheduled forces due at the start of this step (lock held)."""
+        schedule = self._force_schedule
+        # Half a period of slack: a force stamped on a cycle boundary acts from that cycle.
+        now = self.plant.time + 0.5 * self._period
+        while schedule and schedule[0][0] <= now:
+            _, fx, fy = schedule.pop(0)
             self.plant.set_external_force((fx, fy))
 
     def inject(self, fault: Fault) -> None:

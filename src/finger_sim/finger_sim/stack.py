@@ -235,7 +235,10 @@ def process_specs(options: StackOptions, params: Sequence[Path]) -> list[Process
     specs = []
     sim_cpus, loop = loop_cpus(options)
     if options.record:
-        specs.append(ProcessSpec("record", _argv("finger_sim.bags.recorder_node", params)))
+        # Ahead of ordinary programs (not real-time): the bag is what the run is judged by,
+        # and a recorder starved by a busy machine subscribed seconds late and fell behind.
+        nice = RECORDER_NICE if options.realtime_priority > 0 else 0
+        specs.append(ProcessSpec("record", _argv("finger_sim.bags.recorder_node", params), nice=nice))
     specs.append(ProcessSpec("sim", _argv("finger_sim.sim_node", params), sim_cpus))
     if options.layout == "one_process":
         priority = ("--realtime-priority", str(options.realtime_priority))
@@ -256,9 +259,15 @@ def _environment(options: StackOptions) -> dict[str, str]:
         "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "LOCALHOST",
         "ROS_DOMAIN_ID": str(options.domain_id),
         "PYTHONUNBUFFERED": "1",
+        # A crash (SIGSEGV) or a hang stopped with SIGABRT leaves every thread's stack in the log.
+        "PYTHONFAULTHANDLER": "1",
     }
 
 
+RECORDER_NICE = -10
+"""Nice value of the recorder when the loop runs real-time (``realtime_priority`` > 0)."""
+LOG_TAIL_LINES = 40
+"""Lines of a failed child's log that ``finger-stack`` prints."""
 BY_HAND_OUTPUT = Path("runs") / "by_hand"
 """Run folder of ``--print-commands`` when ``--output`` is not given."""
 BY_HAND_PORT = 29536
@@ -299,6 +308,15 @@ def print_commands(options: StackOptions) -> None:
     print("\n".join(by_hand_commands(options)))
 
 
+def log_tail(path: Path, prefix: str, lines: int = LOG_TAIL_LINES) -> str:
+    """The last ``lines`` lines of a child's log, each behind ``prefix`` ('' if none)."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return f"{prefix}(no log at {path})"
+    return "\n".join(prefix + line for line in text.splitlines()[-lines:])
+
+
 def run_stack(options: StackOptions) -> int:
     """Run the stack once; return the exit status (0: the run passed its check)."""
     options.output.mkdir(parents=True, exist_ok=False)
@@ -337,6 +355,7 @@ def run_stack(options: StackOptions) -> int:
         print(f"finger-stack: {name} exited with {code}")
         if code != 0:
             problems.append(f"{name} exited with {code}")
+            print(log_tail(options.output / "logs" / f"{name}.log", f"finger-stack: {name}.log| "))
     verdict = report(options) if options.record else None
     if verdict is not None and not verdict.ok:
         problems += list(verdict.reasons)
@@ -358,7 +377,7 @@ def _start_monitor(options: StackOptions) -> Any:
     # No rclpy signal handlers: Ctrl-C must raise KeyboardInterrupt here (the process group
     # stops the children on the way out), not just shut the monitor's context down.
     rclpy.init(args=[], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = StackMonitor(probes=options.probes)
+    node = StackMonitor(probes=options.probes, lockstep=options.lockstep)
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
     return node, executor

@@ -18,9 +18,12 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.time import Time as RosTime
 from std_msgs.msg import Float64MultiArray
 
+PROBE_DEPTH = 100
+"""Keep-last depth of the probe publisher (a whole schedule)."""
 ERROR_LEVEL = 2
 """``diagnostic_msgs/DiagnosticStatus`` ERROR; STALE (3) counts as a fault too."""
 
@@ -38,6 +41,10 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
             STALE is a driver fault.
         probes: ``(t, fx, fy)``: from ``t`` [s of task time, :meth:`task_time`] on, push the
             tip with ``(fx, fy)`` [N, base frame] through ``/sim/external_wrench``.
+        lockstep: the simulator runs in lock step: its clock (the ground truth's stamps)
+            starts at the first enabled command, so task time is simulated time, and the
+            probes go out as one schedule stamped ahead (the simulator applies each on
+            its cycle: the same in every run, however late this node sees the stack).
         **kwargs: passed to :class:`rclpy.node.Node`.
     """
 
@@ -45,10 +52,13 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
         self,
         driver_name: str = "actuator_driver",
         probes: Sequence[tuple[float, float, float]] = (),
+        lockstep: bool = False,
         **kwargs: Any,
     ) -> None:
         super().__init__("finger_stack_monitor", **kwargs)
         self._driver_name = driver_name
+        self._lockstep = lockstep
+        self._schedule_sent = False
         self.fy = math.nan
         """[N] the last ground-truth normal force."""
         self.fy_max = 0.0
@@ -70,7 +80,13 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
         self._stamp: Any = None
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         depth10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self._probe_pub = self.create_publisher(WrenchStamped, "/sim/external_wrench", depth10)
+        # Latched: the recorder gets the schedule even when it matched this publisher late.
+        probe_qos = QoSProfile(
+            depth=PROBE_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self._probe_pub = self.create_publisher(WrenchStamped, "/sim/external_wrench", probe_qos)
         self.create_subscription(Float64MultiArray, "/finger/effort_command", self._on_command, depth10)
         self.create_subscription(
             WrenchStamped, "/sim/contact_wrench", self._on_wrench, qos_profile_sensor_data
@@ -82,14 +98,22 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
             self.first_command = self.sim_time
 
     def task_time(self) -> float:
-        """[s] simulated time since the first torque command (-inf before it)."""
+        """[s] simulated time since the first torque command (-inf before it); in lock
+        step the simulated time itself (its clock starts at the first enabled command)."""
+        if self._lockstep:
+            return -math.inf if math.isnan(self.sim_time) else self.sim_time
         if self.first_command is None or math.isnan(self.sim_time):
             return -math.inf
         return self.sim_time - self.first_command
 
     def update_probes(self) -> None:
-        """Publish the probe force in force now (on a change, and again every 0.2 s)."""
+        """Real time: publish the probe force in force now (on a change, and again every
+        0.2 s). Lock step: once the simulator's clock runs and it subscribes, publish the
+        whole schedule at once, each change stamped with its simulated time."""
         if not self._probes:
+            return
+        if self._lockstep:
+            self._send_schedule()
             return
         t = self.task_time()
         force = (0.0, 0.0)
@@ -105,6 +129,16 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
         msg.wrench.force.x, msg.wrench.force.y = force
         self._probe_pub.publish(msg)
         self._probe_sent, self._probe_wall = force, now
+
+    def _send_schedule(self) -> None:
+        if self._schedule_sent or math.isnan(self.sim_time) or self._probe_pub.get_subscription_count() == 0:
+            return
+        for start, fx, fy in self._probes:
+            msg = WrenchStamped()
+            msg.header.stamp = RosTime(nanoseconds=round(start * 1e9)).to_msg()
+            msg.wrench.force.x, msg.wrench.force.y = fx, fy
+            self._probe_pub.publish(msg)
+        self._schedule_sent = True
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
         stamp = msg.header.stamp

@@ -244,11 +244,17 @@ def test_a_real_run_with_a_live_stiffness_change_replays_within_1e_6(
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     try:
-        tips: list[int] = []  # ~/tip comes every 10th update: 150 of them, at least 1500 updates
+        # ~/tip (every 10th update) carries the sample's simulated time: 1.6 s of them span at
+        # least 1500 updates at 1 kHz, however many of these best-effort messages a starved
+        # test process loses.
+        tips: list[float] = []
         node.create_subscription(
-            PointStamped, "/compliance_controller/tip", lambda m: tips.append(1), qos_profile_sensor_data
+            PointStamped, "/compliance_controller/tip",
+            lambda m: tips.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec),
+            qos_profile_sensor_data,
         )
-        assert spin_until(executor, lambda: len(tips) >= 150, timeout=90.0), len(tips)
+        spanned = lambda: len(tips) >= 2 and tips[-1] - tips[0] >= 1.6  # noqa: E731
+        assert spin_until(executor, spanned, timeout=90.0), tips[-3:]
         client = node.create_client(SetParameters, "/compliance_controller/set_parameters")
         assert client.wait_for_service(timeout_sec=10.0)
         request = SetParameters.Request(
