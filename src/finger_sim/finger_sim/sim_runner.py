@@ -243,6 +243,8 @@ class SimBridgeRunner:
         self._sim_start = 0.0
         self._samples: list[tuple[float, float]] = []
         self._hooks: list[Callable[[SimBridgeRunner], None]] = []
+        self._step_pending = False  # the feedback of this cycle went out, its plant step not yet
+        self._step_frozen = False
         # (simulated time [s], fx [N], fy [N]) of external forces to come, in time order.
         self._force_schedule: list[tuple[float, float, float]] = []
         self.plant_error: PlantSingularityError | None = None
@@ -412,10 +414,22 @@ class SimBridgeRunner:
         over ``[t + T, t + 2 T]``: one cycle of delay, as a digital loop with a
         zero-order hold has (and the same in real time and in lock step).
 
+        The real-time loop runs the two halves apart (:meth:`_send_feedback`, then
+        :meth:`_step_plant` when the host's answer arrives, before that answer is
+        applied, or at the next deadline): the same physics, but the thread does not
+        hold the interpreter while the feedback and its answer cross the CAN hub.
+
         If the plant reaches a singular pose (:class:`PlantSingularityError`) it stays
         there (:attr:`plant_error` set) and the bridge reports ``FAULT`` with every
         drive off, as a jammed mechanism would; :meth:`reset_plant` recovers.
         """
+        self._send_feedback()
+        self._step_plant()
+
+    def _send_feedback(self) -> None:
+        """The first half of a cycle: the waiting frames applied, the feedback sent (the
+        step of the cycle before first, if it is still due)."""
+        self._step_plant()
         start = time.thread_time()
         with self.lock:
             self._drain()
@@ -432,7 +446,19 @@ class SimBridgeRunner:
             self._feedback_sent_at = (
                 time.monotonic() if any(f.can_id == FEEDBACK_IDS[-1] for f in frames) else None
             )
-            if not frozen and self.plant_error is None:
+            self._step_frozen = frozen
+            self._step_pending = True
+        self._cost += time.thread_time() - start
+
+    def _step_plant(self) -> None:
+        """The second half: the plant stepped one period on the commands applied before
+        the feedback went out, the clock advanced, the hooks called (no-op when done)."""
+        if not self._step_pending:
+            return
+        start = time.thread_time()
+        with self.lock:
+            self._step_pending = False
+            if not self._step_frozen and self.plant_error is None:
                 self._apply_due_forces()
                 try:
                     self.plant.step(self._period)
@@ -517,7 +543,7 @@ class SimBridgeRunner:
                 if late > self._max_lag:
                     self._slips += 1
                     deadline = now
-                self.step_cycle()
+                self._send_feedback()  # after the last cycle's step, if no answer triggered it
                 self._sample(clock())
                 if lockstep is not None and self._gating:
                     self._await_answer(lockstep.timeout)
@@ -547,6 +573,7 @@ class SimBridgeRunner:
                 break
             message = self.bus.recv(timeout=remaining)
             if message is not None:
+                self._step_plant()  # on the commands before this one: the step the feedback promised
                 with self.lock:
                     self._handle(message, self._time)
         return self._answered
