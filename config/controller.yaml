@@ -21,6 +21,10 @@ compliance_controller:
     torque_limit: [1.4, 1.4, 0.9, 0.9]      # [N*m] below the bridge's clamp (hardware.yaml 1.5, 1.5, 1.0, 1.0)
     deadband_compensation: [0.02, 0.02, 0.02, 0.02]  # [N*m] the USM command dead zone (sim.yaml actuator_model)
     prestress: 0.03              # [N*m] least internal preload per actuator (seed 001 eqs 14-16), tip-force free
+    load_distribution:
+      weights: [1.0, 1.0, 1.0, 1.0]  # [1] weighting M of the drives' share of the tip load, joints 1, 3, 4, 5
+                                 # (seed 001 section 7.2, eq 12): a heavier drive carries less, the tip
+                                 # force is kept; all equal = the springs' own torques (docs/REDUNDANCY.md)
     velocity_cutoff: 1000.0      # [Hz] damp with the differentiated fused pose (0: use /joint_states velocities;
                                  # a 50 Hz or even 300 Hz low-pass lagged the ~110 Hz tip mode of the plant
                                  # without motor speed droop enough to destabilise it)

@@ -181,6 +181,26 @@ def test_valid_single_change_is_applied(rig: Rig) -> None:
     assert rig.spin_until(lambda: rig.stiffness and abs(rig.stiffness[-1][7] - 800.0) < 1e-9)
 
 
+def test_load_distribution_weights_are_applied(ros_context: Any) -> None:
+    """A heavier joint 5 (seed 001 section 7.2) changes the torques: joint 5 carries less.
+
+    Without prestress and dead-zone push: with two dead-zone bounds active the push fixes the
+    torques whatever the weights (see docs/REDUNDANCY.md).
+    """
+    rig = Rig(ros_context, {"prestress": 0.0, "deadband_compensation": [0.0] * 4})
+    try:
+        before = rig.steady_command()
+        (res,) = rig.set(load_distribution__weights=[1.0, 1.0, 1.0, 5.0])
+        assert res.successful, res.reason
+        assert rig.get("load_distribution.weights") == [[1.0, 1.0, 1.0, 5.0]]
+        rig.commands.clear()
+        after = rig.steady_command()
+        assert np.abs(after - before).max() > 1e-4
+        assert abs(after[3]) < abs(before[3])
+    finally:
+        rig.close()
+
+
 @pytest.mark.parametrize(
     ("values", "why"),
     [
@@ -189,6 +209,7 @@ def test_valid_single_change_is_applied(rig: Rig) -> None:
         ({"stiffness__k_yy": math.nan}, ""),  # non-finite (range check)
         ({"scheme": "impedance"}, "scheme"),
         ({"damping": [0.01, 0.01, 0.01]}, "four"),
+        ({"load_distribution__weights": [1.0, 1.0, 1.0, 0.0]}, "load_distribution.weights"),
     ],
 )
 def test_invalid_single_change_is_rejected_and_changes_nothing(

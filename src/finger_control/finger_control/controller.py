@@ -20,6 +20,9 @@ Per cycle:
    - ``joint_based`` (the paper's proposal): every actuator is a spring-damper
      about its joint target, ``tau_i = k_i (phi_d,i - phi_i) - d_i phi_i'``
      plus an optional tip-force-free prestress (:mod:`finger_control.prestress`),
+     the springs' tip load spread among the drives by ``load_weights``
+     (seed 001 eq 12, section 7.2, :mod:`finger_control.load_distribution`;
+     equal weights: the springs' own torques),
      with the joint stiffnesses from eqs 34-40 (the scalar fast path
      :func:`finger_control.joint_synthesis.fast_synthesize`, equal to
      ``synthesize_joint_stiffness``), bounded to ``[k_min, k_max]``, at the
@@ -144,6 +147,7 @@ from finger_control.fivebar_scalar import G8, H12, Q5, ScalarFiveBar, hessian_pl
 from finger_control.hybrid_task import HybridTask, TaskPhase, TaskPoint
 from finger_control.joint_synthesis import synthesize_flat
 from finger_control.kinematics import FiveBar, FiveBarGeometry
+from finger_control.load_distribution import distribute, inverse_relative_weights
 from finger_control.prestress import PrestressTracker, choose_signs
 from finger_control.stiffness import synthesize_joint_stiffness
 from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
@@ -234,6 +238,7 @@ class LawConfig:
     damping: Quad
     torque_limit: Quad
     prestress: float
+    load_weights: Quad = (1.0, 1.0, 1.0, 1.0)
 
     @classmethod
     def from_settings(cls, s: ControllerSettings) -> LawConfig:
@@ -247,6 +252,7 @@ class LawConfig:
             s.damping,
             s.torque_limit,
             s.prestress,
+            s.load_weights,
         )
 
 
@@ -366,7 +372,10 @@ class JointBasedLaw:
         self._prestress: PrestressTracker | None = None
         #: H enters eq 34 only through tau . H: without the preload correction tau = 0.
         self.needs_hessian = config.preload_correction
-        self.needs_closure_rows = config.prestress > 0.0
+        self._prestressed = config.prestress > 0.0
+        #: M^-1 of the load distribution (section 7.2), None: the springs' own torques.
+        self._inv_w = inverse_relative_weights(config.load_weights)
+        self.needs_closure_rows = self._prestressed or self._inv_w is not None
         #: the last synthesis' inputs (G8, H12, K, tau) and result: the same inputs give the same k.
         self._memo: tuple[G8, H12 | None, Stiffness2, Quad, Quad] | None = None
         self._infeasible = False
@@ -417,7 +426,14 @@ class JointBasedLaw:
         s2 = l2 if v2 > l2 else (-l2 if v2 < -l2 else v2)
         s3 = l3 if v3 > l3 else (-l3 if v3 < -l3 else v3)
         q0 = q1 = q2 = q3 = 0.0
-        if self.needs_closure_rows:
+        inv_w = self._inv_w
+        if inv_w is not None:
+            # The springs' tip force G^T s spread by the weights (seed 001 eq 12, section 7.2).
+            assert ctx.c is not None
+            u0, u1, u2, u3 = distribute(ctx.c, (s0, s1, s2, s3), inv_w)
+        else:
+            u0, u1, u2, u3 = s0, s1, s2, s3
+        if self._prestressed:
             # The prestress at the measured pose: G^T tau_0 = 0 <=> C^T tau_0 = 0 (see _Cycle).
             c = ctx.c
             assert c is not None
@@ -432,17 +448,17 @@ class JointBasedLaw:
                     q0, q1, q2, q3 = pre
         d0, d1, d2, d3 = cfg.damping
         r0, r1, r2, r3 = ctx.rates
-        v0 = s0 + q0 - d0 * r0
-        v1 = s1 + q1 - d1 * r1
-        v2 = s2 + q2 - d2 * r2
-        v3 = s3 + q3 - d3 * r3
+        v0 = u0 + q0 - d0 * r0
+        v1 = u1 + q1 - d1 * r1
+        v2 = u2 + q2 - d2 * r2
+        v3 = u3 + q3 - d3 * r3
         tau = (
             l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
             l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
             l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
             l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
         )
-        if self.needs_closure_rows:
+        if self._prestressed:
             # No total torque inside the drives' dead zone: pushed out along the null space.
             z0, z1, z2, z3 = ctx.zone
             t0, t1, t2, t3 = tau

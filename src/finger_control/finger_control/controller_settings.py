@@ -99,6 +99,11 @@ class ControllerSettings:
         prestress: least magnitude of the internal, tip-force-free preload of
             every actuator (joint_based only; seed 001 eqs 14-16) [N*m], >= 0;
             keeps each gear on one flank and each drive out of its dead zone.
+        load_weights: ``load_distribution.weights``, the weighting M of the
+            drives' load, joints 1, 3, 4, 5, > 0 (seed 001 section 7.2, eq 12;
+            joint_based only; :mod:`finger_control.load_distribution`): a
+            heavier drive carries less of the tip load; all equal (default)
+            keeps the springs' own torques.
         velocity_cutoff: 0 uses the joint velocities given to ``update``; > 0
             differentiates the fused pose instead, through a first-order
             low-pass at this cutoff [Hz] (a 50 Hz filter lags the 5000 N/m
@@ -131,6 +136,7 @@ class ControllerSettings:
     torque_limit: Quad = (1.4, 1.4, 0.9, 0.9)
     deadband_compensation: Quad = (0.0, 0.0, 0.0, 0.0)
     prestress: float = 0.0
+    load_weights: Quad = (1.0, 1.0, 1.0, 1.0)
     velocity_cutoff: float = 0.0
     stiffness_pose: str = "planned"
     task: TaskSettings = field(default_factory=TaskSettings)
@@ -191,6 +197,10 @@ class ControllerSettings:
         if pre < 0.0 or pre >= min(lim):
             raise ControllerConfigError(f"prestress must be in [0, min(torque_limit)) N*m, got {pre}")
         object.__setattr__(self, "prestress", pre)
+        lw = _quad(self.load_weights, "load_distribution.weights")
+        if min(lw) <= 0.0:
+            raise ControllerConfigError(f"load_distribution.weights must be positive, got {list(lw)}")
+        object.__setattr__(self, "load_weights", lw)
         cut = _num(self.velocity_cutoff, "velocity_cutoff")
         if cut < 0.0:
             raise ControllerConfigError(
@@ -238,6 +248,7 @@ class ControllerSettings:
             "torque_limit": list(self.torque_limit),
             "deadband_compensation": list(self.deadband_compensation),
             "prestress": self.prestress,
+            "load_distribution.weights": list(self.load_weights),
             "velocity_cutoff": self.velocity_cutoff,
             "stiffness_pose": self.stiffness_pose,
             "check_samples": self.check_samples,
@@ -297,6 +308,7 @@ class ControllerSettings:
             torque_limit=merged["torque_limit"],
             deadband_compensation=merged["deadband_compensation"],
             prestress=merged["prestress"],
+            load_weights=merged["load_distribution.weights"],
             velocity_cutoff=merged["velocity_cutoff"],
             stiffness_pose=merged["stiffness_pose"],
             task=task,
@@ -598,6 +610,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "only (seed 001 eqs 14-16) [N*m]",
         0.0,
         1.0,
+    ),
+    ParamSpec(
+        "load_distribution.weights",
+        "double_array",
+        "weighting M of the drives' share of the tip load, joints 1, 3, 4, 5 (seed 001 "
+        "section 7.2, eq 12; a heavier drive carries less; all equal: the springs' own torques) [1]",
+        1e-3,
+        1e3,
     ),
     ParamSpec(
         "velocity_cutoff",
