@@ -13,7 +13,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,10 +33,16 @@ CONFIG = Path(__file__).resolve().parents[2] / "config"
 class CoreLaw:
     """The pure controller as the driver core's in-cycle law (what the node adapter does)."""
 
-    def __init__(self, controller: ComplianceController, period: float) -> None:
+    def __init__(
+        self,
+        controller: ComplianceController,
+        period: float,
+        on_command: Callable[[float, ComplianceController, list[float]], None] | None = None,
+    ) -> None:
         self.controller = controller
         self.period = period
         self.origin: int | None = None
+        self.on_command = on_command
 
     def on_cycle(self, sample: JointSample) -> Sequence[float] | None:
         if self.origin is None:
@@ -45,7 +51,10 @@ class CoreLaw:
         v = sample.velocity
         t = (sample.cycle - self.origin) * self.period
         tau = self.controller.update((p[0], p[2], p[3], p[4]), (v[0], v[2], v[3], v[4]), None, t)
-        return [float(v) for v in tau]
+        out = [float(v) for v in tau]
+        if self.on_command is not None:
+            self.on_command(t, self.controller, out)
+        return out
 
     def on_drives_off(self, reason: str) -> None:
         self.origin = None
@@ -60,6 +69,8 @@ def run_lockstep(
     pause: float = 0.0,
     max_rtf: float = 0.0,
     hub: bool = False,
+    controller_overrides: dict[str, Any] | None = None,
+    on_command: Callable[[float, ComplianceController, list[float]], None] | None = None,
 ) -> list[GroundTruth]:
     """Run the loop in lock step for ``cycles`` armed cycles; return the ground truth of each.
 
@@ -69,6 +80,10 @@ def run_lockstep(
         pause_every: make the host sleep ``pause`` [s] every ``pause_every`` cycles (a loaded
             host); 0: never.
         pause: [s] that sleep.
+        controller_overrides: flat controller parameters over config/controller.yaml
+            (e.g. ``{"prestress": 0.0}``).
+        on_command: called in the host thread with (controller time [s], the controller,
+            the torques [N*m]) after every command the controller computes.
     """
     overrides = dict(overrides or {})
     params = load_params([CONFIG / name for name in CONFIG_FILES], node_name="sim")
@@ -78,11 +93,15 @@ def run_lockstep(
     driver_params.update(overrides)
     shared = load_params(CONFIG / "finger.yaml")
     settings = ControllerSettings.from_params(
-        {**shared, **load_params(CONFIG / "controller.yaml", node_name="compliance_controller")}
+        {
+            **shared,
+            **load_params(CONFIG / "controller.yaml", node_name="compliance_controller"),
+            **(controller_overrides or {}),
+        }
     )
     controller = ComplianceController(FiveBarGeometry.from_params(shared), settings)
     config = ActuatorDriverConfig.from_params(driver_params)
-    law = CoreLaw(controller, 1.0 / config.cycle_rate)
+    law = CoreLaw(controller, 1.0 / config.cycle_rate, on_command)
     core = ActuatorDriverCore(config, controller=law)
     channel = f"lockstep-{uuid.uuid4().hex}"
     truth: list[GroundTruth] = []
