@@ -56,6 +56,12 @@ GAP = 1e-6
 APPROACH, DWELL = 1.5, 0.8
 #: Ripple: the deviation from the centred moving mean over this many cycles (50 ms at 1 kHz).
 RIPPLE_WINDOW = 50
+#: Wall-clock safety nets of the driver and the bridge, widened: in lock step the physics waits for
+#: every answer, but a host thread starved on a loaded machine (nice 19 under other jobs) tripped the
+#: 50 ms feedback/command timeouts and took the drives off mid-run [s].
+TIMEOUTS = {"command_timeout": 1.0, "feedback_timeout": 1.0, "can.watchdog_timeout": 1.0}
+#: Runs of a case whose drives went off (the lock-step host starved on a loaded machine) are repeated.
+ATTEMPTS = 3
 
 
 @dataclass
@@ -123,8 +129,7 @@ def run_case(case: Case, backlash: float, ramp_time: float, seed: int) -> tuple[
     driver = load_params([CONFIG / "hardware.yaml", CONFIG / "driver.yaml"], node_name="actuator_driver")
     period = 1.0 / float(driver["can.cycle_rate"])
     cycles = math.ceil(total / period)
-    record = Record()
-    sim = {"actuator_model.backlash": [backlash] * 4, "seed": seed}
+    sim = {"actuator_model.backlash": [backlash] * 4, "seed": seed, **TIMEOUTS}
     controller = {
         "prestress": case.prestress,
         "load_distribution.weights": list(case.weights),
@@ -135,7 +140,17 @@ def run_case(case: Case, backlash: float, ramp_time: float, seed: int) -> tuple[
         "task.duration": 0.0,
     }
     t0 = time.monotonic()
-    truth = run_lockstep(cycles, overrides=sim, controller_overrides=controller, on_command=record)
+    for attempt in range(1, ATTEMPTS + 1):
+        record = Record()
+        truth = run_lockstep(cycles, overrides=sim, controller_overrides=controller, on_command=record)
+        t = np.array(record.t)
+        if t.size >= cycles - 2 and bool(np.all(np.diff(t) > 0.0)):
+            break
+        # The driver core's wall-clock checks took the drives off (a starved host): run again.
+        print(f"    {case.label}, seed {seed}: the drives went off after {t.size} commands "
+              f"(attempt {attempt} of {ATTEMPTS})")
+    else:
+        raise RuntimeError(f"{case.label}, seed {seed}: the drives went off in {ATTEMPTS} attempts")
     wall = time.monotonic() - t0
     n = min(len(record.t), len(truth))
     est = np.array(record.estimate[:n])
