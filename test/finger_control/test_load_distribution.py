@@ -138,3 +138,23 @@ def test_settings_and_parameters() -> None:
     for bad in ([1.0, 1.0, 1.0], [1.0, -1.0, 1.0, 1.0], [1.0, 0.0, 1.0, 1.0], [1.0, float("nan"), 1.0, 1.0]):
         with pytest.raises(ControllerConfigError):
             ControllerSettings.from_params({"load_distribution.weights": bad}, base=s)
+
+
+def test_a_live_change_of_weights_is_blended_in() -> None:
+    """apply_settings (the node's post-set) blends the new distribution in over ramp_time, no step."""
+    settings = _wall_settings(prestress=0.0, deadband_compensation=(0.0,) * 4)
+    ctl = ComplianceController(GEOMETRY, settings)
+    q = _pose()
+    t = 1.0
+    for _ in range(800):
+        before = ctl.update(q[ACT], np.zeros(4), None, t).copy()
+        t += 0.001
+    ctl.apply_settings(replace(settings, load_weights=(1.0, 1.0, 1.0, 5.0)), t)
+    first = ctl.update(q[ACT], np.zeros(4), None, t).copy()
+    assert np.abs(first - before).max() < 1e-3  # the blend starts at the old torques
+    for _ in range(round(settings.ramp_time / 0.001) + 10):
+        t += 0.001
+        after = ctl.update(q[ACT], np.zeros(4), None, t).copy()
+    heavy, _ = _pressing(replace(settings, load_weights=(1.0, 1.0, 1.0, 5.0)))
+    np.testing.assert_allclose(after, heavy[-1], atol=1e-9)
+    assert abs(after[3]) < abs(before[3]) - 1e-3
