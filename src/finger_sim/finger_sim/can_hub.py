@@ -364,7 +364,9 @@ class CanHub:
         max_backlog: [bytes] per-client unsent text (frames and replies) beyond which
             the client is disconnected (it stopped reading).
         rawmode_grace: [s] delay before frames go to a client that just entered raw
-            mode (see the module docstring).
+            mode (see the module docstring); 0.3 s because a client on a loaded machine
+            took longer than the former 50 ms to read its ``< ok >`` (the benchmark's
+            sniffer failed its handshake on frames that came with it).
         max_client_rate: [messages/s] most messages the hub handles per second from
             one TCP client (see *Rate* in the module docstring).
         client_burst: [messages] size of that rate's bucket.
@@ -383,7 +385,7 @@ class CanHub:
         port: int = 0,
         *,
         max_backlog: int = 16 * 1024 * 1024,
-        rawmode_grace: float = 0.05,
+        rawmode_grace: float = 0.3,
         max_client_rate: float = 8000.0,
         client_burst: int = 256,
         max_malformed_run: int = 64,
