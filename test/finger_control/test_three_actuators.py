@@ -228,3 +228,21 @@ def test_prestress_direction_is_null_of_g3_transposed(finger: FiveBar) -> None:
         n = np.array(prestress_direction(G.tolist(), out))
         np.testing.assert_allclose(reduced_jacobian(G, out).T @ n, 0.0, atol=1e-9)
         assert np.linalg.norm(n) > 1.0
+
+
+@pytest.mark.parametrize("out", range(4))
+def test_flat_synthesis_equals_the_reference(finger: FiveBar, out: int) -> None:
+    from finger_control.fivebar_scalar import ScalarFiveBar
+    from finger_control.three_actuators import synthesize_three_flat
+
+    kin = ScalarFiveBar(finger.geometry)
+    tau = (0.05, -0.04, 0.03, -0.02)
+    for tip in WALL_TIPS + FREE_TIPS:
+        q = finger.inverse(np.array(tip))
+        g, h = kin.derivatives(tuple(q.tolist()))
+        k, ok = synthesize_three_flat(g, h, (5000.0, 0.0, 500.0), tau, out, 0.1, 100.0)
+        ref = synthesize_three(
+            finger.actuated_jacobian(q), finger.actuated_hessian(q), K_WALL, np.array(tau), out, 0.1, 100.0
+        )
+        assert ok == ref.realisable
+        np.testing.assert_allclose(k, ref.k, rtol=1e-7, atol=1e-9)

@@ -655,6 +655,10 @@ class ComplianceController:
         self._kin = ScalarFiveBar(geometry)
         self._settings = settings
         self._estimator = JointStateEstimator(self.finger, settings.estimation)
+        #: the actuator out (issue 14, actuator failure), its status message, and a latched halt.
+        self._out: int | None = None
+        self._out_message = ("", "")
+        self._halted: str | None = None
         self._law: _Law = self._make_law(settings)
         self._kramp = StiffnessRamp(settings.stiffness, settings.ramp_time)
         self._force = ScalarRamp(settings.force.target, settings.ramp_time)
@@ -724,9 +728,73 @@ class ComplianceController:
 
     def _make_law(self, settings: ControllerSettings) -> _Law:
         cfg = LawConfig.from_settings(settings)
+        if self._out is not None:
+            from finger_control.three_actuator_law import ThreeActuatorLaw
+
+            return ThreeActuatorLaw(cfg, self._out)
         if cfg.scheme is Scheme.OPERATIONAL:
             return OperationalLaw(cfg)
         return JointBasedLaw(cfg, settings)
+
+    # ---------------------------------------------------- actuator failure
+    @property
+    def actuators_out(self) -> tuple[int, ...]:
+        """The actuators left out (indices 0..3, actuator order): () with all four in use."""
+        return () if self._out is None else (self._out,)
+
+    @property
+    def halted(self) -> str | None:
+        """Why the controller is halted (see :meth:`halt`), or None."""
+        return self._halted
+
+    def set_actuators_out(self, out: tuple[int, ...] | list[int], t: float) -> None:
+        """Leave out a failed actuator (or none, ``()``) from ``t`` [s] on.
+
+        With one out, the law is the joint-based law on the three left
+        (:mod:`finger_control.three_actuator_law`: eq 34 on three, the nearest
+        realisable stiffness when K is not, the prestress on the one redundancy
+        left), blended in over ``ramp_time``; the status is DEGRADED with a
+        message saying which joint is out and whether K is realised.
+
+        Raises:
+            ValueError: an index is not 0..3, repeated, or more than one is out
+                (two actuators for two degrees of freedom leave no redundancy).
+        """
+        idx = sorted(set(out))
+        if len(idx) != len(out) or any(
+            isinstance(i, bool) or not isinstance(i, int) or not 0 <= i <= 3 for i in idx
+        ):
+            raise ValueError(f"actuators out must be distinct indices 0..3, got {list(out)}")
+        if len(idx) > 1:
+            raise ValueError(f"at most one actuator can be left out (two leave no redundancy), got {idx}")
+        new = idx[0] if idx else None
+        if new == self._out:
+            return
+        self._out = new
+        if new is not None:
+            joint = (1, 3, 4, 5)[new]
+            self._out_message = (
+                f"actuator of joint {joint} out: running on three, desired stiffness realised",
+                f"actuator of joint {joint} out: desired stiffness not realisable on three, "
+                "commanding the nearest realisable one",
+            )
+        settings = self._settings
+        if self._running:
+            self._law = BlendedLaw(self._law, self._make_law(settings), t, settings.ramp_time)
+        else:
+            self._law = self._make_law(settings)
+        self._plan = None
+
+    def halt(self, reason: str) -> None:
+        """Stop commanding until :meth:`resume` (a locked actuator: the finger lost mobility).
+
+        Every update returns zero torques with status FAULT and ``reason`` as its message.
+        """
+        self._halted = reason
+
+    def resume(self) -> None:
+        """Lift a :meth:`halt`; the next update restarts (torques ramped in from 0)."""
+        self._halted = None
 
     # ------------------------------------------------------------- settings
     def check_settings(self, candidate: ControllerSettings) -> StiffnessCheck:
@@ -841,6 +909,8 @@ class ComplianceController:
         t_prev = self._t_prev
         dt = 0.0 if t_prev is None else min(max(t - t_prev, 0.0), MAX_DT)
         self._t_prev = t
+        if self._halted is not None:
+            return self._fault(t, self._halted, None)
         settings = self._settings
         kin = self._kin
 
@@ -954,7 +1024,9 @@ class ComplianceController:
         tau = self._compensate(out.tau, self._scale.value(t))
         suspect = fused.suspect
         if out.infeasible and not message:
-            message = _MSG_INFEASIBLE
+            message = _MSG_INFEASIBLE if self._out is None else self._out_message[1]
+        elif self._out is not None and not message:
+            message = self._out_message[0]
         if suspect is not None or message:
             status = ControllerStatus.DEGRADED
             if suspect is not None and not message:

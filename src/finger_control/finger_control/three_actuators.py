@@ -172,50 +172,77 @@ def bounded_fit_three(A3: ArrayLike, rhs: ArrayLike, k_min: float, k_max: float)
     """argmin ||S (A3 k - rhs)|| over ``k_min <= k_j <= k_max`` (S weights k_xy by sqrt 2), exactly.
 
     Enumerates the 27 active sets (each variable free, at ``k_min`` or at
-    ``k_max``; infinite bounds are skipped), solves the free part by least
-    squares and keeps the best feasible candidate.
+    ``k_max``; infinite bounds are skipped), solves the free part through the
+    normal equations (floats only: cheap enough for a control cycle) and keeps
+    the best feasible candidate.
 
     Args:
         A3: (3, 3) [rad^2/m^2]. rhs: (3,) [N/m]. k_min, k_max: bounds [N*m/rad].
 
     Raises:
         ValueError: ``k_min > k_max`` or no candidate is feasible (cannot
-            happen with finite ``k_min <= k_max``).
+            happen with ``k_min <= k_max`` and a finite one among them).
     """
-    if k_min > k_max:
+    if not k_min <= k_max:
         raise ValueError(f"k_min must not exceed k_max, got {k_min}, {k_max}")
-    s = np.array(_FROBENIUS)
-    A = np.asarray(A3, dtype=float) * s[:, None]
-    b = np.asarray(rhs, dtype=float) * s
+    rows = [
+        [float(v) * _FROBENIUS[r] for v in row] for r, row in enumerate(np.asarray(A3, dtype=float).tolist())
+    ]
+    b = [float(v) * _FROBENIUS[r] for r, v in enumerate(np.asarray(rhs, dtype=float).tolist())]
+    M = [[sum(rows[r][i] * rows[r][j] for r in range(3)) for j in range(3)] for i in range(3)]
+    v = [sum(rows[r][i] * b[r] for r in range(3)) for i in range(3)]
+    return _box_quadratic(M, v, k_min, k_max)
+
+
+def _box_quadratic(M: list[list[float]], v: list[float], lo: float, hi: float) -> Triple:
+    """argmin k^T M k - 2 v^T k over lo <= k <= hi (M 3x3 symmetric positive semi-definite)."""
+    slack = 1e-12 * max(1.0, abs(lo) if math.isfinite(lo) else 1.0, abs(hi) if math.isfinite(hi) else 1.0)
     best: Triple | None = None
     best_cost = math.inf
-    for choice in itertools.product(("free", "lo", "hi"), repeat=3):
-        k = np.zeros(3)
-        fixed_ok = True
-        for j, c in enumerate(choice):
-            if c == "lo":
-                fixed_ok &= math.isfinite(k_min)
-                k[j] = k_min
-            elif c == "hi":
-                fixed_ok &= math.isfinite(k_max)
-                k[j] = k_max
-        if not fixed_ok:
-            continue
-        free = [j for j, c in enumerate(choice) if c == "free"]
-        if free:
-            fixed = [j for j in range(3) if j not in free]
-            resid = b - A[:, fixed] @ k[fixed] if fixed else b
-            sol, *_ = np.linalg.lstsq(A[:, free], resid, rcond=None)
-            k[free] = sol
-        slack = 1e-12 * max(1.0, abs(k_min) if math.isfinite(k_min) else 1.0)
-        if np.any(k < k_min - slack) or np.any(k > k_max + slack):
-            continue
-        cost = float(np.sum((A @ k - b) ** 2))
-        if cost < best_cost - 1e-15 * max(best_cost, 1.0) or best is None:
-            best, best_cost = (float(k[0]), float(k[1]), float(k[2])), cost
+    levels = [c for c in (lo, hi) if math.isfinite(c)]
+    for free_mask in range(8):
+        free = [j for j in range(3) if free_mask >> j & 1]
+        fixed = [j for j in range(3) if not free_mask >> j & 1]
+        for values in itertools.product(levels, repeat=len(fixed)):
+            k = [0.0, 0.0, 0.0]
+            for j, c in zip(fixed, values, strict=True):
+                k[j] = c
+            if free:
+                r = [v[i] - sum(M[i][j] * k[j] for j in fixed) for i in free]
+                sub = [[M[i][j] for j in free] for i in free]
+                sol = _solve_small(sub, r)
+                if sol is None:
+                    continue
+                for j, x in zip(free, sol, strict=True):
+                    k[j] = x
+            if any(x < lo - slack or x > hi + slack for x in k):
+                continue
+            cost = sum(k[i] * M[i][j] * k[j] for i in range(3) for j in range(3)) - 2.0 * sum(
+                v[i] * k[i] for i in range(3)
+            )
+            if cost < best_cost:
+                best, best_cost = (
+                    (min(max(k[0], lo), hi), min(max(k[1], lo), hi), min(max(k[2], lo), hi)),
+                    cost,
+                )
     if best is None:
-        raise ValueError(f"no joint stiffness within [{k_min}, {k_max}] N*m/rad")
+        raise ValueError(f"no joint stiffness within [{lo}, {hi}] N*m/rad")
     return best
+
+
+def _solve_small(M: list[list[float]], r: list[float]) -> list[float] | None:
+    """M^-1 r for a 1x1, 2x2 or 3x3 M; None when singular."""
+    n = len(r)
+    if n == 1:
+        return [r[0] / M[0][0]] if M[0][0] > 0.0 else None
+    if n == 2:
+        det = M[0][0] * M[1][1] - M[0][1] * M[1][0]
+        scale = abs(M[0][0] * M[1][1]) + abs(M[0][1] * M[1][0])
+        if not abs(det) > 1e-14 * scale:
+            return None
+        return [(M[1][1] * r[0] - M[0][1] * r[1]) / det, (M[0][0] * r[1] - M[1][0] * r[0]) / det]
+    sol = _solve3(M, r)
+    return None if sol is None else list(sol)
 
 
 @dataclass(frozen=True)
@@ -407,3 +434,46 @@ def prestress_three(
         return None
     t = sigma * magnitude / min(abs(n0), abs(n1), abs(n2))
     return _quad_with(out, (t * n0, t * n1, t * n2))
+
+
+# ------------------------------------------------------------------ the per-cycle form
+
+G8 = tuple[float, float, float, float, float, float, float, float]
+H12 = tuple[float, float, float, float, float, float, float, float, float, float, float, float]
+
+
+def synthesize_three_flat(  # noqa: PLR0917 (closed-form scalar algebra, positional on purpose)
+    g: G8,
+    h: H12,
+    K: Triple,
+    tau: Quad,
+    out: int,
+    k_min: float,
+    k_max: float,
+) -> tuple[Quad, bool]:
+    """:func:`synthesize_three` on the flat layouts of :mod:`finger_control.fivebar_scalar`, floats only.
+
+    Args:
+        g: ``G8`` (eq 30 rows flattened) [rad/m]; h: ``H12`` (eq 35 planes as
+            (xx, xy, yy)) [rad/m^2]; K: desired (k_xx, k_xy, k_yy) [N/m] (validated
+            by the caller); tau: torques at the equilibrium [N*m] (``out`` ignored);
+            out: the actuator out; k_min, k_max: bounds [N*m/rad].
+
+    Returns:
+        (k of joints 1, 3, 4, 5 with 0 at ``out``, realisable). When not
+        realisable, k is the nearest realisable one (the bounded fit).
+    """
+    idx = remaining_actuators(out)
+    cols = [(g[2 * j] * g[2 * j], g[2 * j] * g[2 * j + 1], g[2 * j + 1] * g[2 * j + 1]) for j in idx]
+    r0, r1, r2 = K
+    for j in idx:
+        t = tau[j]
+        r0 += t * h[3 * j]
+        r1 += t * h[3 * j + 1]
+        r2 += t * h[3 * j + 2]
+    A = [[cols[0][r], cols[1][r], cols[2][r]] for r in range(3)]
+    exact = _solve3(A, (r0, r1, r2))
+    if exact is not None and all(k_min <= v <= k_max for v in exact):
+        return _quad_with(out, exact), True
+    fit = bounded_fit_three(A, (r0, r1, r2), k_min, k_max)
+    return _quad_with(out, fit), False
