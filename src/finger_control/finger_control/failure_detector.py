@@ -26,7 +26,8 @@ Two sources, per actuator (actuator order, joints 1, 3, 4, 5):
   healthy drives and, with one failed drive, lies along its *signature*
   ``p_i = e_i g_i``. Over a window of ``window`` quasi-static cycles (tip speed
   below ``max_speed``, low-passed) the detector fits ``mean r = beta_i mean p_i`` for each
-  actuator, takes the one whose signature is best aligned with the mean
+  actuator whose signature is observable (``|mean p_i| >= 2 min_residual``:
+  a dead drive would show), takes the one whose signature is best aligned with the mean
   residual (``cos^2 >= min_alignment``, the isolation) and estimates its
   factor ``f_i = 1 - beta_i``. With ``|mean r| >= min_residual`` it is **WEAK**
   below ``weak_below`` and **OFF** below ``off_below``. The prestress keeps
@@ -37,7 +38,9 @@ Two sources, per actuator (actuator order, joints 1, 3, 4, 5):
   cycles after the window is full of failed samples (bench/bench_actuator_failure.py
   measures it).
 
-Verdicts latch (a failed drive does not heal by itself) until :meth:`reset`.
+Verdicts latch (a failed drive does not heal by itself) until :meth:`reset`. A cycle in
+which a drive already found failed is still commanded (the controller is blending over to
+three) does not enter the window: what that drive applies is unknown.
 
 Units: N*m, rad/s, m/s, N, rad/m; time in cycles of the bridge (1 ms at 1 kHz).
 """
@@ -167,7 +170,8 @@ class ActuatorVerdict:
         health: the (latched) verdict.
         factor: estimated share of its command it applies (1 healthy), NaN when
             not estimated; at the verdict, from the newest quarter of the window.
-        since: the cycle of the verdict (-1 when healthy).
+        since: the cycle of the first verdict (-1 when healthy; an upgrade, WEAK
+            to OFF, keeps it).
         reason: why, in words ("" when healthy).
     """
 
@@ -270,8 +274,9 @@ class FailureDetector:
     # ------------------------------------------------------------------ verdicts
     def _latch(self, i: int, health: ActuatorHealth, cycle: int, factor: float, reason: str) -> None:
         if health.severity > self._health[i].severity:
+            if self._health[i] is ActuatorHealth.HEALTHY:
+                self._since[i] = cycle  # the first verdict's cycle: an upgrade keeps it
             self._health[i] = health
-            self._since[i] = cycle
             self._factor[i] = factor
             self._reason[i] = reason
 
@@ -383,6 +388,12 @@ class FailureDetector:
         hist.append(tf)
         if not drives_on or not self._speed < s.max_speed:
             return self.report(cycle)
+        health = self._health
+        for i in range(4):
+            if health[i] is not ActuatorHealth.HEALTHY and command[i] != 0.0:
+                # a drive already found failed is still commanded (the switch to three is being
+                # blended in): what it applies is unknown, so the cycle says nothing of the others
+                return self.report(cycle)
         fx, fy = force if force is not None else (0.0, 0.0)
         row = [0.0] * 10
         rx, ry = -fx, -fy
@@ -410,12 +421,12 @@ class FailureDetector:
         r2 = mx * mx + my * my
         best, best_cos2, best_beta = -1, 0.0, 0.0
         for i in range(4):
-            if self._health[i].severity >= ActuatorHealth.OFF.severity:
-                continue  # already out: its command is 0, nothing to fit
+            if self._health[i] is not ActuatorHealth.HEALTHY:
+                continue  # already found failed (and out: its command is 0), nothing to fit
             px, py = sums[2 + 2 * i] / n, sums[3 + 2 * i] / n
             p2 = px * px + py * py
-            if p2 <= 0.0 or r2 <= 0.0:
-                continue
+            if p2 < 4.0 * s.min_residual * s.min_residual or r2 <= 0.0:
+                continue  # not observable: even a dead drive would leave less than 2 min_residual
             dot = mx * px + my * py
             cos2 = dot * dot / (r2 * p2)
             if dot > 0.0 and cos2 > best_cos2:
@@ -427,7 +438,8 @@ class FailureDetector:
         self._candidate, self._candidate_factor = best, factor
         if math.sqrt(r2) >= s.min_residual and factor < s.weak_below:
             # The window still holds samples from before the failure: the factor of its newest
-            # quarter is the better estimate (and decides WEAK against OFF).
+            # quarter is the better estimate (and decides WEAK against OFF): at the verdict the
+            # window mean is past weak_below, so at least 40 % of the window is after the failure.
             recent = _recent_factor(buf, best, max(10, s.window // 4))
             health = ActuatorHealth.OFF if recent < s.off_below else ActuatorHealth.WEAK
             self._latch(
