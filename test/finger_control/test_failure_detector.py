@@ -55,6 +55,7 @@ def _run(
     pose: tuple[tuple[float, ...], tuple[float, float], np.ndarray],
     cycles: int,
     factors: tuple[float, float, float, float],
+    *,
     start: int = 0,
     noise: float = 0.0,
     seed: int = 0,
@@ -91,7 +92,8 @@ def test_a_weak_or_dead_drive_is_named_within_the_window(pose, index: int, facto
     assert _run(det, pose, 400, (1.0, 1.0, 1.0, 1.0), noise=0.5) is None
     factors = [1.0, 1.0, 1.0, 1.0]
     factors[index] = factor
-    first = _run(det, pose, 600, (factors[0], factors[1], factors[2], factors[3]), start=400, noise=0.3, seed=1)
+    weak = (factors[0], factors[1], factors[2], factors[3])
+    first = _run(det, pose, 600, weak, start=400, noise=0.3, seed=1)
     assert first is not None
     assert first - 400 <= det.settings.window  # the stated detection time
     rep = det.report(1000)

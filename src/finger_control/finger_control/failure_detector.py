@@ -388,9 +388,8 @@ class FailureDetector:
         hist.append(tf)
         if not drives_on or not self._speed < s.max_speed:
             return self.report(cycle)
-        health = self._health
         for i in range(4):
-            if health[i] is not ActuatorHealth.HEALTHY and command[i] != 0.0:
+            if self._health[i] is not ActuatorHealth.HEALTHY and command[i] != 0.0:
                 # a drive already found failed is still commanded (the switch to three is being
                 # blended in): what it applies is unknown, so the cycle says nothing of the others
                 return self.report(cycle)
