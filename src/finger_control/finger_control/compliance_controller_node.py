@@ -86,6 +86,17 @@ from finger_control.controller_settings import (
 )
 from finger_control.cycle_record_publisher import CycleRecordPublisher
 from finger_control.errors import FingerControlError
+from finger_control.failure_detector import FailureDetector
+from finger_control.failure_params import (
+    DISABLED,
+    FAILURE_NAMES,
+    FAILURE_PARAMETERS,
+    READ_ONLY,
+    FailureConfig,
+    check_disabled,
+    check_value,
+)
+from finger_control.failure_supervisor import FailureLevel, FailureSupervisor
 from finger_control.kinematics import FiveBarGeometry
 from finger_control.node_config import CheckedParameters, check_names
 from finger_control.params_file import default_config_dir, load_params
@@ -355,6 +366,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             self._specs[spec.name] = spec
             self.declare_parameter(spec.name, default, _descriptor(spec))
         self._declare_matrix()
+        self._declare_failure()
         check_names([self], bare=False)
         values = {name: self.get_parameter(name).value for name in _CORE_NAMES}
         for name in _CORE_NAMES | _NODE_NAMES:
@@ -363,6 +375,15 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
                 raise ControllerConfigError(reason)
         settings = ControllerSettings.from_params(values)
         self.controller = ComplianceController(geometry, settings)
+        failure = FailureConfig.from_params(
+            {n: self.get_parameter(n).value for n in FAILURE_NAMES}, settings.deadband_compensation
+        )
+        detector = FailureDetector(failure.detector) if failure.detector is not None else None
+        #: actuator failure (issue 14): declared actuators out and the optional detector.
+        self._failure = FailureSupervisor(self.controller, detector)
+        self._failure.set_disabled(failure.disabled, 0.0)
+        self._failure_cycle = 0
+        self._last_torques: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
         p = self.get_parameter
         self._mode = str(p("control_mode").value)
@@ -480,6 +501,25 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             expanded = self._expand_matrix([Parameter(MATRIX_NAME, Parameter.Type.DOUBLE_ARRAY, given)])
             self.set_parameters(expanded)
 
+    def _declare_failure(self) -> None:
+        """Declare ``actuators.disabled`` and ``detector.*`` (finger_control.failure_params)."""
+        for name, kind, default, description, lo, hi in FAILURE_PARAMETERS:
+            d = ParameterDescriptor(name=name, description=description, read_only=name in READ_ONLY)
+            if kind == "int_list":
+                d.dynamic_typing = True  # an empty list has no element type in rclpy
+                d.additional_constraints = f"at most one element, in [{lo}, {hi}]"
+            elif kind == "integer" and lo is not None and hi is not None:
+                d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+            elif kind == "double" and lo is not None and hi is not None:
+                d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+            elif kind == "double4":
+                d.additional_constraints = f"four elements, each in [{lo:g}, {hi:g}]"
+            self.declare_parameter(name, default, d)
+        for name in FAILURE_NAMES:
+            reason = check_value(name, self.get_parameter(name).value)
+            if reason:
+                raise ControllerConfigError(reason)
+
     def _expand_matrix(self, params: Sequence[Parameter]) -> list[Parameter]:
         """``params`` with ``stiffness.matrix`` replaced by the three scalars it holds.
 
@@ -549,6 +589,10 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         """Validate a change as a whole; no side effect."""
+        for param in params:
+            reason = check_value(param.name, param.value) if param.name in FAILURE_NAMES else None
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
         try:
             candidate, _ = self._candidate(params)
         except (ControllerConfigError, ValueError, TypeError) as err:
@@ -575,6 +619,11 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
                 mark = self._record.mark_change(t)
             self._record.publish_settings(mark, candidate)
         touched = {p.name for p in params}
+        if DISABLED in touched:
+            value = next(p.value for p in params if p.name == DISABLED)
+            with self._lock:
+                t = self._t_last if self._t_last is not None else time.monotonic()
+                self._failure.set_disabled(check_disabled(value), t)
         if not self._mirroring and (MATRIX_NAME in touched or touched & set(STIFFNESS_NAMES)):
             self._mirror_stiffness()
         if "joint_state_timeout" in node and not self._in_cycle:
@@ -701,6 +750,12 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         t = sample.time
         t0 = time.perf_counter()
         with self._lock:
+            if self._failure.detector is not None:
+                self._failure_cycle += 1
+                rates = sample.velocities if sample.velocities is not None else (0.0, 0.0, 0.0, 0.0)
+                self._failure.on_cycle(
+                    self._failure_cycle, sample.positions, rates, self._last_torques, t, wrench
+                )
             tau = self.controller.update(sample.positions, sample.velocities, wrench, t)
             self._t_last = t
             commanded = self.controller.status is not ControllerStatus.FAULT
@@ -716,6 +771,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             self.get_logger().info(f"commanding again (was: {self._stopped})")
             self._stopped = None
         torques = (float(tau[0]), float(tau[1]), float(tau[2]), float(tau[3]))
+        self._last_torques = torques
         self._pending_publication = (torques, sample)
         return torques
 
@@ -823,8 +879,34 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [status]
+        array.status = [status, self._failure_diagnostic()]
         self._diag_pub.publish(array)
+
+    def _failure_diagnostic(self) -> DiagnosticStatus:
+        """``compliance_controller: actuators``: which actuators are in use, and why not."""
+        fs = self._failure.status
+        status = DiagnosticStatus()
+        status.name = f"{NODE_NAME}: actuators"
+        status.hardware_id = "five-bar finger"
+        status.level = {
+            FailureLevel.OK: DiagnosticStatus.OK,
+            FailureLevel.WARN: DiagnosticStatus.WARN,
+            FailureLevel.ERROR: DiagnosticStatus.ERROR,
+        }[fs.level]
+        status.message = fs.message
+        st = self.controller.state
+        values = {
+            "out": ",".join(str((1, 3, 4, 5)[i]) for i in fs.out) or "none",
+            "detector": "on" if self._failure.detector is not None else "off",
+            "halted": str(fs.halted),
+        }
+        if st is not None and fs.out:
+            values["stiffness_realised"] = "no" if "nearest" in st.message else "yes"
+        if fs.report is not None:
+            for v in fs.report.verdicts:
+                values[f"joint{v.joint}"] = v.health.value
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        return status
 
     @property
     def commanding(self) -> bool:

@@ -89,12 +89,19 @@ class FailureSupervisor:
         return self._status
 
     def set_disabled(self, disabled: Sequence[int], t: float) -> None:
-        """Declare the actuators out (replacing the previous declaration), effective now.
+        """Declare the actuators out (replacing the previous declaration), effective now; clears
+        the detector's verdicts and a halt.
 
         Raises:
             ValueError: as :meth:`ComplianceController.set_actuators_out` for the whole set out.
         """
         self._disabled = tuple(sorted(set(disabled)))
+        # The operator's word: the detector's verdicts and a halt are cleared (a drive that is
+        # still failed is found again).
+        if self.detector is not None:
+            self.detector.reset()
+        self._report = None
+        self.controller.resume()
         self._apply(t)
 
     def on_cycle(  # noqa: PLR0917 (one cycle's inputs)
@@ -111,7 +118,9 @@ class FailureSupervisor:
 
         Args:
             cycle: the bridge cycle.
-            q: the five joint angles theta1..theta5 [rad] (NaN: no detection this cycle).
+            q: the five joint angles theta1..theta5 [rad], or the four actuated ones
+                (joints 1, 3, 4, 5; the pose then follows from theta1, theta3) (NaN: no
+                detection this cycle).
             rates: the actuated joint rates, joints 1, 3, 4, 5 [rad/s].
             applied: the torques applied over the last period, actuator order [N*m].
             t: the controller's time [s].
@@ -121,8 +130,12 @@ class FailureSupervisor:
         det = self.detector
         if det is not None:
             if all(math.isfinite(v) for v in q):
-                q5 = (float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(q[4]))
+                g = None
                 try:
+                    if len(q) == 4:
+                        q5 = self._kin.forward(float(q[0]), float(q[1]))[0]
+                    else:
+                        q5 = (float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(q[4]))
                     g = self._kin.jacobian(q5)
                 except ValueError:
                     g = None
