@@ -15,7 +15,7 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
-from finger_control.compliance_controller_node import NODE_NAME  # noqa: E402
+from finger_control.compliance_controller_node import FAILURE_DIAGNOSTIC  # noqa: E402
 
 # The controller node's test rig (joint-state publisher, command listener, parameter client).
 _SPEC = importlib.util.spec_from_file_location(
@@ -37,7 +37,7 @@ def rig(ros_context: Any) -> Iterator[Rig]:
     r.node.create_subscription(
         DiagnosticArray,
         "/diagnostics",
-        lambda m: diags.extend(s for s in m.status if s.name == f"{NODE_NAME}: actuators"),
+        lambda m: diags.extend(s for s in m.status if s.name == FAILURE_DIAGNOSTIC),
         reliable,
     )
     r.diags = diags  # type: ignore[attr-defined]

@@ -13,7 +13,10 @@ Thin wiring around :class:`finger_control.controller.ComplianceController`:
   (WrenchStamped, the force the stiffness makes the tip apply [N]) and
   ``~/stiffness`` (Float64MultiArray, :data:`STIFFNESS_LABELS`), the three
   state topics stamped with the joint-state sample they come from, every
-  ``state_decimation``-th cycle, and its own ``/diagnostics`` at 1 Hz.
+  ``state_decimation``-th cycle, and its own ``/diagnostics`` at 1 Hz (with
+  :data:`FAILURE_DIAGNOSTIC`: the actuators in use, ``actuators.disabled``
+  and the optional failure detector ``detector.*``, see
+  :mod:`finger_control.failure_params`).
 * publishes what an exact replay needs (``finger-bag controller-replay``):
   ``~/cycle_input`` (one record per law update, after the command) and the
   latched ``~/settings`` (YAML, on start and on every accepted change); the
@@ -128,6 +131,8 @@ MATRIX_NAME = "stiffness.matrix"
 IDLE_STATE_PERIOD = 0.1
 """[s] ~/stiffness period while not commanding (while commanding: every ``state_decimation``-th cycle)."""
 CONTROL_MODES = ("on_message", "timer")
+#: Name of the controller's actuator-failure status on /diagnostics (issue 14).
+FAILURE_DIAGNOSTIC = "actuator_health"
 #: The driver's ``mode`` values (its /diagnostics ``driver`` status) with the drives off.
 DRIVES_OFF_MODES = frozenset({"disabled", "estop", "fault"})
 _CORE_NAMES = frozenset(spec.name for spec in PARAMETERS)
@@ -883,10 +888,10 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         self._diag_pub.publish(array)
 
     def _failure_diagnostic(self) -> DiagnosticStatus:
-        """``compliance_controller: actuators``: which actuators are in use, and why not."""
+        """The :data:`FAILURE_DIAGNOSTIC` status: which actuators are in use, and why not."""
         fs = self._failure.status
         status = DiagnosticStatus()
-        status.name = f"{NODE_NAME}: actuators"
+        status.name = FAILURE_DIAGNOSTIC  # not prefixed by the node name (that is the control status)
         status.hardware_id = "five-bar finger"
         status.level = {
             FailureLevel.OK: DiagnosticStatus.OK,
