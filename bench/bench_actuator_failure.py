@@ -1,13 +1,15 @@
 """Actuator failure injected mid-experiment: detection time, tracking and stiffness error before and after.
 
 Run: ``nice -n 19 .venv/bin/python bench/bench_actuator_failure.py [--cycles 12000] [--at 5000]
-[--figure docs/figures/actuator_failure.png]`` from the checkout. ROS-free and deterministic:
+[--mode wall_slide|hold] [--figures docs/figures/actuator_failure]`` from the checkout (after
+``make install``). ROS-free and deterministic:
 ``finger_sim.closed_loop.SupervisedLoop`` (simulator, driver core, F/T core, failure supervisor
 with the detector on, compliance controller) stepped one 1 ms cycle at a time through the wall
 experiment of config/ (approach, press 3 N, slide along x, dwell, slide back), with one fault of
 the simulator injected at cycle ``--at`` (mid slide) per run.
 
-Per run it prints, for the phases *before* (cycles 3000 .. at), *failed* (at .. detection) and
+``--mode hold`` holds the tip in free space instead (``task.hold_*``). Per run it prints, for the
+phases *before* (cycles at - 2000 .. at), *failed* (at .. detection) and
 *after* (detection + 1000 .. end, on three):
 
 * ``x_rms``: RMS of the true tip x minus the desired x [mm] (x is the position-controlled axis);
@@ -66,7 +68,7 @@ def _true_stiffness(loop: SupervisedLoop) -> float | None:
     return float(np.linalg.norm(K - Kd) / np.linalg.norm(Kd))
 
 
-def run(fault: str, cycles: int, at: int) -> dict[str, object]:
+def run(fault: str, cycles: int, at: int, mode: str) -> dict[str, object]:
     """One run; its figures and per-cycle series."""
     detector = FailureDetector(DetectorSettings(dead_band=(0.02,) * 4, speed_droop=(0.05,) * 4))
     series: list[tuple[int, float, float, float, bool]] = []
@@ -74,7 +76,7 @@ def run(fault: str, cycles: int, at: int) -> dict[str, object]:
     detected: int | None = None
     verdict = ""
     t0 = time.perf_counter()
-    with SupervisedLoop(CONFIG, detector=detector) as loop:
+    with SupervisedLoop(CONFIG, detector=detector, controller_overrides={"task.mode": mode}) as loop:
         for n in range(cycles):
             if fault and n == at:
                 loop.loop.runner.inject(Fault.parse(fault))
@@ -146,7 +148,7 @@ def figure(path: Path, fault: str, res: dict[str, object], at: int) -> None:
             ax.axvline(det * 1e-3, color="g", ls="--", lw=0.8, label="detected, on three")
         ax.grid(True, lw=0.3)
     a1.legend(loc="upper left", fontsize=8)
-    a1.set_title(f"wall experiment, {fault} at {at * 1e-3:g} s")
+    a1.set_title(f"{fault} at {at * 1e-3:g} s")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -156,16 +158,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=12000, help="cycles per run (1 ms each)")
     ap.add_argument("--at", type=int, default=5000, help="cycle of the injection (mid slide)")
-    ap.add_argument("--figure", type=Path, default=None, help="PNG of the second scenario")
+    ap.add_argument("--figures", type=Path, default=None, help="folder for a PNG of each weak/dead drive run")
+    ap.add_argument("--mode", choices=("wall_slide", "hold"), default="wall_slide", help="the task")
     args = ap.parse_args(argv)
     print("machine:", describe_machine())
     given = argv if argv is not None else sys.argv[1:]
     print("command:", " ".join([".venv/bin/python bench/bench_actuator_failure.py", *given]))
-    for i, fault in enumerate(SCENARIOS):
-        res = run(fault, args.cycles, args.at)
+    for fault in SCENARIOS:
+        res = run(fault, args.cycles, args.at, args.mode)
+        start = max(0, args.at - 2000)
         det = res["detected"]
         print(f"\n== {fault or 'healthy (no fault)'}   ({res['wall']:.1f} s wall for {args.cycles} cycles)")
-        print(f"  before  [3000, {args.at}):  {_phase(res, 3000, args.at)}")
+        print(f"  before  [{start}, {args.at}):  {_phase(res, start, args.at)}")
         if fault:
             end = det if isinstance(det, int) else args.cycles
             print(f"  failed  [{args.at}, {end}):  {_phase(res, args.at, end)}")
@@ -178,9 +182,11 @@ def main(argv: list[str] | None = None) -> int:
             alarm = "none" if det is None else f"at cycle {det}: {res['verdict']}"
             print(f"  false alarms: {alarm}")
         print(f"  at the end: actuators out {res['out']}, halted {res['halted']}")
-        if args.figure is not None and i == 1:
-            figure(args.figure, fault, res, args.at)
-            print(f"  figure: {args.figure}")
+        if args.figures is not None and fault.startswith("weak_actuator"):
+            index = int(fault.split("actuator=")[1].split()[0])
+            path = args.figures / f"{args.mode}_joint{(1, 3, 4, 5)[index]}.png"
+            figure(path, f"{args.mode}: {fault}", res, args.at)
+            print(f"  figure: {path}")
     return 0
 
 
