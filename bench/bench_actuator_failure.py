@@ -75,6 +75,8 @@ def run(fault: str, cycles: int, at: int, mode: str) -> dict[str, object]:
     dk: list[tuple[int, float]] = []
     detected: int | None = None
     verdict = ""
+    max_residual = 0.0  # the largest |mean residual| of a full window before any verdict [N]
+    min_factor = math.inf  # the smallest best-fit factor before any verdict
     t0 = time.perf_counter()
     with SupervisedLoop(CONFIG, detector=detector, controller_overrides={"task.mode": mode}) as loop:
         for n in range(cycles):
@@ -89,6 +91,11 @@ def run(fault: str, cycles: int, at: int, mode: str) -> dict[str, object]:
                 if e is not None:
                     dk.append((n, e))
             rep = status.report
+            if detected is None and rep is not None and not rep.failed:
+                if math.isfinite(rep.residual[0]):
+                    max_residual = max(max_residual, math.hypot(*rep.residual))
+                if math.isfinite(rep.candidate_factor):
+                    min_factor = min(min_factor, rep.candidate_factor)
             if detected is None and rep is not None and rep.failed:
                 detected = n
                 v = rep.verdicts[rep.failed[0]]
@@ -105,6 +112,8 @@ def run(fault: str, cycles: int, at: int, mode: str) -> dict[str, object]:
         "out": out,
         "halted": halted,
         "wall": wall,
+        "max_residual": max_residual,
+        "min_factor": min_factor,
     }
 
 
@@ -181,6 +190,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             alarm = "none" if det is None else f"at cycle {det}: {res['verdict']}"
             print(f"  false alarms: {alarm}")
+            print(
+                f"  largest |mean residual| of a window {res['max_residual']:.3f} N, "
+                f"smallest best-fit factor {res['min_factor']:.3f}"
+            )
         print(f"  at the end: actuators out {res['out']}, halted {res['halted']}")
         if args.figures is not None and fault.startswith("weak_actuator"):
             index = int(fault.split("actuator=")[1].split()[0])
