@@ -32,11 +32,13 @@ Two sources, per actuator (actuator order, joints 1, 3, 4, 5):
   factor ``f_i = 1 - beta_i``. With ``|mean r| >= min_residual`` it is **WEAK**
   below ``weak_below`` and **OFF** below ``off_below``. The prestress keeps
   every ``|c_i|`` above the drives' dead zone, so every drive is always
-  observable. Detection time: a change of the factor shifts the window mean
-  linearly, so a failure whose residual is ``s`` times ``min_residual`` is
-  seen after about ``window / s`` quasi-static cycles, at most ``window``
-  cycles after the window is full of failed samples (bench/bench_actuator_failure.py
-  measures it).
+  observable. Detection time: at most ``window`` quasi-static cycles after the
+  failure (the window then holds failed samples only); sooner for a clear
+  failure, as the window mean crosses both thresholds once a share
+  ``max(min_residual / |(1 - f) p_i|, (1 - weak_below) / (1 - f))`` of it is
+  failed. Moving cycles do not count: on the simulator 137-399 cycles in hold,
+  and a failure during the 10 mm/s slide is found in the next dwell
+  (``bench/bench_actuator_failure.py``).
 
 Verdicts latch (a failed drive does not heal by itself) until :meth:`reset`. A cycle in
 which a drive already found failed is still commanded (the controller is blending over to
