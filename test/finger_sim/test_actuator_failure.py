@@ -67,10 +67,10 @@ def test_weak_drive_in_hold_is_named_and_the_task_goes_on_on_three() -> None:
     assert failed == (2,)
     assert at < n <= at + 2 * 250  # the stated time: one window of quasi-static cycles, plus settling
     verdict = rows[-1][2].report.verdicts[2]
-    # WEAK or OFF (the same reaction): the factor at the verdict comes from the transient
-    # that follows the failure, so it reads low (see docs/REDUNDANCY.md)
+    # WEAK or OFF lead to the same reaction; the factor is a short average taken in the
+    # transient after the failure (docs/REDUNDANCY.md)
     assert verdict.health in (ActuatorHealth.WEAK, ActuatorHealth.OFF)
-    assert verdict.factor < 0.6
+    assert abs(verdict.factor - 0.3) < 0.15
     assert rows[-1][2].level is FailureLevel.WARN and rows[-1][2].out == (2,)
     # on three: no torque on joint 4 once the blend is over, the tip held at the target
     late = [c.command for _, c, _ in rows[n + 600 :] if c.command is not None]
