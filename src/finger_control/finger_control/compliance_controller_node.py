@@ -770,6 +770,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         self._update_time_sum += spent
         self._update_time_max = max(self._update_time_max, spent)
         if self.controller.status is ControllerStatus.FAULT:  # the state is built only when read
+            self._last_torques = (0.0, 0.0, 0.0, 0.0)
             self._stop(self.controller.message or "no state")
             return None
         if self._stopped is not None:
