@@ -163,6 +163,30 @@ def figure(path: Path, fault: str, res: dict[str, object], at: int) -> None:
     fig.savefig(path, dpi=110)
 
 
+def cycle_cost(count: int = 20000) -> float:
+    """Mean cost [us] of one ``FailureSupervisor.on_cycle`` with the detector on (four actuated
+    positions given, so the pose comes from the forward kinematics, as in the node)."""
+    from finger_control.controller import ComplianceController
+    from finger_control.controller_settings import ControllerSettings
+    from finger_control.failure_supervisor import FailureSupervisor
+    from finger_control.kinematics import FiveBarGeometry
+    from finger_control.params_file import load_params
+
+    shared = load_params(CONFIG / "finger.yaml")
+    ctl_params = load_params(CONFIG / "controller.yaml", node_name="compliance_controller")
+    ctl = ComplianceController(
+        FiveBarGeometry.from_params(shared), ControllerSettings.from_params({**shared, **ctl_params})
+    )
+    sup = FailureSupervisor(ctl, FailureDetector(DetectorSettings(dead_band=(0.02,) * 4)))
+    q = ctl.finger.inverse(np.array([-0.010, 0.080]))
+    pos = (float(q[0]), float(q[2]), float(q[3]), float(q[4]))
+    tau = (0.05, 0.05, 0.1, 0.07)
+    t0 = time.perf_counter()
+    for n in range(count):
+        sup.on_cycle(n, pos, (0.0, 0.0, 0.0, 0.0), tau, n * 1e-3, (0.0, 0.0), (1, 1, 1, 1))
+    return (time.perf_counter() - t0) / count * 1e6
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=12000, help="cycles per run (1 ms each)")
@@ -173,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     print("machine:", describe_machine())
     given = argv if argv is not None else sys.argv[1:]
     print("command:", " ".join([".venv/bin/python bench/bench_actuator_failure.py", *given]))
+    print(f"detector + supervisor per cycle: {cycle_cost():.1f} us (mean of 20000 calls)")
     for fault in SCENARIOS:
         res = run(fault, args.cycles, args.at, args.mode)
         start = max(0, args.at - 2000)
