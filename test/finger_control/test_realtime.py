@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import os
+from pathlib import Path
 
 import pytest
 
@@ -48,3 +49,38 @@ def test_quiet_gc_freezes_and_times_collections() -> None:
         assert pauses.count >= count + 1 and pauses.longest > 0.0 and pauses.total >= pauses.longest
     finally:
         gc.unfreeze()
+
+
+def test_a_stalled_loop_turn_writes_the_stacks(tmp_path: Path) -> None:
+    """``StallDump`` from ``FINGER_STALL_DUMP``: a turn longer than it names where it hung."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import time\n"
+        "from finger_control.realtime import StallDump\n"
+        "stall = StallDump()\n"
+        "stall.arm()\n"
+        "def hung_turn():\n"
+        "    time.sleep(1.0)\n"
+        "hung_turn()\n"
+        "stall.arm()\n"
+        "stall.disarm()\n"
+        "time.sleep(0.4)\n"
+    )
+    env = {**os.environ, "FINGER_STALL_DUMP": "0.2"}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=30, check=False
+    )
+    assert out.returncode == 0
+    assert out.stderr.count("Timeout (0:00:00.200000)!") == 1, out.stderr  # once: disarmed after
+    assert "in hung_turn" in out.stderr
+
+
+def test_stall_dump_is_off_without_the_variable() -> None:
+    from finger_control.realtime import StallDump
+
+    assert StallDump(0.0).seconds == 0.0
+    assert StallDump(-1.0).seconds == 0.0
+    assert StallDump(0.5).seconds == 0.5

@@ -152,10 +152,17 @@ def test_a_readme_override_is_the_running_nodes_value(line: str, tmp_path: Path,
         while not client.services_are_ready() and time.monotonic() < deadline and proc.poll() is None:
             executor.spin_once(timeout_sec=0.1)
         assert client.services_are_ready(), f"{exe} did not come up: {proc.poll()}"
-        future = client.get_parameters(list(wanted))
-        while not future.done() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.1)
-        got = [parameter_value_to_python(v) for v in future.result().values]
+        # Asked again after 5 s without an answer: right after discovery a response can be
+        # lost (the reply's reader not yet matched on a loaded machine), not the node's value.
+        result = None
+        while result is None and time.monotonic() < deadline:
+            future = client.get_parameters(list(wanted))
+            ask_until = min(deadline, time.monotonic() + 5.0)
+            while not future.done() and time.monotonic() < ask_until:
+                executor.spin_once(timeout_sec=0.1)
+            result = future.result() if future.done() else None
+        assert result is not None, f"{exe} never answered get_parameters"
+        got = [parameter_value_to_python(v) for v in result.values]
         executor.remove_node(node)
     finally:
         node.destroy_node()

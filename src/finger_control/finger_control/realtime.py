@@ -152,3 +152,42 @@ def quiet_gc() -> GcPauses:
         gc.callbacks.append(timer)
         quiet_gc._installed = True  # type: ignore[attr-defined]
     return GC_PAUSES
+
+
+STALL_DUMP_ENV = "FINGER_STALL_DUMP"
+"""Environment variable: [s] a loop turn longer than this writes every thread's stack to
+stderr (``finger-stack`` sets it for its children); unset or 0: off."""
+
+
+class StallDump:
+    """Where a loop thread hung: re-armed at every turn, it writes the stacks of all
+    threads to stderr (:func:`faulthandler.dump_traceback_later`) when a turn takes longer
+    than ``seconds`` (from ``STALL_DUMP_ENV`` when not given). One per process: the
+    timer is the interpreter's only one.
+
+    Args:
+        seconds: [s] the stall that dumps; ``None``: read ``STALL_DUMP_ENV``; 0: off.
+    """
+
+    def __init__(self, seconds: float | None = None) -> None:
+        if seconds is None:
+            try:
+                seconds = float(os.environ.get(STALL_DUMP_ENV, "0") or 0.0)
+            except ValueError:
+                seconds = 0.0
+        self.seconds = seconds if seconds > 0.0 else 0.0
+
+    def arm(self) -> None:
+        """Start (or restart) the countdown of one turn."""
+        if self.seconds:
+            import faulthandler
+            import sys
+
+            faulthandler.dump_traceback_later(self.seconds, file=sys.stderr)
+
+    def disarm(self) -> None:
+        """Stop the countdown (the loop ended)."""
+        if self.seconds:
+            import faulthandler
+
+            faulthandler.cancel_dump_traceback_later()

@@ -31,7 +31,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from finger_control.realtime import boost_current_thread
+from finger_control.realtime import StallDump, boost_current_thread
 from finger_driver.can_bus import describe_error
 
 LOG = logging.getLogger(__name__)
@@ -236,7 +236,15 @@ class FramePump:
         if self._boost:
             boost_current_thread()
         next_idle = time.monotonic() + self._idle_period
+        stall = StallDump()
+        try:
+            self._turns(next_idle, stall)
+        finally:
+            stall.disarm()
+
+    def _turns(self, next_idle: float, stall: StallDump) -> None:
         while not self._stop.is_set():
+            stall.arm()
             if self._bus is None:
                 next_idle = self._disconnected_turn(next_idle)
                 continue

@@ -59,7 +59,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from finger_control.params_file import load_params
-from finger_control.realtime import boost_current_thread
+from finger_control.realtime import StallDump, boost_current_thread
 from finger_driver.can_bus import open_bus
 from finger_driver.protocol import FEEDBACK_IDS
 from finger_sim.bridge import Bridge, BridgeConfig, BridgeStats, WireFrame
@@ -533,8 +533,10 @@ class SimBridgeRunner:
         self._samples = [(self._wall_start, self._time)]
         deadline = self._wall_start
         lockstep = self._lockstep
+        stall = StallDump()
         try:
             while not self._stop.is_set():
+                stall.arm()
                 now = clock()
                 late = now - deadline
                 self._max_late = max(self._max_late, late)
@@ -557,6 +559,8 @@ class SimBridgeRunner:
         except Exception as err:  # the loop must not die silently
             self.error = err
             LOG.exception("simulation loop stopped")
+        finally:
+            stall.disarm()
 
     def _receive_until(self, deadline: float, until_answered: bool = False) -> bool:
         """Take frames until ``deadline`` (monotonic [s]), or until the host answered.

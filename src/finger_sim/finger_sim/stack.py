@@ -42,6 +42,7 @@ import yaml
 
 from finger_control.errors import FingerControlError
 from finger_control.params_file import default_config_dir, load_params
+from finger_control.realtime import STALL_DUMP_ENV
 from finger_control.ros_env import ensure_local_ros_env
 from finger_sim.process_group import ProcessExitedError, ProcessGroup, ProcessSpec, wait_for
 from finger_sim.run_check import RunCheckConfig, RunVerdict, check_run
@@ -261,9 +262,15 @@ def _environment(options: StackOptions) -> dict[str, str]:
         "PYTHONUNBUFFERED": "1",
         # A crash (SIGSEGV) or a hang stopped with SIGABRT leaves every thread's stack in the log.
         "PYTHONFAULTHANDLER": "1",
+        # A turn of the simulator's or the driver's loop thread longer than this (a hang,
+        # not a lock-step wait: those end within lockstep_timeout) dumps every stack too.
+        STALL_DUMP_ENV: str(STALL_DUMP_SECONDS),
     }
 
 
+STALL_DUMP_SECONDS = 0.8
+"""[s] ``FINGER_STALL_DUMP`` of the children: below the host's 1 s lock-step silence timeout,
+above the 0.5 s lock-step wait."""
 RECORDER_NICE = -10
 """Nice value of the recorder when the loop runs real-time (``realtime_priority`` > 0)."""
 LOG_TAIL_LINES = 40
