@@ -10,9 +10,11 @@ finger_stack:
                                  # (bench/bench_stack.py); lock step holds it whatever the load.
     realtime_priority: 50        # SCHED_FIFO priority of the inner loop and the simulator (0 = off);
                                  # refused without privileges, then logged and run at normal priority
-    pin_cpus: true               # the simulator on the first CPU, the inner-loop process on the second (the
-                                 # simulator stands for hardware with its own processor; the two real-time
-                                 # processes then never wait for each other's CPU); recorder anywhere
+    pin_cpus: false              # true: the simulator on the first CPU, the inner-loop process on the second
+                                 # (the real-time figures of the README were measured so). Off by default: a
+                                 # control stack pinned to one CPU hung at start-up twice on a loaded machine
+                                 # (its threads run SCHED_FIFO at two levels; the lower one never got the CPU
+                                 # back, and even SIGABRT went unhandled); lock step needs no pinning.
     lockstep_timeout: 0.5        # [s] --lockstep: wall time the bridge waits for the answer to a cycle
     lockstep_host_timeout: 1.0   # [s] --lockstep: the driver's feedback_timeout and the F/T reader's
                                  # stale_timeout. In lock step the simulator is the clock: it pauses for
