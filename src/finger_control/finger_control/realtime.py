@@ -20,7 +20,9 @@ The kernel's real-time throttling (``/proc/sys/kernel/sched_rt_runtime_us``,
 
 from __future__ import annotations
 
+import faulthandler
 import os
+import sys
 from dataclasses import dataclass
 
 DEFAULT_FIFO_PRIORITY = 50
@@ -180,14 +182,9 @@ class StallDump:
     def arm(self) -> None:
         """Start (or restart) the countdown of one turn."""
         if self.seconds:
-            import faulthandler
-            import sys
-
             faulthandler.dump_traceback_later(self.seconds, file=sys.stderr)
 
     def disarm(self) -> None:
         """Stop the countdown (the loop ended)."""
         if self.seconds:
-            import faulthandler
-
             faulthandler.cancel_dump_traceback_later()
