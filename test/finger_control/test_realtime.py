@@ -84,3 +84,40 @@ def test_stall_dump_is_off_without_the_variable() -> None:
     assert StallDump(0.0).seconds == 0.0
     assert StallDump(-1.0).seconds == 0.0
     assert StallDump(0.5).seconds == 0.5
+
+
+def test_stall_dump_restarts_its_watchdog_rarely_and_still_catches_a_stall(tmp_path: Path) -> None:
+    """A 1 kHz loop arms every turn; the watchdog (one OS thread per start in CPython) is
+    restarted only every ``seconds / REARM_FRACTION``, and a later stall is still caught."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import time\n"
+        "from finger_control.realtime import StallDump\n"
+        "stall = StallDump(0.4)\n"
+        "end = time.monotonic() + 0.5\n"
+        "turns = 0\n"
+        "while time.monotonic() < end:\n"
+        "    stall.arm()\n"
+        "    turns += 1\n"
+        "    time.sleep(0.001)\n"
+        "print('turns', turns, 'armings', stall.armings, flush=True)\n"
+        "def hung_turn():\n"
+        "    time.sleep(0.8)\n"
+        "hung_turn()\n"
+        "stall.arm()\n"
+        "stall.disarm()\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "FINGER_STALL_DUMP"}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=30, check=False
+    )
+    assert out.returncode == 0, out.stderr
+    _, turns, _, armings = out.stdout.split()
+    assert int(turns) > 50
+    # 0.5 s at one start per 0.05 s: about 10, never one per turn
+    assert 2 <= int(armings) <= 15, out.stdout
+    assert out.stderr.count("Timeout (0:00:00.400000)!") == 1, out.stderr
+    assert "in hung_turn" in out.stderr

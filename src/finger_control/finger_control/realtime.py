@@ -21,8 +21,10 @@ The kernel's real-time throttling (``/proc/sys/kernel/sched_rt_runtime_us``,
 from __future__ import annotations
 
 import faulthandler
+import math
 import os
 import sys
+import time
 from dataclasses import dataclass
 
 DEFAULT_FIFO_PRIORITY = 50
@@ -135,7 +137,6 @@ def quiet_gc() -> GcPauses:
         The pause record.
     """
     import gc
-    import time
 
     gc.collect()
     gc.freeze()
@@ -162,14 +163,23 @@ stderr (``finger-stack`` sets it for its children); unset or 0: off."""
 
 
 class StallDump:
-    """Where a loop thread hung: re-armed at every turn, it writes the stacks of all
-    threads to stderr (:func:`faulthandler.dump_traceback_later`) when a turn takes longer
-    than ``seconds`` (from ``STALL_DUMP_ENV`` when not given). One per process: the
-    timer is the interpreter's only one.
+    """Where a loop thread hung: armed at the loop's turns, it writes the stacks of all
+    threads to stderr (:func:`faulthandler.dump_traceback_later`) when the loop stops
+    turning for about ``seconds`` (from ``STALL_DUMP_ENV`` when not given). One per
+    process: the timer is the interpreter's only one.
+
+    Arming costs a new OS thread (CPython starts a watchdog thread for every
+    ``dump_traceback_later`` and waits for the last one to end: about 50 us here, more
+    on a loaded machine), far too much for every turn of a 1 kHz loop. So :meth:`arm`
+    re-arms only when the last arming is ``seconds / REARM_FRACTION`` old and costs one
+    clock read otherwise: the stacks are written once the loop has not turned for
+    between ``seconds * (1 - 1 / REARM_FRACTION)`` and ``seconds``.
 
     Args:
         seconds: [s] the stall that dumps; ``None``: read ``STALL_DUMP_ENV``; 0: off.
     """
+
+    REARM_FRACTION = 8.0
 
     def __init__(self, seconds: float | None = None) -> None:
         if seconds is None:
@@ -178,13 +188,22 @@ class StallDump:
             except ValueError:
                 seconds = 0.0
         self.seconds = seconds if seconds > 0.0 else 0.0
+        self._rearm = self.seconds / self.REARM_FRACTION
+        self._armed_at = -math.inf
+        self.armings = 0
+        """Times the watchdog was (re)started (a figure for tests and benchmarks)."""
 
     def arm(self) -> None:
-        """Start (or restart) the countdown of one turn."""
+        """A turn of the loop: restart the countdown when the last start is old enough."""
         if self.seconds:
-            faulthandler.dump_traceback_later(self.seconds, file=sys.stderr)
+            now = time.monotonic()
+            if now - self._armed_at >= self._rearm:
+                faulthandler.dump_traceback_later(self.seconds, file=sys.stderr)
+                self._armed_at = now
+                self.armings += 1
 
     def disarm(self) -> None:
         """Stop the countdown (the loop ended)."""
         if self.seconds:
             faulthandler.cancel_dump_traceback_later()
+            self._armed_at = -math.inf
