@@ -233,6 +233,19 @@ NODE_PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
             read_only=True,
         ),
     ),
+    "max_lag": (
+        0.0,
+        _descriptor(
+            "max_lag",
+            Parameter.Type.DOUBLE,
+            "[s] real time: how late a cycle may start and still keep its place on the schedule "
+            "(later: the schedule restarts from now, so the next feedback comes a full period "
+            "later); 0 = one period",
+            low=0.0,
+            high=1.0,
+            read_only=True,
+        ),
+    ),
     "realtime_priority": (
         0,
         _descriptor(
@@ -296,8 +309,9 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
         )
         try:
             seed = int(params.get("seed", 0))
+            max_lag = float(self.get_parameter("max_lag").value)
             self.runner = SimBridgeRunner.from_params(
-                params, self._transport.bus, seed=seed, lockstep=lockstep
+                params, self._transport.bus, seed=seed, lockstep=lockstep, max_lag=max_lag or None
             )
         except BaseException:
             self._transport.shutdown()

@@ -265,6 +265,7 @@ class SimBridgeRunner:
         seed: int = 0,
         own_bus: bool = False,
         lockstep: Lockstep | None = None,
+        max_lag: float | None = None,
     ) -> SimBridgeRunner:
         """Build plant and bridge from flat parameters (``geometry.*``, ``can.*``,
         ``actuators.*``, ``pots.*``, ``ft.*`` and the ``sim`` node's).
@@ -281,6 +282,7 @@ class SimBridgeRunner:
             seed=seed,
             own_bus=own_bus,
             lockstep=lockstep,
+            max_lag=max_lag,
         )
 
     @classmethod
