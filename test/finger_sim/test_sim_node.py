@@ -238,6 +238,25 @@ def test_virtual_transport_and_port_file(ros_context: Any, config_dir: Any, tmp_
             assert isinstance(frame, FtForce) and frame.status.name == "FAULT"
         assert node.get_parameter("can.cycle_rate").value == 250.0
         assert node.runner.bridge.config.cycle_rate == 250.0
+        assert node.runner.max_lag == node.runner.period  # max_lag 0: one period
+    finally:
+        node.destroy_node()
+
+
+def test_max_lag_reaches_the_real_time_schedule(ros_context: Any, config_dir: Any) -> None:
+    node = SimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("transport", value="virtual"),
+            Parameter("channel", value="sim-node-max-lag"),
+            Parameter("config_dir", value=str(config_dir)),
+            Parameter("max_lag", value=0.0002),
+            *SLOW,
+        ],
+    )
+    try:
+        assert node.runner.max_lag == 0.0002
+        assert node.get_parameter("max_lag").value == 0.0002
     finally:
         node.destroy_node()
 

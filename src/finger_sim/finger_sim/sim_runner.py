@@ -312,6 +312,11 @@ class SimBridgeRunner:
         """[s] one bridge cycle."""
         return self._period
 
+    @property
+    def max_lag(self) -> float:
+        """[s] how late a real-time cycle may start and keep its place on the schedule."""
+        return self._max_lag
+
     def add_cycle_hook(self, hook: Callable[[SimBridgeRunner], None]) -> None:
         """Call ``hook(runner)`` after every cycle, in the loop thread, with the lock held
         (keep it short)."""
