@@ -228,8 +228,9 @@ def run_case(layout: str, rate: float, load: str, duration: float, keep: Path, *
     capture = keep / f"{out.name}.pcap"
     dump = None
     if source == "tcpdump":
-        dump = subprocess.Popen(["tcpdump", "-Z", "root", "-i", "lo", "-s", "512", "-B", "16384", "-w", str(capture),
-                                 "tcp", "port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        dump = subprocess.Popen(["tcpdump", "-Z", "root", "-i", "lo", "-s", "512", "-B", "16384",
+                                 "-w", str(capture), "tcp", "port", str(port)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         time.sleep(1.0)  # listening before the hub opens
     argv = [str(REPO / ".venv" / "bin" / "finger-stack"), "--duration", str(duration), "--output", str(out),
             "--cycle-rate", str(rate), "--hub-port", str(port), "--real-time"]

@@ -265,6 +265,7 @@ class SimBridgeRunner:
         seed: int = 0,
         own_bus: bool = False,
         lockstep: Lockstep | None = None,
+        *,
         max_lag: float | None = None,
     ) -> SimBridgeRunner:
         """Build plant and bridge from flat parameters (``geometry.*``, ``can.*``,
