@@ -17,6 +17,12 @@ sim:
                                  # open-loop wall force is not biased by the link weights.
                                  # Finger plane vertical, pressing down onto a horizontal surface:
                                  # [0.0, 9.81, 0.0] (gravity along +y, into the wall).
+    geometry_error:
+      # A misplaced right base joint (joint 3, the drive unit of the right chain), as seed 001
+      # section 8.4 displaces a drive unit: the plant's kinematics and dynamics use
+      # geometry.base3 + base_offset, the controller keeps the nominal config/finger.yaml.
+      # 5 % of l1 along x: [0.00325, 0.0] (bench/bench_dynamics.py, docs/REDUNDANCY.md).
+      base_offset: [0.0, 0.0]    # [m] base frame (dx, dy), |offset| <= 10 mm
     initial:
       tip: [-0.010, 0.085]       # [m] base frame, start pose (inverse kinematics), at rest:
                                  # mid-slide of the wall experiment, 5 mm short of the wall

@@ -69,6 +69,8 @@ _STATES = 12  # theta1, theta3, w1, w3, rotor angles (4), rotor rates (4)
 #: contact at 20 kHz, where an undamped impact keeps > 99 % of its energy
 #: (test_plant.py) against ~50 % at 2 kHz.
 DEFAULT_IMPACT_SUBSTEPS = 10
+#: Largest accepted ``geometry_error.base_offset`` [m] (a misplaced joint, not another finger).
+MAX_BASE_OFFSET = 0.010
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,26 @@ class PlantFaults:
     ft_saturation: bool
 
 
+def base_offset(params: Mapping[str, Any]) -> tuple[float, float]:
+    """``geometry_error.base_offset`` (dx, dy) [m, base frame]: how far the plant's joint 3
+    (the right chain's base joint) sits from ``geometry.base3_*``; (0, 0) when absent.
+
+    The plant's kinematics and dynamics use the displaced base; the controller keeps the
+    nominal geometry of config/finger.yaml (a misplaced drive unit, seed 001 section 8.4).
+
+    Raises:
+        SimConfigError: not two finite numbers, or farther than 10 mm.
+    """
+    if "geometry_error.base_offset" not in params:
+        return 0.0, 0.0
+    dx, dy = read_floats(params, "geometry_error.base_offset", 2)
+    if math.hypot(dx, dy) > MAX_BASE_OFFSET:
+        raise SimConfigError(
+            f"geometry_error.base_offset must be within {MAX_BASE_OFFSET * 1e3:g} mm, got ({dx}, {dy}) m"
+        )
+    return dx, dy
+
+
 def _index(i: int) -> int:
     if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < COUNT:
         raise SimConfigError(f"actuator / pot index must be 0..{COUNT - 1}, got {i!r}")
@@ -102,7 +124,8 @@ class FingerPlant:
     Args:
         params: flat parameters: ``geometry.*``, ``experiment.wall_y`` (config/finger.yaml),
             ``actuators.*``, ``pots.*``, ``ft.*`` (config/hardware.yaml) and
-            the ``sim`` node's (config/sim.yaml).
+            the ``sim`` node's (config/sim.yaml), including the optional
+            ``geometry_error.base_offset`` (:func:`base_offset`).
 
     Raises:
         SimConfigError: a parameter is missing or invalid, or the initial
@@ -113,6 +136,10 @@ class FingerPlant:
         try:
             geometry = FiveBarGeometry.from_params(params)
             geometry = replace(geometry, max_condition=read_float(params, "max_condition"))
+            dx, dy = base_offset(params)
+            if dx != 0.0 or dy != 0.0:
+                bx, by = geometry.base3
+                geometry = replace(geometry, base3=(bx + dx, by + dy))
         except FingerKinematicsError as err:
             raise SimConfigError(f"invalid geometry: {err}") from err
         self.kinematics = FiveBar(geometry)
