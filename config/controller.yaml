@@ -12,6 +12,7 @@ compliance_controller:
   ros__parameters:
     # --- how the stiffness is produced
     scheme: joint_based          # joint_based (eqs 34-40, four joint springs) | operational (former, eqs 1-3)
+                                 # | dynamics (free-space tracking, seed 001 eqs 17, 18, 29, 30: see dynamics.*)
     preload_correction: true     # include T_phi . H of eq 34 with the applied torques (Fig 7; false: Fig 6)
     stiffness:                   # k_xx, k_xy, k_yy [N/m] default to experiment.* (config/finger.yaml)
       ramp_time: 0.5             # [s] K, force target and law changes are blended over this
@@ -36,7 +37,7 @@ compliance_controller:
       residual_threshold: 0.02   # [rad] a pot farther than this from the closure fit is suspect
     # --- the hybrid task (seed 000 section 5): position along x, force along y
     task:                        # wall_y, x_start, x_end [m] default to experiment.* (config/finger.yaml)
-      mode: wall_slide           # wall_slide | hold
+      mode: wall_slide           # wall_slide | hold | free_slide (the slide at y = hold_y, free space)
       speed: 0.01                # [m/s] mean slide speed (duration 0: from the speed)
       duration: 0.0              # [s] slide time; 0 derives it from speed
       approach_time: 2.0         # [s] from the start-up pose to the slide start
@@ -47,6 +48,18 @@ compliance_controller:
     force:                       # target [N] defaults to experiment.force (6 mm penetration at K_yy, eq 41)
       feedback_gain: 0.0         # [m/(N*s)] closed-loop force correction from /ft_sensor/wrench; 0 = open loop
       correction_limit: 0.005    # [m] bound on that correction
+    # --- the dynamics scheme (scheme: dynamics; seed 001 section 8): free-space tracking of the task's
+    # tip path (task.mode free_slide or hold) by the closed-chain inverse dynamics (eq 12) of the
+    # plant model in stability.plant_config (links.*, gravity, friction.viscous, speed_droop; the
+    # nominal geometry of finger.yaml). Gains act on theta1, theta3 (stable on the sim's linearised
+    # loop up to about 2x these: the stability check rejects unstable ones; docs/REDUNDANCY.md).
+    dynamics:
+      law: amended_pd            # augmented_pd (eq 17) | computed_torque (eq 18) | amended_pd (eq 29) |
+                                 # amended_computed_torque (eq 30): 29/30 feed back only through joints 1, 3
+      kp: [16.0, 16.0]           # [N*m/rad] K_P of the PD laws (17, 29)
+      kd: [0.02, 0.02]           # [N*m*s/rad] K_D of the PD laws (the drives' speed droop adds 0.05 each)
+      bandwidth: 50.0            # [Hz] computed-torque laws (18, 30): K_P = (2 pi f)^2, K_D = 2 z (2 pi f)
+      damping_ratio: 0.7         # [1] z of the computed-torque laws
     # --- stability validation (finger_control.stiffness_guard): a stiffness whose sampled closed loop
     # (plant inertia and damping, one cycle of delay at control_rate) is unstable is rejected with the
     # nearest stable K. The plant: links.*, friction.viscous, actuator_model.{rotor_inertia, rotor_viscous,

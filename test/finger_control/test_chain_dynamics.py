@@ -57,7 +57,8 @@ def test_model_reads_the_config() -> None:
     assert m.links == plant.links
     assert m.gravity == (0.0, 0.0)  # config/sim.yaml: gravity along -z, out of the plane
     assert m.joint_viscous == plant.joint_viscous
-    assert m.drive_viscous == pytest.approx(tuple(a + b for a, b in zip(plant.speed_droop, plant.rotor_viscous)))
+    drive = tuple(a + b for a, b in zip(plant.speed_droop, plant.rotor_viscous, strict=True))
+    assert m.drive_viscous == pytest.approx(drive)
     assert ChainModel.from_config(CONFIG, friction=False).drive_viscous == (0.0,) * 4
     with pytest.raises(StabilityError, match="gravity"):
         ChainModel.from_params({k: v for k, v in sim_params().items() if k != "gravity"})
@@ -109,7 +110,8 @@ def test_gravity_term_is_the_gradient_of_the_potential() -> None:
         q2 = q2_of(q)
         grad = np.array(
             [
-                (dyn.potential(FINGER.forward(q2 + h * e)) - dyn.potential(FINGER.forward(q2 - h * e))) / (2 * h)
+                (dyn.potential(FINGER.forward(q2 + h * e)) - dyn.potential(FINGER.forward(q2 - h * e)))
+                / (2 * h)
                 for e in np.eye(2)
             ]
         )
@@ -155,11 +157,9 @@ def test_power_balance_of_the_model() -> None:
         terms = dyn.terms(q2, w)
         acc = np.linalg.solve(terms.G, -(terms.C @ w + terms.Q))
 
-        def energy(t: float) -> float:
-            qt = q2 + w * t + 0.5 * acc * t * t
-            wt = w + acc * t
-            qq = FINGER.forward(qt)
-            return dyn.kinetic_energy(qq, wt) + dyn.potential(qq)
+        def energy(t: float, q2: np.ndarray = q2, w: np.ndarray = w, acc: np.ndarray = acc) -> float:
+            qq = FINGER.forward(q2 + w * t + 0.5 * acc * t * t)
+            return dyn.kinetic_energy(qq, w + acc * t) + dyn.potential(qq)
 
         rate = (energy(h) - energy(-h)) / (2 * h)
         assert abs(rate) < 1e-6 * (abs(w @ terms.C @ w) + abs(w @ terms.Q) + 1e-9) + 1e-9
@@ -186,7 +186,10 @@ def test_laws_generalized_force_on_the_nominal_model(law: DynamicsLaw) -> None:
     c0 = np.array([0.1, -0.2, 0.05, 0.3])
     for q in poses()[::3]:
         terms = dyn.terms(q2_of(q), wd + ed)
-        out = control_torques(law, terms, e, ed, wd, ad, kp, kd, weights=[1.0, 2.0, 1.0, 3.0], prestress=c0)
+        out = control_torques(
+            law, terms, e, ed, desired_rates=wd, desired_accelerations=ad, kp=kp, kd=kd,
+            weights=[1.0, 2.0, 1.0, 3.0], prestress=c0,
+        )
         pd = np.diag(kd) @ ed + np.diag(kp) @ e
         if law.computed_torque:
             expected = terms.G @ (ad - pd) + terms.C @ terms.rates + terms.Q
@@ -200,7 +203,8 @@ def test_laws_generalized_force_on_the_nominal_model(law: DynamicsLaw) -> None:
 
 
 def test_perturbed_plant_sees_s_in_the_standard_laws_only() -> None:
-    """A plant with another A: the standard feedback arrives as (I + S) fb (eq 27), the amended as fb (eq 31)."""
+    """A plant with another A: the standard feedback arrives as (I + S) fb (eq 27), the amended as fb
+    (eq 31)."""
     dyn = model(friction=True)
     g = FINGER.geometry
     plant = FiveBar(replace(g, base3=(g.base3[0] + 0.065 * 0.05, g.base3[1])))
@@ -217,7 +221,10 @@ def test_perturbed_plant_sees_s_in_the_standard_laws_only() -> None:
         leak = prestress_leak(terms.A, A_p)
         np.testing.assert_allclose(prestress_leak(terms.A, terms.A), 0.0, atol=1e-12)
         for law in (DynamicsLaw.AUGMENTED_PD, DynamicsLaw.AMENDED_PD):
-            out = control_torques(law, terms, e, ed, wd, ad, [2.0, 3.0], [0.05, 0.04], prestress=c0)
+            out = control_torques(
+                law, terms, e, ed, desired_rates=wd, desired_accelerations=ad, kp=[2.0, 3.0],
+                kd=[0.05, 0.04], prestress=c0,
+            )
             ff = terms.inverse_dynamics(ad, wd)
             fb = out.generalized_feedback
             fb_plant = (np.eye(2) + S) @ fb if law is DynamicsLaw.AUGMENTED_PD else fb

@@ -214,7 +214,7 @@ class ClosedChainDynamics:
         mc = mc + L2.mass * g.l1 * np.array([math.cos(a[0]), math.sin(a[0])])
         mc = mc + L4.mass * g.l3 * np.array([math.cos(a[2]), math.sin(a[2])])
         mc = mc + (L3.mass + L4.mass) * np.array([bx, by])
-        return float(-(gx * mc[0] + gy * mc[1]))
+        return -(gx * float(mc[0]) + gy * float(mc[1]))
 
     def gravity_gradient(self, q: ArrayLike) -> FloatArray:
         """dV/da (4,) [N*m] on the absolute angles."""
@@ -229,22 +229,35 @@ class ClosedChainDynamics:
         d4 = _moment_rate(L4, a[3])
         return np.array([-grav @ d1, -grav @ d2, -grav @ d3, -grav @ d4])
 
-    def terms(self, q2: ArrayLike, rates: ArrayLike) -> ChainTerms:
-        """The terms at the pose the nominal closure gives for ``q2`` (2,) [rad].
+    def terms(
+        self, q2: ArrayLike, rates: ArrayLike, *, friction_rates: ArrayLike | None = None
+    ) -> ChainTerms:
+        """The terms at the pose the nominal closure gives for ``q2`` (2,) [rad] (see :meth:`terms_at`).
 
         Raises:
             FingerKinematicsError: the loop does not close there, or the pose is (near) singular.
         """
-        return self.terms_at(self.finger.forward(q2), rates)
+        return self.terms_at(self.finger.forward(q2), rates, friction_rates=friction_rates)
 
-    def terms_at(self, q: ArrayLike, rates: ArrayLike) -> ChainTerms:
+    def terms_at(
+        self, q: ArrayLike, rates: ArrayLike, *, friction_rates: ArrayLike | None = None
+    ) -> ChainTerms:
         """The terms at the closed pose ``q`` (5,) [rad] with the rates ``q2'`` (2,) [rad/s].
+
+        Args:
+            q: joint angles theta1..theta5 [rad].
+            rates: q2' [rad/s] (Cb's rates and ``terms.rates``).
+            friction_rates: the rates the viscous part of Qb is evaluated at [rad/s];
+                ``None``: ``rates``. The controller passes the desired rates, so the
+                model's friction is a feed-forward and the drives' physical damping is
+                left to damp the delayed loop.
 
         Raises:
             FingerKinematicsError: ``q`` is (near) singular.
         """
         qq = np.asarray(q, dtype=float)
         w2 = np.asarray(rates, dtype=float)
+        wf = w2 if friction_rates is None else np.asarray(friction_rates, dtype=float)
         jc = self.finger.closure_jacobian(qq)
         F = np.vstack([jc[0], jc[0] + jc[1], jc[2], jc[2] + jc[3]])
         A = jc[_ACT]
@@ -264,7 +277,7 @@ class ClosedChainDynamics:
         )
         G = F.T @ M @ F
         C = F.T @ (Ct @ F + M @ F_dot)
-        Q = F.T @ self.gravity_gradient(qq) + (jc.T @ self._bj @ jc + A.T @ self._bd @ A) @ w2
+        Q = F.T @ self.gravity_gradient(qq) + (jc.T @ self._bj @ jc + A.T @ self._bd @ A) @ wf
         return ChainTerms(qq, w2, F, F_dot, A, 0.5 * (G + G.T), C, np.asarray(Q, dtype=float))
 
     def complement_rate(self, q: ArrayLike, F: ArrayLike, rates: ArrayLike) -> FloatArray:

@@ -86,6 +86,7 @@ from finger_control.controller_settings import (
     ControllerConfigError,
     ControllerSettings,
     ParamSpec,
+    Scheme,
 )
 from finger_control.cycle_record_publisher import CycleRecordPublisher
 from finger_control.errors import FingerControlError
@@ -250,7 +251,7 @@ NODE_PARAMETERS += (
 )
 _NODE_NAMES = frozenset(spec.name for spec, _ in NODE_PARAMETERS)
 #: Changes of these may change whether the loop is stable (besides _STIFFNESS_RELEVANT).
-_STABILITY_RELEVANT = ("damping", "velocity_cutoff")
+_STABILITY_RELEVANT = ("damping", "velocity_cutoff", "dynamics")
 _ZERO_STAMP = RosTime().to_msg()
 
 
@@ -379,7 +380,9 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             if reason:
                 raise ControllerConfigError(reason)
         settings = ControllerSettings.from_params(values)
-        self.controller = ComplianceController(geometry, settings)
+        #: the dynamics scheme's plant model is read from the folder the stability check uses.
+        plant_config = str(self.get_parameter("stability.plant_config").value) or None
+        self.controller = ComplianceController(geometry, settings, dynamics_model=plant_config)
         failure = FailureConfig.from_params(
             {n: self.get_parameter(n).value for n in FAILURE_NAMES}, settings.deadband_compensation
         )
@@ -602,6 +605,11 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             candidate, _ = self._candidate(params)
         except (ControllerConfigError, ValueError, TypeError) as err:
             return SetParametersResult(successful=False, reason=str(err))
+        if candidate.scheme is Scheme.DYNAMICS:
+            try:
+                self.controller.dynamics_model()
+            except (FingerControlError, ValueError) as err:
+                return SetParametersResult(successful=False, reason=f"dynamics scheme: no plant model: {err}")
         relevant = any(p.name.split(".")[0] in _STIFFNESS_RELEVANT for p in params)
         if relevant and candidate != self.controller.settings:
             check = self.controller.check_settings(candidate)

@@ -134,13 +134,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import NamedTuple, Protocol
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from finger_control.controller_settings import ControllerSettings, Scheme, StiffnessCheck
 from finger_control.dead_zone import DeadZoneGuard
+from finger_control.dynamics_settings import DynamicsSettings
 from finger_control.errors import FingerKinematicsError, StiffnessInfeasibleError
 from finger_control.estimation import EstimationError, FusedPose, JointEstimate, JointStateEstimator
 from finger_control.fivebar_scalar import G8, H12, Q5, ScalarFiveBar, hessian_planes, jacobian_rows
@@ -151,6 +153,9 @@ from finger_control.load_distribution import distribute, inverse_relative_weight
 from finger_control.prestress import PrestressTracker, choose_signs
 from finger_control.stiffness import synthesize_joint_stiffness
 from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
+
+if TYPE_CHECKING:
+    from finger_control.chain_dynamics import ChainModel
 
 FloatArray = NDArray[np.float64]
 Quad = tuple[float, float, float, float]
@@ -164,6 +169,8 @@ _rem = math.remainder
 MAX_DT = 0.05
 #: Linear zone of the dead-zone pre-compensation, as a fraction of the dead zone (see _compensate).
 DEADBAND_LINEAR_FRACTION = 0.05
+#: Half-width of the central differences of the task's joint-space trajectory (dynamics scheme) [s].
+TRAJECTORY_STEP = 1e-3
 _MSG_INFEASIBLE = "desired stiffness not realisable at this pose: keeping the previous joint stiffness"
 
 
@@ -239,6 +246,8 @@ class LawConfig:
     torque_limit: Quad
     prestress: float
     load_weights: Quad = (1.0, 1.0, 1.0, 1.0)
+    #: the dynamics scheme's law and gains (None for the other schemes, whose laws ignore them).
+    dynamics: DynamicsSettings | None = None
 
     @classmethod
     def from_settings(cls, s: ControllerSettings) -> LawConfig:
@@ -253,6 +262,7 @@ class LawConfig:
             s.torque_limit,
             s.prestress,
             s.load_weights,
+            s.dynamics if s.scheme is Scheme.DYNAMICS else None,
         )
 
 
@@ -276,9 +286,19 @@ class _Cycle:
         zone: the drives' dead zone, joints 1, 3, 4, 5 [N*m]
             (``deadband_compensation``): the prestress keeps every total torque
             out of it (:mod:`finger_control.dead_zone`).
+        q: the pose of the independent joints' own pots theta1..theta5 [rad]:
+            the nominal closure of (theta1, theta3) as pots 1 and 3 read them
+            (the fused pose if that does not close); set for laws that need
+            the trajectory.
+        q2: those pots' (theta1, theta3) [rad] and rates [rad/s] (the given
+            velocities, or with ``velocity_cutoff > 0`` the pots differentiated
+            through the same low-pass), set with ``q``.
+        traj: the task's joint-space trajectory at this cycle, ``(theta1_d,
+            theta3_d, theta1_d', theta3_d', theta1_d'', theta3_d'')`` [rad,
+            rad/s, rad/s^2] (set for laws with ``needs_trajectory``).
     """
 
-    __slots__ = ("K", "c", "err", "errp", "gp", "hold_k", "hp", "rates", "zone")
+    __slots__ = ("K", "c", "err", "errp", "gp", "hold_k", "hp", "q", "q2", "rates", "traj", "zone")
 
     def __init__(self) -> None:
         self.err: Quad = _ZERO4
@@ -290,6 +310,9 @@ class _Cycle:
         self.c: G8 | None = None
         self.hold_k = False
         self.zone: Quad = _ZERO4
+        self.q: Q5 = (0.0, 0.0, 0.0, 0.0, 0.0)
+        self.q2: Quad = _ZERO4
+        self.traj: tuple[float, float, float, float, float, float] = (0.0,) * 6
 
 
 #: The planned pose's (x, y_c, phi_d) key, its pose, G8, H12 (or None) and joint errors [rad].
@@ -345,6 +368,8 @@ class _Law(Protocol):
     needs_hessian: bool
     #: the law needs the closure rows at the measured pose (the prestress).
     needs_closure_rows: bool
+    #: the law needs the measured pose and the task's joint-space trajectory (``_Cycle.q``, ``traj``).
+    needs_trajectory: bool
 
     def compute(self, ctx: _Cycle) -> LawOutput: ...
 
@@ -364,6 +389,8 @@ class JointBasedLaw:
         config: the law settings.
         settings: the controller settings (for the synthesis helper).
     """
+
+    needs_trajectory = False
 
     def __init__(self, config: LawConfig, settings: ControllerSettings) -> None:
         self.config = config
@@ -510,6 +537,7 @@ class OperationalLaw:
 
     needs_hessian = False
     needs_closure_rows = False
+    needs_trajectory = False
 
     def __init__(self, config: LawConfig) -> None:
         self.config = config
@@ -579,6 +607,7 @@ class BlendedLaw:
         self.config = new.config
         self.needs_hessian = old.needs_hessian or new.needs_hessian
         self.needs_closure_rows = old.needs_closure_rows or new.needs_closure_rows
+        self.needs_trajectory = old.needs_trajectory or new.needs_trajectory
         self._ramp = ScalarRamp(0.0, duration)
         self._ramp.retarget(1.0, t0)
         self._s = 0.0
@@ -658,6 +687,9 @@ class ComplianceController:
     Args:
         geometry: the finger's geometry.
         settings: the controller settings (validated as a whole).
+        dynamics_model: the plant model of the ``dynamics`` scheme (eq 7), or
+            the folder with the sim.yaml and hardware.yaml it is read from
+            (``None``: the project's config/), read when the scheme is first used.
 
     Example::
 
@@ -666,8 +698,16 @@ class ComplianceController:
         ctl.state.stiffness_realised
     """
 
-    def __init__(self, geometry: FiveBarGeometry, settings: ControllerSettings) -> None:
+    def __init__(
+        self,
+        geometry: FiveBarGeometry,
+        settings: ControllerSettings,
+        *,
+        dynamics_model: ChainModel | str | Path | None = None,
+    ) -> None:
         self.finger = FiveBar(geometry)
+        self._dyn_source = dynamics_model
+        self._dyn_model: ChainModel | None = None
         self._kin = ScalarFiveBar(geometry)
         self._settings = settings
         self._estimator = JointStateEstimator(self.finger, settings.estimation)
@@ -696,6 +736,9 @@ class ComplianceController:
         self._db_eps = DEADBAND_LINEAR_FRACTION
         self._qa_rate: tuple[float, float] = (0.0, 0.0)
         self._qa_rate_prev: tuple[float, float, float] | None = None
+        #: the dynamics scheme's differentiated pots 1, 3 (rates, and the last (t, theta1, theta3)).
+        self._q2_rate: tuple[float, float] = (0.0, 0.0)
+        self._q2_prev: tuple[float, float, float] | None = None
         self._plan: _PlanT | None = None
         #: the plan was made in the previous cycle and not synthesised on yet.
         self._plan_fresh = False
@@ -750,7 +793,26 @@ class ComplianceController:
             return ThreeActuatorLaw(cfg, self._out)
         if cfg.scheme is Scheme.OPERATIONAL:
             return OperationalLaw(cfg)
+        if cfg.scheme is Scheme.DYNAMICS:
+            from finger_control.chain_dynamics import ClosedChainDynamics
+            from finger_control.dynamics_scheme_law import DynamicsSchemeLaw
+
+            return DynamicsSchemeLaw(cfg, ClosedChainDynamics(self.finger, self.dynamics_model()))
         return JointBasedLaw(cfg, settings)
+
+    def dynamics_model(self) -> ChainModel:
+        """The ``dynamics`` scheme's plant model (read from its config folder on first use).
+
+        Raises:
+            StabilityError: a model parameter is missing or invalid.
+            ParamsFileError: a file is missing or malformed.
+        """
+        if self._dyn_model is None:
+            from finger_control.chain_dynamics import ChainModel
+
+            src = self._dyn_source
+            self._dyn_model = src if isinstance(src, ChainModel) else ChainModel.from_config(src)
+        return self._dyn_model
 
     # ---------------------------------------------------- actuator failure
     @property
@@ -881,6 +943,8 @@ class ComplianceController:
         self._phi_d = None
         self._qa_rate = (0.0, 0.0)
         self._qa_rate_prev = None
+        self._q2_rate = (0.0, 0.0)
+        self._q2_prev = None
         self._plan = None
         self._plan_fresh = False
         self._target_memo = None
@@ -995,6 +1059,9 @@ class ComplianceController:
         law = self._law
         need_h = law.needs_hessian
         ctx = self._ctx
+        if law.needs_trajectory:
+            ctx.q, ctx.q2 = self._independent(mm, vel, q, t)
+            ctx.traj = self._trajectory(task, t, penetration, point, phi_d)
         ctx.err, ctx.rates, ctx.K, ctx.zone = err4, rates, K, settings.deadband_compensation
         plan = None
         hold_k = False
@@ -1066,6 +1133,64 @@ class ComplianceController:
         )
         return np.array(tau)
 
+    def _independent(self, mm: Quad, vel: Quad, fused: Q5, t: float) -> tuple[Q5, Quad]:
+        """The independent coordinates as their own pots (joints 1, 3) read them, and the pose
+        the nominal closure gives there (see ``_Cycle.q``, ``_Cycle.q2``).
+
+        Seed 001 section 8 controls q2 as measured; the fused estimate would mix in the
+        other pots, whose fit a geometric error biases (section 8.2).
+        """
+        t1, t3 = mm[0], mm[1]
+        try:
+            qi, _ = self._kin.forward(t1, t3)
+        except FingerKinematicsError:
+            qi, t1, t3 = fused, fused[0], fused[2]
+        cutoff = self._settings.velocity_cutoff
+        if cutoff <= 0.0:
+            return qi, (t1, t3, vel[0], vel[1])
+        prev = self._q2_prev
+        w1, w3 = self._q2_rate
+        if prev is not None and t > prev[0]:
+            dt = t - prev[0]
+            alpha = 1.0 - math.exp(-2.0 * math.pi * cutoff * dt)
+            w1 = w1 + alpha * (_rem(t1 - prev[1], _TWO_PI) / dt - w1)
+            w3 = w3 + alpha * (_rem(t3 - prev[2], _TWO_PI) / dt - w3)
+            self._q2_rate = (w1, w3)
+        self._q2_prev = (t, t1, t3)
+        return qi, (t1, t3, w1, w3)
+
+    def _trajectory(
+        self, task: HybridTask, t: float, penetration: float, point: TaskPoint, phi_d: Quad
+    ) -> tuple[float, float, float, float, float, float]:
+        """The task's (theta1, theta3) targets and their rates and accelerations at ``t``.
+
+        Central differences over ``TRAJECTORY_STEP`` of the inverse kinematics of the task's
+        desired tip (a known function of time; its smooth steps have continuous
+        accelerations): rates [rad/s] and accelerations [rad/s^2]; zero where the plan
+        stands still or a neighbour point is unreachable.
+        """
+        h = TRAJECTORY_STEP
+        pm = task.point(t - h, penetration)
+        pp = task.point(t + h, penetration)
+        q1, q3 = phi_d[0], phi_d[1]
+        if pm.x == point.x and pm.y == point.y and pp.x == point.x and pp.y == point.y:
+            return q1, q3, 0.0, 0.0, 0.0, 0.0
+        try:
+            qm = self._kin.inverse(pm.x, pm.y)
+            qp = self._kin.inverse(pp.x, pp.y)
+        except FingerKinematicsError:
+            return q1, q3, 0.0, 0.0, 0.0, 0.0
+        dm1, dm3 = _rem(qm[0] - q1, _TWO_PI), _rem(qm[2] - q3, _TWO_PI)
+        dp1, dp3 = _rem(qp[0] - q1, _TWO_PI), _rem(qp[2] - q3, _TWO_PI)
+        return (
+            q1,
+            q3,
+            (dp1 - dm1) / (2.0 * h),
+            (dp3 - dm3) / (2.0 * h),
+            (dp1 + dm1) / (h * h),
+            (dp3 + dm3) / (h * h),
+        )
+
     def _restart(self, tip: tuple[float, float], t: float) -> None:
         """(Re)start: the task from the measured tip, the torque scale from 0, a fresh law."""
         settings = self._settings
@@ -1078,6 +1203,8 @@ class ComplianceController:
         self._phi_d = None
         self._qa_rate = (0.0, 0.0)
         self._qa_rate_prev = None
+        self._q2_rate = (0.0, 0.0)
+        self._q2_prev = None
         self._plan = None
         self._plan_fresh = False
         self._law = self._make_law(settings)

@@ -29,6 +29,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from finger_control.dynamics_laws import DynamicsLaw
+from finger_control.dynamics_settings import DynamicsConfigError, DynamicsSettings
 from finger_control.errors import FingerControlError, FingerKinematicsError, StiffnessInfeasibleError
 from finger_control.estimation import EstimationSettings
 from finger_control.hybrid_task import ForceSettings, TaskConfigError, TaskMode, TaskSettings
@@ -53,11 +55,15 @@ class Scheme(StrEnum):
     ``joint_based``: the paper's proposal, four independent joint springs
     (eqs 34-40). ``operational``: the former scheme of section 2, the tip
     stiffness mapped to the two base joints through the Jacobian (eqs 1-3),
-    joints 4 and 5 idle.
+    joints 4 and 5 idle. ``dynamics``: no stiffness design; model-based
+    tracking of the task's tip trajectory for free space, the closed-chain
+    inverse dynamics (seed 001 eq 12) with the law of ``dynamics.law`` (eqs
+    17, 18, 29, 30; :mod:`finger_control.dynamics_laws`).
     """
 
     JOINT_BASED = "joint_based"
     OPERATIONAL = "operational"
+    DYNAMICS = "dynamics"
 
 
 def _quad(value: Any, name: str) -> Quad:
@@ -119,6 +125,8 @@ class ControllerSettings:
         estimation: tolerances of the pot fusion.
         check_samples: poses along the slide at which a stiffness is checked
             for realisability, >= 2.
+        dynamics: law and gains of the ``dynamics`` scheme
+            (:class:`finger_control.dynamics_settings.DynamicsSettings`).
 
     Raises:
         ControllerConfigError: a value is out of range or the stiffness is not
@@ -143,6 +151,7 @@ class ControllerSettings:
     force: ForceSettings = field(default_factory=ForceSettings)
     estimation: EstimationSettings = field(default_factory=EstimationSettings)
     check_samples: int = 7
+    dynamics: DynamicsSettings = field(default_factory=DynamicsSettings)
 
     def __post_init__(self) -> None:
         try:
@@ -215,6 +224,7 @@ class ControllerSettings:
             ("task", TaskSettings),
             ("force", ForceSettings),
             ("estimation", EstimationSettings),
+            ("dynamics", DynamicsSettings),
         ):
             if not isinstance(getattr(self, name), kind):
                 raise ControllerConfigError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
@@ -253,6 +263,7 @@ class ControllerSettings:
             "stiffness_pose": self.stiffness_pose,
             "check_samples": self.check_samples,
             "estimation.residual_threshold": self.estimation.residual_threshold,
+            **self.dynamics.to_params(),
         }
         for f in fields(TaskSettings):
             value = getattr(self.task, f.name)
@@ -290,7 +301,8 @@ class ControllerSettings:
                     merged["estimation.residual_threshold"], "estimation.residual_threshold"
                 ),
             )
-        except (TaskConfigError, ValueError, TypeError) as err:
+            dynamics = DynamicsSettings.from_merged(merged)
+        except (TaskConfigError, DynamicsConfigError, ValueError, TypeError) as err:
             raise ControllerConfigError(str(err)) from err
         return cls(
             stiffness=Stiffness2(
@@ -315,6 +327,7 @@ class ControllerSettings:
             force=force,
             estimation=estimation,
             check_samples=merged["check_samples"],
+            dynamics=dynamics,
         )
 
     # -------------------------------------------------------- realisability
@@ -332,7 +345,8 @@ class ControllerSettings:
 
         For the ``operational`` scheme every symmetric positive definite K
         maps through the Jacobian (eq 1), so only the matrix itself is
-        checked. For ``joint_based`` the joint stiffnesses of eq 34 must lie
+        checked (``dynamics`` designs no stiffness: likewise). For ``joint_based``
+        the joint stiffnesses of eq 34 must lie
         in ``[k_min, k_max]``: at the current pose with the torques applied
         now (when given), and at every pose the task rests at (the wall
         slide's contact points from ``x_start`` to ``x_end``, the desired tip
@@ -366,7 +380,7 @@ class ControllerSettings:
                 f"K {_fmt(k)} N/m is not positive definite "
                 f"(smallest eigenvalue {k.min_eigenvalue():.6g} N/m); nearest achievable {_fmt(near)} N/m",
             )
-        if self.scheme is Scheme.OPERATIONAL:
+        if self.scheme is not Scheme.JOINT_BASED:
             return StiffnessCheck(True, k, "")
         poses = self._check_poses(finger, q_current, tau_current, q_target)
         if isinstance(poses, str):
@@ -570,8 +584,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "scheme",
         "string",
-        "stiffness scheme: joint_based (seed 000 eqs 34-40, four joint springs) or "
-        "operational (the former scheme, eqs 1-3, two base joints)",
+        "stiffness scheme: joint_based (seed 000 eqs 34-40, four joint springs), "
+        "operational (the former scheme, eqs 1-3, two base joints) or dynamics "
+        "(free-space tracking by the closed-chain inverse dynamics, seed 001 eqs 12, 17-18, 29-30)",
         choices=tuple(s.value for s in Scheme),
     ),
     ParamSpec("preload_correction", "bool", "include the T_phi . H term of eq 34 with the applied torques"),
@@ -646,7 +661,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "task.mode",
         "string",
-        "task: wall_slide (seed 000 section 5) or hold",
+        "task: wall_slide (seed 000 section 5), hold, or free_slide (the slide at y = hold_y "
+        "in free space)",
         choices=tuple(m.value for m in TaskMode),
     ),
     ParamSpec("task.wall_y", "double", "wall surface y [m] (the wall occupies y >= wall_y)", -1.0, 1.0),
@@ -670,5 +686,38 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         "force.correction_limit", "double", "bound on the force correction of the penetration [m]", 0.0, 0.05
+    ),
+    ParamSpec(
+        "dynamics.law",
+        "string",
+        "dynamics scheme's law (seed 001): augmented_pd (eq 17), computed_torque (eq 18), "
+        "amended_pd (eq 29) or amended_computed_torque (eq 30; 29, 30 feed back only through "
+        "the independent joints 1, 3)",
+        choices=tuple(v.value for v in DynamicsLaw),
+    ),
+    ParamSpec(
+        "dynamics.kp",
+        "double_array",
+        "K_P of the PD laws (eqs 17, 29) on theta1, theta3 [N*m/rad]",
+        1e-3,
+        100.0,
+    ),
+    ParamSpec(
+        "dynamics.kd",
+        "double_array",
+        "K_D of the PD laws (eqs 17, 29) on theta1, theta3 [N*m*s/rad]",
+        0.0,
+        10.0,
+    ),
+    ParamSpec(
+        "dynamics.bandwidth",
+        "double",
+        "natural frequency of the computed-torque laws' error dynamics (eqs 18, 30), "
+        "K_P = (2 pi f)^2, K_D = 2 z (2 pi f) [Hz]",
+        0.1,
+        200.0,
+    ),
+    ParamSpec(
+        "dynamics.damping_ratio", "double", "damping ratio z of the computed-torque laws [1]", 0.05, 10.0
     ),
 )

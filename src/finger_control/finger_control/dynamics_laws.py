@@ -91,11 +91,11 @@ def control_torques(
     terms: ChainTerms,
     error: ArrayLike,
     error_rate: ArrayLike,
+    *,
     desired_rates: ArrayLike,
     desired_accelerations: ArrayLike,
     kp: ArrayLike,
     kd: ArrayLike,
-    *,
     weights: ArrayLike | None = None,
     prestress: ArrayLike | None = None,
 ) -> DynamicsCommand:

@@ -25,6 +25,11 @@ Timeline of ``wall_slide`` (times from the task start ``t0`` [s]):
 ``hold`` mode moves to ``(hold_x, hold_y)`` the same way and stays there (no
 force target): the set-up for stiffness measurements.
 
+``free_slide`` runs the timeline of ``wall_slide`` in free space: approach to
+``(x_start, hold_y)``, dwell, slide in x to ``x_end`` at ``y = hold_y``, with
+``back_and_forth`` back again; no force target, never pressing (the free-space
+path of the ``dynamics`` scheme, seed 001 section 8).
+
 All positions in the base frame [m] (docs/ARCHITECTURE.md), times in s.
 """
 
@@ -48,6 +53,7 @@ class TaskMode(StrEnum):
 
     HOLD = "hold"
     WALL_SLIDE = "wall_slide"
+    FREE_SLIDE = "free_slide"
 
 
 class TaskPhase(StrEnum):
@@ -70,7 +76,8 @@ class TaskSettings:
     """The fingertip trajectory.
 
     Attributes:
-        mode: ``hold`` or ``wall_slide``.
+        mode: ``hold``, ``wall_slide`` or ``free_slide`` (the slide at
+            ``y = hold_y`` in free space).
         wall_y: the wall surface, ``y = wall_y`` [m, base frame]; the wall
             occupies ``y >= wall_y``.
         x_start: slide start [m].
@@ -82,7 +89,7 @@ class TaskSettings:
             and forth) before sliding [s], >= 0.
         back_and_forth: slide back and forth between the ends for ever.
         hold_x: ``hold`` mode target x [m].
-        hold_y: ``hold`` mode target y [m].
+        hold_y: ``hold`` mode target y [m]; the y of the ``free_slide``.
 
     Raises:
         TaskConfigError: a value is not finite or out of range.
@@ -146,7 +153,8 @@ class TaskSettings:
         """Where the tip is expected to rest along the task [m, base frame].
 
         ``wall_slide``: ``samples`` points on the wall surface from ``x_start``
-        to ``x_end``; ``hold``: the hold point.
+        to ``x_end``; ``free_slide``: the same x at ``y = hold_y``; ``hold``: the
+        hold point.
 
         Args:
             samples: number of points along the slide, >= 2.
@@ -154,7 +162,8 @@ class TaskSettings:
         if self.mode is TaskMode.HOLD:
             return [(self.hold_x, self.hold_y)]
         n = max(int(samples), 2)
-        return [(self.x_start + (self.x_end - self.x_start) * i / (n - 1), self.wall_y) for i in range(n)]
+        y = self.hold_y if self.mode is TaskMode.FREE_SLIDE else self.wall_y
+        return [(self.x_start + (self.x_end - self.x_start) * i / (n - 1), y) for i in range(n)]
 
 
 @dataclass(frozen=True)
@@ -225,7 +234,7 @@ class HybridTask:
             t: time [s] on the caller's clock.
             penetration: ``dy`` [m], how far inside the wall the desired tip
                 lies while pressing (eq 41: ``F_target / K_yy`` plus any
-                force correction); ignored in ``hold`` mode.
+                force correction); ignored in ``hold`` and ``free_slide`` mode.
 
         Returns:
             The desired point, its phase and whether the task presses.
@@ -234,6 +243,8 @@ class HybridTask:
         tau = t - self.t0
         if cfg.mode is TaskMode.HOLD:
             gx, gy = cfg.hold_x, cfg.hold_y
+        elif cfg.mode is TaskMode.FREE_SLIDE:
+            gx, gy = cfg.x_start, cfg.hold_y
         else:
             gx, gy = cfg.x_start, cfg.wall_y + penetration
         if tau < cfg.approach_time:
@@ -243,22 +254,23 @@ class HybridTask:
         if cfg.mode is TaskMode.HOLD:
             return TaskPoint(gx, gy, TaskPhase.HOLD, False)
         tau -= cfg.approach_time
+        press = cfg.mode is TaskMode.WALL_SLIDE
         if tau < cfg.dwell_time:
-            return TaskPoint(gx, gy, TaskPhase.DWELL, True)
+            return TaskPoint(gx, gy, TaskPhase.DWELL, press)
         tau -= cfg.dwell_time
         x0, x1 = cfg.x_start, cfg.x_end
         if not cfg.back_and_forth:
             if self._slide > 0.0 and tau < self._slide:
                 s = smooth_step(tau / self._slide)
-                return TaskPoint(x0 + s * (x1 - x0), gy, TaskPhase.SLIDE, True)
-            return TaskPoint(x1, gy, TaskPhase.HOLD, True)
+                return TaskPoint(x0 + s * (x1 - x0), gy, TaskPhase.SLIDE, press)
+            return TaskPoint(x1, gy, TaskPhase.HOLD, press)
         period = self._slide + cfg.dwell_time
         if period <= 0.0:
-            return TaskPoint(x1, gy, TaskPhase.HOLD, True)
+            return TaskPoint(x1, gy, TaskPhase.HOLD, press)
         n = math.floor(tau / period)
         r = tau - n * period
         a, b = (x0, x1) if n % 2 == 0 else (x1, x0)
         if r < self._slide:
             s = smooth_step(r / self._slide)
-            return TaskPoint(a + s * (b - a), gy, TaskPhase.SLIDE, True)
-        return TaskPoint(b, gy, TaskPhase.DWELL, True)
+            return TaskPoint(a + s * (b - a), gy, TaskPhase.SLIDE, press)
+        return TaskPoint(b, gy, TaskPhase.DWELL, press)

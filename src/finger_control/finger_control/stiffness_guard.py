@@ -17,6 +17,9 @@ motor side], ``rotor_viscous``, ``speed_droop``, ``gear_damping``
 [N*m*s/rad], ``time_constant`` [s], ``gear_stiffness`` [N*m/rad]; from
 ``hardware.yaml`` ``actuators.gear_ratio``. ``stability.without_droop``
 replaces the droop by 0 (a plant whose motors have no speed droop).
+For the ``dynamics`` scheme (no stiffness) :meth:`StiffnessGuard.check` checks
+the law's joint-space PD gains instead (:func:`dynamics_feedback`): the
+feed-forward of the model does not enter the loop linearised at rest.
 The loop's rate is the controller's ``control_rate`` [Hz], its joint damping
 and velocity filter those of the settings, the margin ``stability.min_decay_rate``
 [1/s]. Pure: no rclpy.
@@ -30,11 +33,15 @@ from pathlib import Path
 
 import numpy as np
 
-from finger_control.controller_settings import ControllerSettings, StiffnessCheck
+from finger_control.chain_dynamics import ChainModel, ClosedChainDynamics
+from finger_control.controller_settings import ControllerSettings, Scheme, StiffnessCheck
+from finger_control.dynamics_settings import DynamicsSettings
 from finger_control.errors import FingerKinematicsError, StiffnessInfeasibleError
-from finger_control.kinematics import FiveBar
+from finger_control.kinematics import ACTUATED_JOINTS, FiveBar
+from finger_control.redundancy import weighted_right_pseudo_inverse
 from finger_control.stability import (
     DEFAULT_MIN_DECAY_RATE,
+    Feedback,
     LoopModel,
     PlantModel,
     StabilityError,
@@ -48,6 +55,31 @@ from finger_control.stiffness_ramp import Stiffness2
 
 #: Task poses at which stability is checked (start, middle, end of the slide).
 STABILITY_SAMPLES = 3
+
+
+def dynamics_feedback(
+    dynamics: DynamicsSettings, A: np.ndarray, G: np.ndarray, load_weights: Sequence[float] | None = None
+) -> Feedback:
+    """The linear feedback of a ``dynamics`` law about a rest pose (seed 001 eqs 17, 18, 29, 30).
+
+    ``c = -B K (q2 - q2_eq) - B D q2'`` with ``B = (A^T)^+_M`` (eqs 17, 18) or ``(I; 0)``
+    (eqs 29, 30), ``K = K_P``, ``D = K_D`` (PD laws) or ``Gb K_P``, ``Gb K_D`` (computed torque).
+
+    Args:
+        dynamics: the law and its gains.
+        A: d(theta1, theta3, theta4, theta5)/d(theta1, theta3) (4, 2) at the pose.
+        G: the reduced mass matrix there (2, 2) [kg*m^2].
+        load_weights: M of eq 12 (4); ``None`` is I.
+    """
+    kp, kd = dynamics.gains()
+    K, D = np.diag(kp), np.diag(kd)
+    if dynamics.law.computed_torque:
+        K, D = G @ K, G @ D
+    if dynamics.law.amended:
+        B = np.vstack([np.eye(2), np.zeros((2, 2))])
+    else:
+        B = weighted_right_pseudo_inverse(A, None if load_weights is None else np.asarray(load_weights))
+    return Feedback(B @ K, B @ D)
 
 
 @dataclass(frozen=True)
@@ -127,6 +159,8 @@ class StiffnessGuard:
             ``ok``; when not, the nearest stable K (the request scaled down) and the reason.
         """
         k = stiffness if stiffness is not None else settings.stiffness
+        if settings.scheme is Scheme.DYNAMICS:
+            return self.check_dynamics(settings, k)
         K = np.array([[k.xx, k.xy], [k.xy, k.yy]])
         try:
             poses = self.poses(settings)
@@ -147,6 +181,35 @@ class StiffnessGuard:
             nearest,
             f"K {_fmt(k)} N/m: closed loop {result.reason} ({where}, plant {self.describe()}); "
             f"nearest stable {_fmt(nearest)} N/m ({near.scale:.3g} K)",
+        )
+
+    def check_dynamics(self, settings: ControllerSettings, stiffness: Stiffness2) -> StiffnessCheck:
+        """Is the ``dynamics`` law's linearised loop stable at the task's rest poses?
+
+        Returns:
+            ``ok`` with ``stiffness`` unchanged (the scheme has none); when not ok, the reason.
+        """
+        model = self.loop(settings)
+        dyn = ClosedChainDynamics(self.finger, ChainModel(self.plant.links))
+        weights = settings.load_weights
+        w = None if weights[0] == weights[1] == weights[2] == weights[3] else weights
+        try:
+            results = []
+            for q in self.poses(settings):
+                G = dyn.terms_at(q, np.zeros(2)).G
+                A = self.finger.closure_jacobian(q)[list(ACTUATED_JOINTS)]
+                results.append(model.check(q, dynamics_feedback(settings.dynamics, A, G, w)))
+            result = worst(results)
+        except FingerKinematicsError as err:
+            return StiffnessCheck(False, stiffness, f"stability not checkable: {err}")
+        if result.stable:
+            return StiffnessCheck(True, stiffness, "")
+        d = settings.dynamics
+        return StiffnessCheck(
+            False,
+            stiffness,
+            f"dynamics law {d.law.value} (eq {d.law.equation}) with gains {d.gains()}: closed loop "
+            f"{result.reason} (at {self.rate:g} Hz, plant {self.describe()}); lower the gains",
         )
 
     def describe(self) -> str:

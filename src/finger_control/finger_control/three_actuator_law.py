@@ -46,6 +46,8 @@ class ThreeActuatorLaw:
         out: the actuator out (0..3).
     """
 
+    needs_trajectory = False
+
     def __init__(self, config: LawConfig, out: int) -> None:
         self.config = config
         self.out = out
