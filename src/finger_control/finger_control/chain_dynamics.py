@@ -288,7 +288,8 @@ class ClosedChainDynamics:
         """
         qq = np.asarray(q, dtype=float)
         a1, a2, a3, a4 = _absolute(qq)
-        w1, w2, w3, w4 = (np.asarray(F, dtype=float) @ np.asarray(rates, dtype=float)).tolist()
+        w = np.asarray(F, dtype=float) @ np.asarray(rates, dtype=float)
+        w1, w2, w3, w4 = float(w[0]), float(w[1]), float(w[2]), float(w[3])
         g = self.finger.geometry
         d = g.l2 - g.l5
         s = math.sin(a2 - a4)
