@@ -32,6 +32,8 @@ approach:
   beyond what the model makes of the same torques (``A_p^T c - A^T c``) [mN*m] (RMS and max);
 * ``f_cmd``: the same of the commanded torques (the law's, plus the controller's dead-zone
   pre-compensation) [mN*m] (RMS and max);
+* the controller's cost per cycle (``ComplianceController.update`` alone, on the pots of a
+  moving pose, median over 2000 cycles) for each law and for the default joint-based scheme [us];
 * ``c_int``: the internal torques ``|N_{A_p^T} c|`` the plant's structure equilibrates [mN*m] (RMS).
 """
 
@@ -128,6 +130,29 @@ def run(law: DynamicsLaw, offset: float, cycles: int, nominal: FiveBar, plant: F
     arr = np.array(rows)
     wall = time.perf_counter() - t0
     return Run(law, offset, arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4], arr[:, 5], wall, status)
+
+
+def cycle_cost(scheme: str, law: DynamicsLaw, cycles: int = 2000) -> float:
+    """Median wall time of one ``ComplianceController.update`` [s] along the free path."""
+    from finger_control.controller import ComplianceController
+    from finger_control.controller_settings import ControllerSettings
+
+    shared = load_params(CONFIG / "finger.yaml")
+    params = {**shared, **load_params(CONFIG / "controller.yaml", node_name="compliance_controller")}
+    params.update(controller_overrides(law))
+    params["scheme"] = scheme
+    settings = ControllerSettings.from_params(params)
+    geometry = FiveBarGeometry.from_params(shared)
+    ctl = ComplianceController(geometry, settings)
+    finger = FiveBar(geometry)
+    times = []
+    for n in range(cycles):
+        q = finger.inverse((-0.020 + 0.01 * math.sin(0.005 * n), PATH_Y))
+        pots = (float(q[0]), float(q[2]), float(q[3]), float(q[4]))
+        t0 = time.perf_counter()
+        ctl.update(pots, None, None, n * 1e-3)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
 
 
 def path_analysis(nominal: FiveBar, plant: FiveBar, samples: int = 33) -> dict[str, np.ndarray]:
@@ -266,6 +291,9 @@ def main() -> int:
             f"{et * 1e3:.3f} / {etm * 1e3:.3f} | {fp * 1e3:.2f} / {fpm * 1e3:.2f} | "
             f"{fc * 1e3:.2f} / {fcm * 1e3:.2f} | {ci * 1e3:.1f} |"
         )
+    costs = [f"joint_based {cycle_cost('joint_based', DynamicsLaw.AMENDED_PD) * 1e6:.0f}"]
+    costs += [f"{law.value} {cycle_cost('dynamics', law) * 1e6:.0f}" for law in DynamicsLaw]
+    print(f"controller update, median [us]: {', '.join(costs)}")
     for path in plot(paths, runs, args.out):
         print(f"figure: {path.relative_to(REPO) if path.is_relative_to(REPO) else path}")
     return 0

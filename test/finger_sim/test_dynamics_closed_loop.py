@@ -109,7 +109,7 @@ def test_offset_moves_the_closed_loop_pose_as_the_displaced_kinematics_says() ->
     assert np.linalg.norm((tip_off - tip_nom) - shift) < 0.1 * np.linalg.norm(shift)
 
 
-@pytest.mark.parametrize(("law", "rms_bound"), [("amended_pd", 1.0e-3), ("augmented_pd", 1.0e-3)])
+@pytest.mark.parametrize(("law", "rms_bound"), [("amended_pd", 0.4e-3), ("amended_computed_torque", 0.6e-3)])
 def test_dynamics_scheme_tracks_a_free_space_path(law: str, rms_bound: float) -> None:
     """The free slide (32 mm in 0.4 s, peak 150 mm/s), back and forth: the true tip follows the desired
     tip within ``rms_bound`` [m] RMS on the nominal plant, and the error is not the plan's standstill."""

@@ -25,8 +25,9 @@ diagonal of ``K_P`` on joints 1, 3 [N*m/rad] (computed torque: of ``Gb K_P``);
 joint-space stiffness on joints 1, 3 (the realised tip stiffness reported is
 that mapped to the tip, eq 34 with it).
 
-About 0.1-0.2 ms a cycle in CPython (numpy on 2x2 and 4x2 arrays; the other
-schemes' cycles are scalar code, see :mod:`finger_control.controller`).
+A cycle costs a median 165-204 us in CPython against 31 us for the joint-based
+scheme (``bench/bench_dynamics.py``): numpy on 2x2 and 4x2 arrays, where the
+other schemes' cycles are scalar code (:mod:`finger_control.controller`).
 Units: SI; actuator order joints 1, 3, 4, 5.
 """
 
