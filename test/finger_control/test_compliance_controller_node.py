@@ -438,3 +438,25 @@ def test_in_cycle_law_stops_and_resets_when_the_drives_go_off(rig: Rig) -> None:
     first = law.on_cycle(sample(5000))  # the drives are back
     assert rig.controller.commanding
     assert first == (0.0, 0.0, 0.0, 0.0)  # ramped in afresh from zero
+
+
+def test_dynamics_scheme_runs_and_its_gains_are_checked(ros_context: Any) -> None:
+    """scheme: dynamics (seed 001 eqs 17, 18, 29, 30) in the node: it commands about the hold target
+    (amended PD: the feedback on joints 1, 3), an unstable gain is rejected with the reason, a change
+    of law is applied (augmented PD spreads the feedback over four drives)."""
+    rig = Rig(ros_context, {"scheme": "dynamics", "prestress": 0.0, "deadband_compensation": [0.0] * 4})
+    try:
+        amended = rig.steady_command()
+        assert np.abs(amended[:2]).max() > 1e-3
+        (res,) = rig.set(dynamics__kp=[80.0, 80.0])
+        assert not res.successful and "lower the gains" in res.reason, res.reason
+        assert rig.get("dynamics.kp") == [[16.0, 16.0]]
+        (res,) = rig.set(dynamics__law="eq17")
+        assert not res.successful
+        (res,) = rig.set(dynamics__law="augmented_pd")
+        assert res.successful, res.reason
+        rig.commands.clear()
+        standard = rig.steady_command()
+        assert np.abs(standard[2:]).max() > 1e-4 and np.abs(standard - amended).max() > 1e-4
+    finally:
+        rig.close()

@@ -321,7 +321,8 @@ def _descriptor(spec: ParamSpec, extra: str = "") -> ParameterDescriptor:
                 FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)
             ]
         else:
-            d.additional_constraints = f"four elements, each in [{spec.lo:g}, {spec.hi:g}]"
+            count = "four" if spec.size == 4 else str(spec.size)
+            d.additional_constraints = f"{count} elements, each in [{spec.lo:g}, {spec.hi:g}]"
     if spec.kind == "integer" and spec.lo is not None and spec.hi is not None:
         d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
     return d
@@ -333,8 +334,10 @@ def _check_spec(spec: ParamSpec, value: Any) -> str | None:
         return f"{spec.name} must be one of {list(spec.choices)}, got {value!r}"
     if spec.kind == "double_array":
         items = list(value)
-        if len(items) != 4:
-            return f"{spec.name} must have four elements (joints 1, 3, 4, 5), got {len(items)}"
+        if len(items) != spec.size:
+            if spec.size == 4:
+                return f"{spec.name} must have four elements (joints 1, 3, 4, 5), got {len(items)}"
+            return f"{spec.name} must have {spec.size} elements (theta1, theta3), got {len(items)}"
         for v in items:
             if (
                 not math.isfinite(v)

@@ -568,6 +568,7 @@ class ParamSpec(NamedTuple):
         hi: upper bound, or None.
         choices: allowed strings, or None.
         read_only: set only at start-up.
+        size: number of elements of a ``double_array`` (4: joints 1, 3, 4, 5; 2: theta1, theta3).
     """
 
     name: str
@@ -577,6 +578,7 @@ class ParamSpec(NamedTuple):
     hi: float | None = None
     choices: tuple[str, ...] | None = None
     read_only: bool = False
+    size: int = 4
 
 
 #: The core's parameters (the node adds its own: rates, timeouts, topics).
@@ -701,6 +703,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "K_P of the PD laws (eqs 17, 29) on theta1, theta3 [N*m/rad]",
         1e-3,
         100.0,
+        size=2,
     ),
     ParamSpec(
         "dynamics.kd",
@@ -708,6 +711,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "K_D of the PD laws (eqs 17, 29) on theta1, theta3 [N*m*s/rad]",
         0.0,
         10.0,
+        size=2,
     ),
     ParamSpec(
         "dynamics.bandwidth",
