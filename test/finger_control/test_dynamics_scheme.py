@@ -44,8 +44,8 @@ def settings(**changes: Any) -> ControllerSettings:
 
 def test_dynamics_parameters_round_trip_and_are_validated() -> None:
     names = {spec.name: spec for spec in PARAMETERS}
-    for name in ("dynamics.law", "dynamics.kp", "dynamics.kd", "dynamics.bandwidth", "dynamics.damping_ratio"):
-        assert name in names and names[name].description
+    for short in ("law", "kp", "kd", "bandwidth", "damping_ratio"):
+        assert f"dynamics.{short}" in names and names[f"dynamics.{short}"].description
     assert set(names["dynamics.law"].choices or ()) == {v.value for v in DynamicsLaw}
     assert "dynamics" in (names["scheme"].choices or ())
     s = settings(scheme="dynamics", **{"dynamics.law": "computed_torque", "dynamics.kp": [3.0, 5.0]})
@@ -53,7 +53,8 @@ def test_dynamics_parameters_round_trip_and_are_validated() -> None:
     assert ControllerSettings.from_params(s.to_params(), base=ControllerSettings()) == s
     kp, kd = s.dynamics.gains()  # computed torque: from bandwidth and damping ratio
     w = 2 * np.pi * s.dynamics.bandwidth
-    assert kp == pytest.approx((w * w, w * w)) and kd == pytest.approx((2 * s.dynamics.damping_ratio * w,) * 2)
+    assert kp == pytest.approx((w * w, w * w))
+    assert kd == pytest.approx((2 * s.dynamics.damping_ratio * w,) * 2)
     assert replace(s.dynamics, law=DynamicsLaw.AMENDED_PD).gains() == ((3.0, 5.0), s.dynamics.kd)
     for bad, why in (
         ({"dynamics.law": "eq17"}, "dynamics.law"),
@@ -169,5 +170,7 @@ def test_guard_checks_the_dynamics_gains() -> None:
     high = settings(scheme="dynamics", **FREE, **{"dynamics.kp": [80.0, 80.0]})
     verdict = guard.check(high)
     assert not verdict.ok and "lower the gains" in verdict.reason and "amended_pd" in verdict.reason
-    fast = settings(scheme="dynamics", **FREE, **{"dynamics.law": "computed_torque", "dynamics.bandwidth": 150.0})
+    fast = settings(
+        scheme="dynamics", **FREE, **{"dynamics.law": "computed_torque", "dynamics.bandwidth": 150.0}
+    )
     assert not guard.check(fast).ok
