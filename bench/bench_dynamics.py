@@ -1,7 +1,7 @@
 """Dynamics-based control with a misplaced drive unit (seed 001 section 8.4): S, parasitic torques, tracking.
 
 Run: ``nice -n 19 .venv/bin/python bench/bench_dynamics.py [--cycles 3200] [--offsets 0.05,-0.05]
-[--out docs/figures/dynamics]`` from the checkout (after ``make install``). ROS-free and
+[--out docs/figures/dynamics] [--set NAME=YAML ...]`` from the checkout (after ``make install``). ROS-free and
 deterministic: ``finger_sim.closed_loop.ClosedLoop`` (simulator with backlash, friction, the
 drives' lag and speed droop; driver core; the compliance controller with ``scheme: dynamics``)
 stepped one 1 ms cycle at a time along a free-space tip path: ``task.mode free_slide`` at
@@ -83,8 +83,13 @@ class Run:
     status: str
 
 
+#: Extra controller parameters (``--set``), applied over the path's.
+EXTRA: dict[str, object] = {}
+
+
 def controller_overrides(law: DynamicsLaw) -> dict[str, object]:
     return {
+        **EXTRA,
         "scheme": "dynamics",
         "dynamics.law": law.value,
         "task.mode": "free_slide",
@@ -240,7 +245,19 @@ def main() -> int:
         "--offsets", default="0.05,-0.05", help="base offsets along x as fractions of l1 (0.05,-0.05)"
     )
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "figures" / "dynamics")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=YAML",
+        help="a controller parameter for every run, e.g. prestress=0.0 (repeatable)",
+    )
     args = parser.parse_args()
+    import yaml
+
+    for item in args.set:
+        name, _, value = item.partition("=")
+        EXTRA[name.strip()] = yaml.safe_load(value)
     geometry = FiveBarGeometry.from_params_file(CONFIG / "finger.yaml")
     offsets = [float(v) * geometry.l1 for v in args.offsets.split(",") if v.strip()]
     nominal = FiveBar(geometry)
@@ -254,6 +271,7 @@ def main() -> int:
         f"path: y = {PATH_Y * 1e3:g} mm, x_start..x_end of config/finger.yaml, {SLIDE:g} s per slide, "
         f"dwell {DWELL:g} s; prestress {float(ctl['prestress']):g} N*m; base offsets "
         f"{[round(o * 1e3, 3) for o in offsets]} mm ({args.offsets} l1) along x; statistics from cycle {SKIP}"
+        + (f"; controller {EXTRA}" if EXTRA else "")
     )
     paths = {off: path_analysis(nominal, plant) for off, plant in plants.items()}
     for off, pa in paths.items():
