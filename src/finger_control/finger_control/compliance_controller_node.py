@@ -86,6 +86,7 @@ from finger_control.controller_settings import (
     ControllerConfigError,
     ControllerSettings,
     ParamSpec,
+    Scheme,
 )
 from finger_control.cycle_record_publisher import CycleRecordPublisher
 from finger_control.errors import FingerControlError
@@ -250,7 +251,7 @@ NODE_PARAMETERS += (
 )
 _NODE_NAMES = frozenset(spec.name for spec, _ in NODE_PARAMETERS)
 #: Changes of these may change whether the loop is stable (besides _STIFFNESS_RELEVANT).
-_STABILITY_RELEVANT = ("damping", "velocity_cutoff")
+_STABILITY_RELEVANT = ("damping", "velocity_cutoff", "dynamics")
 _ZERO_STAMP = RosTime().to_msg()
 
 
@@ -320,7 +321,8 @@ def _descriptor(spec: ParamSpec, extra: str = "") -> ParameterDescriptor:
                 FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)
             ]
         else:
-            d.additional_constraints = f"four elements, each in [{spec.lo:g}, {spec.hi:g}]"
+            count = "four" if spec.size == 4 else str(spec.size)
+            d.additional_constraints = f"{count} elements, each in [{spec.lo:g}, {spec.hi:g}]"
     if spec.kind == "integer" and spec.lo is not None and spec.hi is not None:
         d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
     return d
@@ -332,8 +334,10 @@ def _check_spec(spec: ParamSpec, value: Any) -> str | None:
         return f"{spec.name} must be one of {list(spec.choices)}, got {value!r}"
     if spec.kind == "double_array":
         items = list(value)
-        if len(items) != 4:
-            return f"{spec.name} must have four elements (joints 1, 3, 4, 5), got {len(items)}"
+        if len(items) != spec.size:
+            if spec.size == 4:
+                return f"{spec.name} must have four elements (joints 1, 3, 4, 5), got {len(items)}"
+            return f"{spec.name} must have {spec.size} elements (theta1, theta3), got {len(items)}"
         for v in items:
             if (
                 not math.isfinite(v)
@@ -379,7 +383,9 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             if reason:
                 raise ControllerConfigError(reason)
         settings = ControllerSettings.from_params(values)
-        self.controller = ComplianceController(geometry, settings)
+        #: the dynamics scheme's plant model is read from the folder the stability check uses.
+        plant_config = str(self.get_parameter("stability.plant_config").value) or None
+        self.controller = ComplianceController(geometry, settings, dynamics_model=plant_config)
         failure = FailureConfig.from_params(
             {n: self.get_parameter(n).value for n in FAILURE_NAMES}, settings.deadband_compensation
         )
@@ -602,6 +608,11 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             candidate, _ = self._candidate(params)
         except (ControllerConfigError, ValueError, TypeError) as err:
             return SetParametersResult(successful=False, reason=str(err))
+        if candidate.scheme is Scheme.DYNAMICS:
+            try:
+                self.controller.dynamics_model()
+            except (FingerControlError, ValueError) as err:
+                return SetParametersResult(successful=False, reason=f"dynamics scheme: no plant model: {err}")
         relevant = any(p.name.split(".")[0] in _STIFFNESS_RELEVANT for p in params)
         if relevant and candidate != self.controller.settings:
             check = self.controller.check_settings(candidate)
