@@ -692,3 +692,46 @@ def test_the_watchdog_state_takes_any_counter_for_the_all_clear(client: Client) 
     client.step(5, lambda: client.command((0.04, 0.0, 0.0, 0.0), (True,) * 4))
     assert client.runner.bridge.drives[0][0] == pytest.approx(0.04)
     assert client.runner.bridge_stats().counter_errors == errors0
+
+
+def _feedback_gaps(config_dir: Path, hub: CanHub, min_gap: float, cycles: int) -> np.ndarray:
+    """[s] gaps between the bridge's closing feedback frames (0x181) in real time, with
+    every fifth cycle's step made 0.6 ms slow (a cycle hook): a late cycle."""
+    channel = f"gap-{time.monotonic_ns()}"
+    listener = hub.local_bus(channel)
+    overrides = {"can.cycle_rate": 1000.0}
+    runner = SimBridgeRunner.from_config_dir(
+        config_dir, hub.local_bus(channel), overrides, own_bus=True, min_gap=min_gap
+    )
+    turns = [0]
+
+    def slow_step(_: SimBridgeRunner) -> None:
+        turns[0] += 1
+        if turns[0] % 5 == 0:
+            end = time.perf_counter() + 0.0006
+            while time.perf_counter() < end:
+                pass
+
+    runner.add_cycle_hook(slow_step)
+    stamps: list[float] = []
+    try:
+        runner.start()
+        deadline = time.monotonic() + WAIT
+        while len(stamps) < cycles and time.monotonic() < deadline:
+            message = listener.recv(timeout=0.1)
+            if message is not None and message.arbitration_id == FEEDBACK_IDS[-1]:
+                stamps.append(float(message.timestamp))
+    finally:
+        runner.shutdown()
+        listener.shutdown()
+    assert len(stamps) == cycles
+    return np.diff(np.asarray(stamps))
+
+
+def test_min_gap_gives_the_host_its_cycle_after_a_late_one(config_dir: Path, hub: CanHub) -> None:
+    """Without ``min_gap`` the cycle after a late one comes early (the schedule catches up
+    in one go); with it no feedback follows the last sooner than ``min_gap``."""
+    plain = _feedback_gaps(config_dir, hub, 0.0, 300)
+    assert plain.min() < 0.0006  # the late cycles' 0.6 ms came out of the next ones
+    gapped = _feedback_gaps(config_dir, hub, 0.0009, 300)
+    assert gapped.min() >= 0.0009 * 0.95, np.sort(gapped)[:5]

@@ -251,11 +251,13 @@ def test_max_lag_reaches_the_real_time_schedule(ros_context: Any, config_dir: An
             Parameter("channel", value="sim-node-max-lag"),
             Parameter("config_dir", value=str(config_dir)),
             Parameter("max_lag", value=0.0002),
+            Parameter("min_gap", value=0.0007),
             *SLOW,
         ],
     )
     try:
         assert node.runner.max_lag == 0.0002
+        assert node.runner.min_gap == 0.0007
         assert node.get_parameter("max_lag").value == 0.0002
     finally:
         node.destroy_node()

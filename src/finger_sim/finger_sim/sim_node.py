@@ -246,6 +246,18 @@ NODE_PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
             read_only=True,
         ),
     ),
+    "min_gap": (
+        0.0,
+        _descriptor(
+            "min_gap",
+            Parameter.Type.DOUBLE,
+            "[s] real time: the shortest time from a cycle's feedback to the next cycle (a late "
+            "cycle is then caught up over the following ones, never by one short cycle); 0 = none",
+            low=0.0,
+            high=1.0,
+            read_only=True,
+        ),
+    ),
     "realtime_priority": (
         0,
         _descriptor(
@@ -311,7 +323,12 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
             seed = int(params.get("seed", 0))
             max_lag = float(self.get_parameter("max_lag").value)
             self.runner = SimBridgeRunner.from_params(
-                params, self._transport.bus, seed=seed, lockstep=lockstep, max_lag=max_lag or None
+                params,
+                self._transport.bus,
+                seed=seed,
+                lockstep=lockstep,
+                max_lag=max_lag or None,
+                min_gap=float(self.get_parameter("min_gap").value),
             )
         except BaseException:
             self._transport.shutdown()

@@ -188,6 +188,9 @@ class SimBridgeRunner:
         own_bus: shut the bus down in :meth:`shutdown`.
         max_lag: [s] backlog beyond which the real-time loop drops it instead of catching
             up; ``None``: one period (no burst of cycles at all).
+        min_gap: [s] real time: the shortest time from one cycle's feedback to the start
+            of the next (a late cycle is caught up over the following cycles, never by
+            handing the host a short cycle); 0: none (the next cycle starts on schedule).
         stats_window: [s] window of :attr:`RunnerStats.window_rtf`.
         lockstep: the lock-step mode, or ``None`` (real time).
     """
@@ -201,6 +204,7 @@ class SimBridgeRunner:
         seed: int = 0,
         own_bus: bool = False,
         max_lag: float | None = None,
+        min_gap: float = 0.0,
         stats_window: float = 1.0,
         lockstep: Lockstep | None = None,
     ) -> None:
@@ -225,6 +229,7 @@ class SimBridgeRunner:
         self._own_bus = own_bus
         self._period = 1.0 / config.cycle_rate
         self._max_lag = self._period if max_lag is None else max_lag
+        self._min_gap = min_gap
         self._window = stats_window
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -267,6 +272,7 @@ class SimBridgeRunner:
         lockstep: Lockstep | None = None,
         *,
         max_lag: float | None = None,
+        min_gap: float = 0.0,
     ) -> SimBridgeRunner:
         """Build plant and bridge from flat parameters (``geometry.*``, ``can.*``,
         ``actuators.*``, ``pots.*``, ``ft.*`` and the ``sim`` node's).
@@ -284,6 +290,7 @@ class SimBridgeRunner:
             own_bus=own_bus,
             lockstep=lockstep,
             max_lag=max_lag,
+            min_gap=min_gap,
         )
 
     @classmethod
@@ -294,9 +301,12 @@ class SimBridgeRunner:
         overrides: Mapping[str, Any] | None = None,
         seed: int = 0,
         own_bus: bool = False,
+        *,
+        min_gap: float = 0.0,
     ) -> SimBridgeRunner:
         """Build from ``finger.yaml``, ``hardware.yaml`` and ``sim.yaml`` in ``config_dir``,
-        with flat ``overrides`` on top (e.g. ``{"can.cycle_rate": 500.0}``).
+        with flat ``overrides`` on top (e.g. ``{"can.cycle_rate": 500.0}``); ``min_gap`` as
+        the constructor's.
 
         Raises:
             SimConfigError: a parameter is missing or invalid.
@@ -304,7 +314,7 @@ class SimBridgeRunner:
         """
         params = load_params([Path(config_dir) / name for name in CONFIG_FILES], node_name="sim")
         params.update(overrides or {})
-        return cls.from_params(params, bus, seed=seed, own_bus=own_bus)
+        return cls.from_params(params, bus, seed=seed, own_bus=own_bus, min_gap=min_gap)
 
     # ------------------------------------------------------------------ stepping
 
@@ -317,6 +327,11 @@ class SimBridgeRunner:
     def max_lag(self) -> float:
         """[s] how late a real-time cycle may start and keep its place on the schedule."""
         return self._max_lag
+
+    @property
+    def min_gap(self) -> float:
+        """[s] shortest time from a real-time cycle's feedback to the next cycle's start."""
+        return self._min_gap
 
     def add_cycle_hook(self, hook: Callable[[SimBridgeRunner], None]) -> None:
         """Call ``hook(runner)`` after every cycle, in the loop thread, with the lock held
@@ -541,6 +556,7 @@ class SimBridgeRunner:
         self._samples = [(self._wall_start, self._time)]
         deadline = self._wall_start
         lockstep = self._lockstep
+        min_gap = self._min_gap
         stall = StallDump()
         try:
             while not self._stop.is_set():
@@ -563,6 +579,9 @@ class SimBridgeRunner:
                     deadline += period / lockstep.max_rtf
                 else:
                     deadline += period
+                    if min_gap:
+                        # Caught up over the next cycles, not by one short cycle for the host.
+                        deadline = max(deadline, clock() + min_gap)
                 self._receive_until(deadline)
         except Exception as err:  # the loop must not die silently
             self.error = err
