@@ -264,13 +264,13 @@ def _environment(options: StackOptions) -> dict[str, str]:
         "PYTHONFAULTHANDLER": "1",
         # A turn of the simulator's or the driver's loop thread longer than this (a hang,
         # not a lock-step wait: those end within lockstep_timeout) dumps every stack too.
-        STALL_DUMP_ENV: str(STALL_DUMP_SECONDS),
+        STALL_DUMP_ENV: os.environ.get(STALL_DUMP_ENV) or str(STALL_DUMP_SECONDS),
     }
 
 
 STALL_DUMP_SECONDS = 0.8
-"""[s] ``FINGER_STALL_DUMP`` of the children: below the host's 1 s lock-step silence timeout,
-above the 0.5 s lock-step wait."""
+"""[s] ``FINGER_STALL_DUMP`` of the children unless ``finger-stack`` runs with it set: below
+the host's 1 s lock-step silence timeout, above the 0.5 s lock-step wait."""
 RECORDER_NICE = -10
 """Nice value of the recorder when the loop runs real-time (``realtime_priority`` > 0)."""
 LOG_TAIL_LINES = 40
