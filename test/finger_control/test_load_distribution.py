@@ -114,18 +114,36 @@ def test_equal_weights_are_the_old_law_bit_for_bit(prestress: float) -> None:
 
 @pytest.mark.parametrize("prestress", [0.0, 0.03])
 def test_weights_in_the_controller_move_load_not_the_tip_force(prestress: float) -> None:
-    """A heavier joint 5 lowers its torque; A^T tau (the tip force J_E^T F) is unchanged."""
+    """A heavier joint 4 lowers its torque; A^T tau (the tip force J_E^T F) is unchanged; with the
+    prestress every total stays at least the prestress from zero."""
     free = {"prestress": prestress, "deadband_compensation": (0.0,) * 4}
     base, q = _pressing(_wall_settings(**free))
-    heavy, _ = _pressing(_wall_settings(**free, load_weights=(1.0, 1.0, 1.0, 5.0)))
+    heavy, _ = _pressing(_wall_settings(**free, load_weights=(1.0, 1.0, 5.0, 1.0)))
     A = FINGER.closure_jacobian(q)[ACT]
     je = FINGER.forward_jacobian(q)
     f_base = np.linalg.solve(je.T, A.T @ base[-1])
     f_heavy = np.linalg.solve(je.T, A.T @ heavy[-1])
     assert f_base[1] > 1.0  # pressing into the wall (+y) [N]
     np.testing.assert_allclose(f_heavy, f_base, atol=1e-9)
-    assert abs(heavy[-1][3]) < abs(base[-1][3]) - 1e-3
+    assert abs(heavy[-1][2]) < abs(base[-1][2]) - 1e-3
     assert not np.allclose(heavy[-1], base[-1])
+    if prestress > 0.0:
+        assert np.all(np.abs(base[-1]) >= prestress * (1.0 - 1e-9))
+        assert np.all(np.abs(heavy[-1]) >= prestress * (1.0 - 1e-9))
+
+
+def test_a_weight_on_a_drive_held_at_the_prestress_changes_nothing() -> None:
+    """Joint 5's load on the wall (12.7 mN*m) is under the prestress (30 mN*m): its total is held at the
+    bound, and the weighted distribution differs from the springs' own torques by a null-space torque
+    orthogonal to every null-space direction that keeps joint 5 fixed (the weighting moves joint 5 only),
+    so the held torques are the same whatever joint 5's weight."""
+    free = {"prestress": 0.03, "deadband_compensation": (0.0,) * 4}
+    base, _ = _pressing(_wall_settings(**free))
+    unloaded, _ = _pressing(_wall_settings(prestress=0.0, deadband_compensation=(0.0,) * 4))
+    assert 0.0 < unloaded[-1][3] < 0.03  # the load of joint 5 alone is inside the prestress band
+    assert base[-1][3] == pytest.approx(0.03, rel=1e-9)
+    heavy, _ = _pressing(_wall_settings(**free, load_weights=(1.0, 1.0, 1.0, 5.0)))
+    np.testing.assert_allclose(heavy[-1], base[-1], rtol=0.0, atol=1e-12)
 
 
 def test_settings_and_parameters() -> None:

@@ -19,7 +19,7 @@ Per cycle:
 
    - ``joint_based`` (the paper's proposal): every actuator is a spring-damper
      about its joint target, ``tau_i = k_i (phi_d,i - phi_i) - d_i phi_i'``
-     plus an optional tip-force-free prestress (:mod:`finger_control.prestress`),
+     held by the optional tip-force-free prestress (below),
      the springs' tip load spread among the drives by ``load_weights``
      (seed 001 eq 12, section 7.2, :mod:`finger_control.load_distribution`;
      equal weights: the springs' own torques),
@@ -35,11 +35,17 @@ Per cycle:
      ``tau`` fed to eq 34 is the spring torque the actuators apply there
      (clipped to the torque limits; a fixed point over the cycles), so the
      ``T_phi . H`` term is compensated (Fig 7); without it ``tau = 0`` (Fig 6).
-     With the prestress on, a total torque (spring + prestress - damping)
-     inside the drives' dead zone (``deadband_compensation``) is pushed out to
-     at least the dead zone along the null space, the tip force unchanged
-     (:mod:`finger_control.dead_zone`; issue 10 saw 0.9 mN*m on joint 3, in
-     the compensation's linear zone, lose 13 mN at the tip).
+     With the prestress ``m`` on (``prestress`` > 0), seed 001's eq 14 bounds
+     the *total* torques (springs - damping): each is at least ``max(db_i,
+     m)`` from zero (``db`` the drives' dead zone, ``deadband_compensation``)
+     on the side of its load (the spring torque's sign, hysteresis inside the
+     band), by the smallest torque along the null space of ``G^T``, so the
+     tip force and stiffness are unchanged
+     (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`; it replaces the
+     former prestress of a sign pattern fixed at the start pose, which opposed
+     the wall load on three joints, and keeps the drives out of their dead
+     zone: issue 10 saw 0.9 mN*m on joint 3 lose 13 mN at the tip).
+     ``prestress`` 0: no term at all (the torques of before, bit for bit).
    - ``operational`` (the former scheme, eqs 1-3): the joint-space stiffness
      ``K_phiphi = J^T K J`` of the two base joints, ``J = d(x, y)/d(theta1,
      theta3)`` at the same pose, ``tau_a = K_phiphi (theta_a,d - theta_a)
@@ -101,16 +107,15 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   eq 40 at the plan of this cycle or of one of the two before (at the
   slide's peak speed, 37 mm/s, within 0.2 % of this cycle's;
   ``test_fivebar_scalar.py`` checks both). Everything else (estimation,
-  joint targets, springs, prestress, limits) is computed every cycle, and a
+  joint targets, springs, the prestress bound, limits) is computed every cycle, and a
   still plan (hold, dwell) or the ``measured`` schedule is exactly the
   array code's.
 * *Stiffness synthesis* by :func:`finger_control.joint_synthesis.synthesize_flat`
   (eq 40 with the bounds, written out, ``k40`` returned at once when inside
-  them); the *prestress* by its last active set, tested for optimality, with
-  the ten-candidate enumeration only when the active set changes
-  (:class:`finger_control.prestress.PrestressTracker`); the dead-zone push
-  only in the cycles with a torque inside the zone, by the first candidate
-  that is optimal (about 8 us).
+  them); the *prestress* push only in the cycles with a total torque short
+  of its bound (the sides from the loads every cycle, four comparisons), by
+  the first candidate that is optimal, the last active set first
+  (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`, about 8 us).
 * *Reporting is lazy*: :attr:`ComplianceController.state` is built the first
   time it is read after an update, from values the cycle kept (the realised
   K of eq 34 and the tip force need ``G`` and ``H`` at the measured pose,
@@ -119,7 +124,7 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
 
 Slower cycles, all bounded and rare: the first cycle after a (re)start
 (about 0.1 ms: the estimate starts from the pots, the task starts, the
-prestress sign pattern is chosen among the eight by enumeration), a blend of
+first sides of the prestress are chosen among the eight patterns by enumeration), a blend of
 two laws (both are computed while it lasts, about 10 us more), a stiffness
 ramp (the synthesis memo misses), a pot that does not fit (leave-one-out),
 an infeasible stiffness (the numpy reference decides). Reading ``state``
@@ -148,7 +153,7 @@ from finger_control.hybrid_task import HybridTask, TaskPhase, TaskPoint
 from finger_control.joint_synthesis import synthesize_flat
 from finger_control.kinematics import FiveBar, FiveBarGeometry
 from finger_control.load_distribution import distribute, inverse_relative_weights
-from finger_control.prestress import PrestressTracker, choose_signs
+from finger_control.prestress import choose_signs
 from finger_control.stiffness import synthesize_joint_stiffness
 from finger_control.stiffness_ramp import ScalarRamp, Stiffness2, StiffnessRamp
 
@@ -369,7 +374,6 @@ class JointBasedLaw:
         self.config = config
         self._settings = settings
         self._k: Quad | None = None
-        self._prestress: PrestressTracker | None = None
         #: H enters eq 34 only through tau . H: without the preload correction tau = 0.
         self.needs_hessian = config.preload_correction
         self._prestressed = config.prestress > 0.0
@@ -380,6 +384,11 @@ class JointBasedLaw:
         self._memo: tuple[G8, H12 | None, Stiffness2, Quad, Quad] | None = None
         self._infeasible = False
         self._guard = DeadZoneGuard()
+        #: the sides at the first cycle (the smallest pure prestress' pattern), chosen then.
+        self._preferred: tuple[int, int, int, int] | None = None
+        self._preferred_chosen = False
+        #: the dead zone it was computed for and max(db_i, prestress) [N*m].
+        self._bound_of: tuple[Quad | None, Quad] = (None, _ZERO4)
 
     def compute(self, ctx: _Cycle) -> LawOutput:
         """Torques of the four springs at this cycle."""
@@ -425,7 +434,6 @@ class JointBasedLaw:
         s1 = l1 if v1 > l1 else (-l1 if v1 < -l1 else v1)
         s2 = l2 if v2 > l2 else (-l2 if v2 < -l2 else v2)
         s3 = l3 if v3 > l3 else (-l3 if v3 < -l3 else v3)
-        q0 = q1 = q2 = q3 = 0.0
         inv_w = self._inv_w
         if inv_w is not None:
             # The springs' tip force G^T s spread by the weights (seed 001 eq 12, section 7.2).
@@ -433,25 +441,12 @@ class JointBasedLaw:
             u0, u1, u2, u3 = distribute(ctx.c, (s0, s1, s2, s3), inv_w)
         else:
             u0, u1, u2, u3 = s0, s1, s2, s3
-        if self._prestressed:
-            # The prestress at the measured pose: G^T tau_0 = 0 <=> C^T tau_0 = 0 (see _Cycle).
-            c = ctx.c
-            assert c is not None
-            tracker = self._prestress
-            if tracker is None:
-                signs = choose_signs(jacobian_rows(c), cfg.prestress)
-                if signs is not None:
-                    tracker = self._prestress = PrestressTracker(signs, cfg.prestress)
-            if tracker is not None:
-                pre = tracker.solve(c)
-                if pre is not None:
-                    q0, q1, q2, q3 = pre
         d0, d1, d2, d3 = cfg.damping
         r0, r1, r2, r3 = ctx.rates
-        v0 = u0 + q0 - d0 * r0
-        v1 = u1 + q1 - d1 * r1
-        v2 = u2 + q2 - d2 * r2
-        v3 = u3 + q3 - d3 * r3
+        v0 = u0 - d0 * r0
+        v1 = u1 - d1 * r1
+        v2 = u2 - d2 * r2
+        v3 = u3 - d3 * r3
         tau = (
             l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
             l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
@@ -459,21 +454,28 @@ class JointBasedLaw:
             l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
         )
         if self._prestressed:
-            # No total torque inside the drives' dead zone: pushed out along the null space.
-            z0, z1, z2, z3 = ctx.zone
-            t0, t1, t2, t3 = tau
-            if -z0 < t0 < z0 or -z1 < t1 < z1 or -z2 < t2 < z2 or -z3 < t3 < z3:
-                c = ctx.c
-                assert c is not None
-                tracker = self._prestress
-                v0, v1, v2, v3 = self._guard.push(c, tau, ctx.zone, tracker.signs if tracker else None)
+            # Eq 14 on the total torques: each at least max(db_i, prestress) from zero on its load's
+            # side, pushed along the null space of C^T (= of G^T: no tip force, see _Cycle).
+            c = ctx.c
+            assert c is not None
+            zone = ctx.zone
+            key, bound = self._bound_of
+            if key is not zone:
+                m = cfg.prestress
+                bound = (max(zone[0], m), max(zone[1], m), max(zone[2], m), max(zone[3], m))
+                self._bound_of = (zone, bound)
+            if not self._preferred_chosen:
+                self._preferred = choose_signs(jacobian_rows(c), cfg.prestress)
+                self._preferred_chosen = True
+            held = self._guard.hold(c, tau, (u0, u1, u2, u3), bound, self._preferred)
+            if held is not tau:
+                v0, v1, v2, v3 = held
                 tau = (
                     l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
                     l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
                     l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
                     l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
                 )
-            self._guard.remember(tau)
         return LawOutput(tau, (s0, s1, s2, s3), kq, kq, 0.0, infeasible)
 
     def _fallback(self, gp: G8, hp: H12, K: Stiffness2) -> Quad:

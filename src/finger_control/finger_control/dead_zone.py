@@ -42,6 +42,26 @@ bounds of the joints inside, then the pairs with one of them (an optimum
 whose active bounds are all already satisfied by ``tau`` would be 0).
 :func:`smallest_push`, the plain enumeration of all ten, is the reference.
 
+The prestress (:meth:`DeadZoneGuard.hold`, what the controller runs with
+``prestress`` m > 0): seed 001's eq 14 on the *total* torque, the dead zone
+and the prestress in one programme with the bound ``max(db_i, m)``,
+
+    min ||delta||  subject to  C^T delta = 0,  s_i (tau_i + delta_i) >= max(db_i, m),
+
+with the sides ``s`` taken from the *load*, the torques of the springs (after
+the load distribution, without the damping): a load at least the bound from
+zero gives its own sign; one inside the band keeps the side of the cycle
+before (hysteresis: a load crossing zero changes side once, when it leaves the
+band on the other side), at the first cycle the pattern of the smallest pure
+prestress (:func:`finger_control.prestress.choose_signs`). Every joint whose
+total (load, damping and all) is not at least the bound on its side is
+pushed; when its sides admit no push, the pattern of other sides of the pushed
+joints whose push is smallest. A fixed pattern of the prestress *itself* (``s_i tau0_i >= m``, the
+former law) fights a load of the other sign (on the wall slide (-, -, -, +)
+against (+, +, +, +)); this bound adds only what each total lacks, on the
+load's side. Zero load gives the pure prestress of
+:func:`finger_control.prestress.prestress` (for ``db_i <= m``).
+
 Units: N*m (torques), rad/rad (C); actuator order joints 1, 3, 4, 5.
 """
 
@@ -210,12 +230,14 @@ class DeadZoneGuard:
     told of (the sides of the next cycle); a new one per (re)start of the law.
     """
 
-    __slots__ = ("_active", "_prev")
+    __slots__ = ("_active", "_prev", "_sides")
 
     def __init__(self) -> None:
         self._active: tuple[int, ...] = ()
         #: the torques of the last cycle [N*m] (see :meth:`remember`).
         self._prev: Quad | None = None
+        #: the sides of the last cycle of :meth:`hold` (None before the first).
+        self._sides: Signs | None = None
 
     def remember(self, tau: Quad) -> None:
         """The torques this cycle commands [N*m] (their signs are the sides of the next cycle)."""
@@ -266,7 +288,25 @@ class DeadZoneGuard:
         P = projector(c)
         if P is None:
             return tau
+        return self._search(P, tau, zone, sides, inside)[0]
+
+    def _search(  # noqa: PLR0917 (one programme's inputs)
+        self,
+        P: tuple[float, ...],
+        tau: Quad,
+        zone: Quad,
+        sides: Signs,
+        inside: tuple[int, ...],
+        smallest: bool = False,
+    ) -> tuple[Quad, Signs | None]:
+        """The pushed torques and the sides they are on (None: no side pattern admits a push).
+
+        ``inside``: the joints whose bound ``sides_i tau_i >= zone_i`` fails; their
+        other sides are tried when ``sides`` admits no push: the first pattern that
+        admits one, or with ``smallest`` the one whose push is smallest.
+        """
         last = self._active
+        best: tuple[float, Quad, Signs, tuple[int, ...]] | None = None
         for flips in itertools.product((1, -1), repeat=len(inside)):
             s = sides
             if -1 in flips:
@@ -275,16 +315,88 @@ class DeadZoneGuard:
                     sl[k] *= f
                 s = (sl[0], sl[1], sl[2], sl[3])
             b, lo = _bounds(tau, zone, s)
+            found: tuple[Quad, tuple[int, ...]] | None = None
             if last:
                 d = _kkt(P, b, lo, s, last)
                 if d is not None:
-                    return tau[0] + d[0], tau[1] + d[1], tau[2] + d[2], tau[3] + d[3]
-            for active in _SETS[inside]:
-                if active == last:
-                    continue
-                d = _kkt(P, b, lo, s, active)
-                if d is not None:
-                    self._active = active
-                    return tau[0] + d[0], tau[1] + d[1], tau[2] + d[2], tau[3] + d[3]
+                    found = d, last
+            if found is None:
+                for active in _SETS[inside]:
+                    if active == last:
+                        continue
+                    d = _kkt(P, b, lo, s, active)
+                    if d is not None:
+                        found = d, active
+                        break
+            if found is None:
+                continue
+            d, active = found
+            if s is sides or not smallest:
+                self._active = active
+                return (tau[0] + d[0], tau[1] + d[1], tau[2] + d[2], tau[3] + d[3]), s
+            norm = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + d[3] * d[3]
+            if best is None or norm < best[0]:
+                best = norm, d, s, active
+        if best is not None:
+            _, d, s, self._active = best
+            return (tau[0] + d[0], tau[1] + d[1], tau[2] + d[2], tau[3] + d[3]), s
         self._active = ()
-        return tau
+        return tau, None
+
+    def load_sides(self, load: Quad, bound: Quad, preferred: Signs | None) -> Signs:
+        """The side of each actuator from its load (see the module docstring), no state change.
+
+        A load at least ``bound_i`` from zero gives its sign; one inside the band
+        the side of the last :meth:`hold`, else ``preferred``, else its own sign.
+        """
+        prev = self._sides
+        out = [1, 1, 1, 1]
+        for i in range(4):
+            v = load[i]
+            if v >= bound[i]:
+                continue
+            if -v >= bound[i]:
+                out[i] = -1
+            elif prev is not None:
+                out[i] = prev[i]
+            elif preferred is not None:
+                out[i] = preferred[i]
+            elif v < 0.0:
+                out[i] = -1
+        return out[0], out[1], out[2], out[3]
+
+    def hold(self, c: G8, tau: Quad, load: Quad, bound: Quad, preferred: Signs | None = None) -> Quad:
+        """``tau + delta``: every total torque at least ``bound_i`` from zero on its load's side.
+
+        Seed 001 eq 14 on the total torques (the module docstring): the smallest
+        null-space ``delta`` (``C^T delta = 0``: no tip force, hence no tip
+        stiffness) with ``s_i (tau_i + delta_i) >= bound_i``, the sides ``s``
+        from :meth:`load_sides`, remembered for the next cycle's hysteresis.
+
+        Args:
+            c: the actuated rows of the closure Jacobian at the measured pose
+                (flat like ``G8``, spanning the columns of ``G``) [rad/rad].
+            tau: the total torques (springs, load distribution, damping, clipped) [N*m].
+            load: the springs' torques after the load distribution [N*m] (the sides).
+            bound: the least magnitude per actuator, ``max(db_i, prestress)`` [N*m], >= 0.
+            preferred: the sides at the first cycle for a load inside its band
+                (:func:`finger_control.prestress.choose_signs`), or None.
+
+        Returns:
+            The held torques [N*m]; ``tau`` itself when every bound holds
+            already or no side pattern admits a push (then nothing is pushed).
+        """
+        s = self.load_sides(load, bound, preferred)
+        s0, s1, s2, s3 = s
+        t0, t1, t2, t3 = tau
+        self._sides = s
+        if s0 * t0 >= bound[0] and s1 * t1 >= bound[1] and s2 * t2 >= bound[2] and s3 * t3 >= bound[3]:
+            return tau
+        inside = tuple(i for i in range(4) if s[i] * tau[i] < bound[i])
+        P = projector(c)
+        if P is None:
+            return tau
+        held, used = self._search(P, tau, bound, s, inside, smallest=True)
+        if used is not None:
+            self._sides = used
+        return held

@@ -41,6 +41,16 @@ Because ``G(u)^T tau_0(u) = 0`` at *every* pose, the prestress adds no tip
 force anywhere, hence no tip stiffness: eq 34 is applied to the spring
 torques only.
 
+The controller no longer adds this prestress to the spring torques: a
+pattern fixed at the unloaded start pose (on the wall slide (+, +, +, +))
+opposes a load of another pattern (there (-, -, -, +)) and, as it grows,
+drives the loaded gears through zero (``bench/bench_prestress.py``). It bounds
+the *total* torque instead (eq 14 on ``c``, not on ``tau_0``:
+:meth:`finger_control.dead_zone.DeadZoneGuard.hold`), whose sides follow the
+load; :func:`choose_signs` gives its sides at the first cycle and
+:func:`prestress` is what it gives with no load. :class:`PrestressTracker`
+stays the per-cycle form of :func:`prestress`.
+
 Units: N*m (torques), rad/m (G); actuator order joints 1, 3, 4, 5.
 """
 
