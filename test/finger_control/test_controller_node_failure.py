@@ -83,6 +83,27 @@ def test_disabling_an_actuator_runs_on_three_and_warns(rig: Rig) -> None:
     assert rig.controller.controller.actuators_out == ()
 
 
+def test_a_new_stiffness_is_checked_on_the_three_drives_left(rig: Rig) -> None:
+    """diag(400, 500) N/m is realisable by four springs at the hold pose, not by three with joint 5's
+    drive out (test_stiffness_check_three.py); [[2000, 150], [150, 300]] N/m is realisable by the three."""
+    rig.steady_command()
+    before = rig.controller.controller.settings.stiffness
+    (res,) = rig.set(actuators__disabled=[3])
+    assert res.successful, res.reason
+    (res,) = rig.set(stiffness__matrix=[400.0, 0.0, 500.0])
+    assert not res.successful
+    assert "joint 5 out (three left)" in res.reason and "nearest achievable" in res.reason
+    assert rig.controller.controller.settings.stiffness == before  # nothing changed
+    (res,) = rig.set(stiffness__matrix=[2000.0, 150.0, 300.0])
+    assert res.successful, res.reason
+    assert rig.get("stiffness.k_xx", "stiffness.k_xy", "stiffness.k_yy") == [2000.0, 150.0, 300.0]
+    # back to four: the same request is accepted
+    (res,) = rig.set(actuators__disabled=[])
+    assert res.successful, res.reason
+    (res,) = rig.set(stiffness__matrix=[400.0, 0.0, 500.0])
+    assert res.successful, res.reason
+
+
 @pytest.mark.parametrize(
     ("value", "why"),
     [([1, 2], "at most one"), ([4], "0..3"), ([2, 2], "repeat"), ("x", "")],

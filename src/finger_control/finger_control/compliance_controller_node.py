@@ -609,7 +609,9 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
                 return SetParametersResult(successful=False, reason=check.reason)
         relevant = relevant or any(p.name.split(".")[0] in _STABILITY_RELEVANT for p in params)
         if self._guard is not None and relevant and candidate != self.controller.settings:
-            stable = self._guard.check(candidate)
+            # One actuator out: the loop of the three left (what the supervisor runs).
+            out = self.controller.actuators_out
+            stable = self._guard.check(candidate, out=out[0] if out else None)
             if not stable.ok:
                 return SetParametersResult(successful=False, reason=stable.reason)
         return SetParametersResult(successful=True)

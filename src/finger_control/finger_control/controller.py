@@ -819,7 +819,14 @@ class ComplianceController:
         """Is ``candidate``'s stiffness realisable now and along its task? (no side effect)
 
         Checks at the last estimated pose with the torques the springs apply
-        there, and at the task's poses.
+        there, and at the task's poses. With an actuator out
+        (:meth:`set_actuators_out`) on the three left: realised exactly with
+        every joint stiffness in bounds, else not ok with the nearest K the
+        three realise (``ControllerSettings.check_stiffness`` with ``out``). A
+        candidate that keeps the stiffness in force is not refused for that:
+        the three-actuator law already commands its nearest realisable K (as
+        the failure supervisor does for the K in force when a drive goes out,
+        status DEGRADED saying so).
         """
         st = self.state
         q = None
@@ -828,8 +835,16 @@ class ComplianceController:
             q = np.array(st.q)
             if candidate.preload_correction:
                 tau = np.array(st.tau_spring)
+        out = self._out
+        if out is not None and candidate.stiffness == self._settings.stiffness:
+            return StiffnessCheck(True, candidate.stiffness, "")
         return candidate.check_stiffness(
-            self.finger, candidate.stiffness, q_current=q, tau_current=tau, anchor=self._settings.stiffness
+            self.finger,
+            candidate.stiffness,
+            q_current=q,
+            tau_current=tau,
+            anchor=self._settings.stiffness,
+            out=out,
         )
 
     def apply_settings(self, settings: ControllerSettings, t: float) -> None:

@@ -35,6 +35,7 @@ from finger_control.hybrid_task import ForceSettings, TaskConfigError, TaskMode,
 from finger_control.kinematics import ACTUATED_JOINTS, FiveBar
 from finger_control.stiffness import synthesize_joint_stiffness
 from finger_control.stiffness_ramp import Stiffness2
+from finger_control.three_actuators import ACTUATOR_JOINTS, remaining_actuators, synthesize_three
 
 Quad = tuple[float, float, float, float]
 #: The paper's wall-experiment stiffness, diag(5000, 500) N/m (seed 000 section 5).
@@ -331,6 +332,7 @@ class ControllerSettings:
         tau_current: ArrayLike | None = None,
         q_target: ArrayLike | None = None,
         anchor: Stiffness2 | None = None,
+        out: int | None = None,
     ) -> StiffnessCheck:
         """Is ``stiffness`` realisable at the current pose and along the active task?
 
@@ -343,6 +345,14 @@ class ControllerSettings:
         ``F_target / K_yy`` inside the wall, with the torques the springs
         then apply; or the hold point, unloaded).
 
+        With an actuator ``out`` (whatever the scheme: the controller then runs
+        :mod:`finger_control.three_actuator_law`) the three left must realise K
+        exactly, eq 34 on three (:func:`finger_control.three_actuators.synthesize_three`:
+        the unique joint stiffnesses, each in ``[k_min, k_max]``); when they do
+        not, the nearest achievable K is the one the bounded fit on three
+        realises (what the three-actuator law would command), moved along the
+        poses like the four-actuator one.
+
         Args:
             finger: the kinematics.
             stiffness: the candidate K [N/m]; ``None`` checks ``self.stiffness``.
@@ -353,6 +363,7 @@ class ControllerSettings:
                 follow from it).
             anchor: a K known to be realisable (the one in force); the
                 nearest value is moved towards it until it passes this check.
+            out: the actuator left out (0..3, actuator order), or None (all four).
 
         Returns:
             ``ok`` and, when not ok, the nearest achievable K and the reason.
@@ -370,21 +381,26 @@ class ControllerSettings:
                 f"K {_fmt(k)} N/m is not positive definite "
                 f"(smallest eigenvalue {k.min_eigenvalue():.6g} N/m); nearest achievable {_fmt(near)} N/m",
             )
-        if self.scheme is Scheme.OPERATIONAL:
+        if out is not None:
+            remaining_actuators(out)  # ValueError for a bad index
+        if self.scheme is Scheme.OPERATIONAL and out is None:
             return StiffnessCheck(True, k, "")
         poses = self._check_poses(finger, q_current, tau_current, q_target)
         if isinstance(poses, str):
             return StiffnessCheck(False, k, poses)
-        failure = self._first_failure(poses, k)
+        failure = self._first_failure(poses, k, out)
         if failure is None:
             return StiffnessCheck(True, k, "")
+        on_three = (
+            "" if out is None else f" with the actuator of joint {ACTUATOR_JOINTS[out]} out (three left)"
+        )
         reason = (
-            f"K {_fmt(k)} N/m needs a joint stiffness outside [{self.k_min:g}, {self.k_max:g}] N*m/rad "
-            f"at {failure[0]}"
+            f"K {_fmt(k)} N/m needs a joint stiffness outside [{self.k_min:g}, {self.k_max:g}] N*m/rad"
+            f"{on_three} at {failure[0]}"
         )
         candidate = failure[1]
         for _ in range(8):  # alternating projections on the (convex) realisable sets of the poses
-            failure = self._first_failure(poses, candidate)
+            failure = self._first_failure(poses, candidate, out)
             if failure is None:
                 break
             candidate = failure[1]
@@ -392,7 +408,7 @@ class ControllerSettings:
             # Projections land on the boundary; step towards a realisable anchor until inside.
             for eps in (0.01, 0.03, 0.1, 0.3, 1.0):
                 trial = candidate.lerp(anchor, eps)
-                if trial.is_positive_definite() and self._first_failure(poses, trial) is None:
+                if trial.is_positive_definite() and self._first_failure(poses, trial, out) is None:
                     candidate, failure = trial, None
                     break
         word = "nearest achievable" if failure is None else "nearest achievable (approximately)"
@@ -443,15 +459,45 @@ class ControllerSettings:
                 return f"the task passes through an unreachable or singular pose ({x:.4g}, {y:.4g}) m: {exc}"
         return poses
 
-    def _first_failure(self, poses: Sequence[_CheckPose], k: Stiffness2) -> tuple[str, Stiffness2] | None:
+    def _first_failure(
+        self, poses: Sequence[_CheckPose], k: Stiffness2, out: int | None = None
+    ) -> tuple[str, Stiffness2] | None:
         K = np.array([[k.xx, k.xy], [k.xy, k.yy]])
         for pose in poses:
+            if out is not None:
+                realised = self._three_failure(pose, K, out)
+                if realised is not None:
+                    return pose.where, realised
+                continue
             try:
                 self.joint_stiffness(pose.G, pose.H, K, tau=pose.tau, err=pose.err)
             except StiffnessInfeasibleError as exc:
                 n = np.asarray(exc.nearest, dtype=float)
                 return pose.where, Stiffness2(float(n[0, 0]), 0.5 * float(n[0, 1] + n[1, 0]), float(n[1, 1]))
         return None
+
+    def _three_failure(self, pose: _CheckPose, K: np.ndarray, out: int) -> Stiffness2 | None:
+        """None when the three actuators left realise K at ``pose``, else the K they realise nearest.
+
+        The torques at the pose as :meth:`joint_stiffness` takes them (applied, or
+        the springs' own by fixed-point iteration, or none without the preload
+        correction); the actuator out applies none.
+        """
+        kept = list(remaining_actuators(out))
+        use_tau = self.preload_correction
+        tau = np.zeros(4)
+        if use_tau and pose.tau is not None:
+            tau = np.asarray(pose.tau, dtype=float).copy()
+        syn = synthesize_three(pose.G, pose.H, K, tau, out, self.k_min, self.k_max)
+        if use_tau and pose.tau is None and pose.err is not None:
+            for _ in range(3):
+                tau = np.zeros(4)
+                tau[kept] = np.asarray(syn.k)[kept] * pose.err[kept]
+                syn = synthesize_three(pose.G, pose.H, K, tau, out, self.k_min, self.k_max)
+        if syn.realisable:
+            return None
+        r = syn.realised
+        return Stiffness2(float(r[0][0]), 0.5 * float(r[0][1] + r[1][0]), float(r[1][1]))
 
     def joint_stiffness(
         self,

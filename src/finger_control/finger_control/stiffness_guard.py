@@ -45,6 +45,7 @@ from finger_control.stability import (
     worst,
 )
 from finger_control.stiffness_ramp import Stiffness2
+from finger_control.three_actuators import ACTUATOR_JOINTS, remaining_actuators, synthesize_three
 
 #: Task poses at which stability is checked (start, middle, end of the slide).
 STABILITY_SAMPLES = 3
@@ -87,13 +88,21 @@ class StiffnessGuard:
             plant = plant.without_droop()
         return cls(finger, plant, rate, min_decay_rate)
 
-    def loop(self, settings: ControllerSettings) -> LoopModel:
-        """The loop model of ``settings`` (damping, velocity filter) on this plant."""
+    def loop(self, settings: ControllerSettings, out: int | None = None) -> LoopModel:
+        """The loop model of ``settings`` (damping, velocity filter) on this plant.
+
+        With an actuator ``out`` its joint is passive: no damping there (the
+        three-actuator law commands nothing on it).
+        """
+        damping = settings.damping
+        if out is not None:
+            remaining_actuators(out)  # ValueError for a bad index
+            damping = tuple(0.0 if i == out else d for i, d in enumerate(damping))  # type: ignore[assignment]
         return LoopModel(
             self.finger,
             self.plant,
             rate=self.rate,
-            damping=settings.damping,
+            damping=damping,
             velocity_cutoff=settings.velocity_cutoff,
             min_decay_rate=self.min_decay_rate,
         )
@@ -108,20 +117,41 @@ class StiffnessGuard:
                 for p in settings.task.contact_points(STABILITY_SAMPLES)]
 
     def worst(
-        self, settings: ControllerSettings, K: np.ndarray, poses: Sequence[np.ndarray]
+        self, settings: ControllerSettings, K: np.ndarray, poses: Sequence[np.ndarray], out: int | None = None
     ) -> StabilityResult:
         """The least stable loop over ``poses`` for the tip stiffness ``K`` (2, 2) [N/m].
 
+        With an actuator ``out``: the three-actuator law's loop (eq 34 on three,
+        :func:`finger_control.three_actuators.synthesize_three`, its nearest
+        realisable joint stiffnesses when K is not realisable; the joint out
+        passive, no stiffness, no damping), whatever the scheme.
+
         Raises:
-            StiffnessInfeasibleError: joint-based and K is not realisable at a pose.
+            StiffnessInfeasibleError: joint-based and K is not realisable at a pose
+                (four actuators).
         """
-        model = self.loop(settings)
+        model = self.loop(settings, out)
+        if out is not None:
+            results = []
+            for q in poses:
+                G = self.finger.actuated_jacobian(q)
+                H = self.finger.actuated_hessian(q)
+                syn = synthesize_three(G, H, K, np.zeros(4), out, settings.k_min, settings.k_max)
+                results.append(model.check_joint_stiffness(q, np.array(syn.k)))
+            return worst(results)
         bounds = SynthesisBounds(settings.weights, settings.k_min, settings.k_max)
         scheme = settings.scheme.value
         return worst(check_stiffness(model, q, K, scheme, bounds=bounds) for q in poses)
 
-    def check(self, settings: ControllerSettings, stiffness: Stiffness2 | None = None) -> StiffnessCheck:
+    def check(
+        self, settings: ControllerSettings, stiffness: Stiffness2 | None = None, out: int | None = None
+    ) -> StiffnessCheck:
         """Is the closed loop with ``stiffness`` (default: the settings') stable along the task?
+
+        Args:
+            settings: the candidate settings.
+            stiffness: the K to check [N/m], default ``settings.stiffness``.
+            out: the actuator left out (0..3), or None: the loop of the three left (see :meth:`worst`).
 
         Returns:
             ``ok``; when not, the nearest stable K (the request scaled down) and the reason.
@@ -130,14 +160,16 @@ class StiffnessGuard:
         K = np.array([[k.xx, k.xy], [k.xy, k.yy]])
         try:
             poses = self.poses(settings)
-            result = self.worst(settings, K, poses)
+            result = self.worst(settings, K, poses, out)
         except (FingerKinematicsError, StiffnessInfeasibleError) as err:
             return StiffnessCheck(False, k, f"stability not checkable: {err}")
         if result.stable:
             return StiffnessCheck(True, k, "")
         where = f"{settings.scheme.value} scheme at {self.rate:g} Hz"
+        if out is not None:
+            where = f"three actuators, joint {ACTUATOR_JOINTS[out]} out, at {self.rate:g} Hz"
         try:
-            near = nearest_stable_stiffness(lambda Kc: self.worst(settings, Kc, poses), K)
+            near = nearest_stable_stiffness(lambda Kc: self.worst(settings, Kc, poses, out), K)
         except (StabilityError, StiffnessInfeasibleError) as err:
             return StiffnessCheck(False, k, f"K {_fmt(k)} N/m: closed loop {result.reason} ({where}); {err}")
         n = near.stiffness
