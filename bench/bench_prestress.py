@@ -16,8 +16,9 @@ the contact force along y (RMS and max deviation from the target; ripple: RMS ab
 mean); over the task after the ramp-in, per joint (1, 3, 4, 5), the sign changes of the
 commanded torque and of the torque the gear mesh passes to the joint, the fraction of time
 each is on its minority sign (the gear: or inside the backlash gap, |torque| < 1e-6 N*m),
-and the peak |commanded torque|. The ground truth is matched to the controller's cycles by
-the offset that best fits the controller's own tip estimate to it.
+the time the gear torque is inside the gap alone, and the peak and RMS |commanded torque|.
+The ground truth is matched to the controller's cycles by the offset that best fits the
+controller's own tip estimate to it.
 
 Figures (PNG, in ``--out``): ``torque_sign_history.png`` (commanded and gear torques of the
 four drives without and with prestress, like seed 001's Fig 5), ``ripple.png`` (x error, its
@@ -109,14 +110,16 @@ class Result:
     offset: int  # cycles between the controller's record and the ground truth
 
 
-def sign_stats(series: np.ndarray, gap: float = 0.0) -> tuple[int, float]:
-    """Sign changes of ``series`` (values within ``gap`` of 0 keep the last sign) and the
-    fraction of samples not on its majority sign (inside the gap counted as not)."""
+def sign_stats(series: np.ndarray, gap: float = 0.0) -> tuple[int, float, float]:
+    """Sign changes of ``series`` (values within ``gap`` of 0 keep the last sign), the
+    fraction of samples not on its majority sign (inside the gap counted as not) and the
+    fraction inside the gap (``|v| <= gap``)."""
     signs = np.where(series > gap, 1, np.where(series < -gap, -1, 0))
     nonzero = signs[signs != 0]
     changes = int(np.count_nonzero(np.diff(nonzero))) if nonzero.size else 0
     major = 1 if np.count_nonzero(signs > 0) >= np.count_nonzero(signs < 0) else -1
-    return changes, float(np.count_nonzero(signs != major)) / max(1, series.size)
+    n = max(1, series.size)
+    return changes, float(np.count_nonzero(signs != major)) / n, float(np.count_nonzero(signs == 0)) / n
 
 
 def run_case(case: Case, backlash: float, ramp_time: float, seed: int) -> tuple[Result, float]:
@@ -215,6 +218,8 @@ def _metrics(r: Result, force_target: float) -> dict[str, np.ndarray]:
         "cmd_t": 100.0 * cmd[:, 1],
         "gear_n": gear[:, 0],
         "gear_t": 100.0 * gear[:, 1],
+        "gear_gap": 100.0 * gear[:, 2],
+        "rms_cmd": np.sqrt(np.mean(r.tau[r.task] ** 2, axis=0)),
         "peak": np.max(np.abs(r.tau[r.task]), axis=0),
     }
 
@@ -235,8 +240,9 @@ def tables(runs: list[list[Result]], force_target: float) -> list[str]:
     table2 = [
         "",
         "| case | sign changes, commanded (1, 3, 4, 5) | off-sign time, commanded [%] "
-        "| sign changes, gear | off-sign or in-gap time, gear [%] | peak abs commanded [N*m] |",
-        "|---|---|---|---|---|---|",
+        "| sign changes, gear | off-sign or in-gap time, gear [%] | in-gap time, gear [%] "
+        "| peak abs commanded [N*m] | RMS commanded [N*m] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for results in runs:
         m = [_metrics(r, force_target) for r in results]
@@ -257,7 +263,8 @@ def tables(runs: list[list[Result]], force_target: float) -> list[str]:
         peak = ", ".join(f"{np.max(col('peak', j)):.3f}" for j in range(4))
         table2.append(
             f"| {label} | {joints('cmd_n', '.0f')} | {joints('cmd_t', '.1f')} "
-            f"| {joints('gear_n', '.1f')} | {joints('gear_t', '.1f')} | {peak} |"
+            f"| {joints('gear_n', '.1f')} | {joints('gear_t', '.1f')} | {joints('gear_gap', '.1f')} "
+            f"| {peak} | {joints('rms_cmd', '.3f')} |"
         )
     return lines + table2
 

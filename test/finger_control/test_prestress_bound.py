@@ -204,7 +204,7 @@ def test_prestress_zero_is_the_plain_spring_damper_law() -> None:
 
 
 def test_prestress_law_is_the_spring_damper_law_held() -> None:
-    """prestress m: tau = hold(clip(k e - d r)) with the bound max(db, m), the loads the springs."""
+    """prestress m: tau = clip(hold(k e) - d r), the bound max(db, m), the loads (and sides) the springs."""
     rng = np.random.default_rng(13)
     settings = controller_settings(prestress=0.04)
     law = JointBasedLaw(LawConfig.from_settings(settings), settings)
@@ -217,23 +217,26 @@ def test_prestress_law_is_the_spring_damper_law_held() -> None:
         ref = plain.compute(ctx)
         if i == 0:
             preferred = choose_signs(jacobian_rows(ctx.c), 0.04)  # type: ignore[arg-type]
-        expected = guard.hold(ctx.c, ref.tau, ref.tau_spring, bound, preferred)  # type: ignore[arg-type]
+        held = guard.hold(ctx.c, ref.tau_spring, ref.tau_spring, bound, preferred)  # type: ignore[arg-type]
+        assert np.all(np.abs(np.array(held)) >= np.array(bound) * (1.0 - 1e-9))
+        lim, d, r = settings.torque_limit, settings.damping, ctx.rates
+        expected = [min(lim[j], max(-lim[j], held[j] - d[j] * r[j])) for j in range(4)]
         out = law.compute(ctx)
         assert out.tau_spring == ref.tau_spring
         np.testing.assert_allclose(out.tau, expected, rtol=0.0, atol=1e-15)
-        assert np.all(np.abs(np.array(out.tau)) >= np.array(bound) * (1.0 - 1e-9))
 
 
 def _slide(prestress_value: float, damping: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """(estimated pose, commanded torques, spring torques) past the soft start of a wall slide, the measured
-    tip following the desired one stopped by the wall, with noisy rates through the damping."""
+    """(commanded torques, their damping part, spring torques) past the soft start of a wall slide, the
+    measured tip following the desired one stopped by the wall, with noisy rates through the damping."""
     base = controller_settings()
     task = replace(
         base.task, mode=TaskMode.WALL_SLIDE, speed=0.02, duration=0.0, approach_time=0.8, dwell_time=0.2,
         back_and_forth=False,
     )
+    # velocity_cutoff 0: the damping uses the rates given (noisy), not the differentiated pose.
     settings = replace(base, task=task, prestress=prestress_value, damping=(damping,) * 4,
-                       deadband_compensation=(0.0,) * 4)
+                       deadband_compensation=(0.0,) * 4, velocity_cutoff=0.0)
     ctl = ComplianceController(GEOMETRY, settings)
     rng = np.random.default_rng(2)
     u = np.array([task.x_start, task.wall_y - 0.01])
@@ -241,32 +244,39 @@ def _slide(prestress_value: float, damping: float) -> list[tuple[np.ndarray, np.
     out = []
     for i in range(n):
         q = FINGER.inverse(u)
-        rates = [float(v) for v in rng.normal(0.0, 0.2, 4)]
+        # noisy rates consistent with the closure (the estimator keeps those as they are)
+        rates = [float(v) for v in FINGER.closure_jacobian(q)[ACT] @ rng.normal(0.0, 0.2, 2)]
         tau = ctl.update([float(v) for v in q[ACT]], rates, None, DT * i)
         st = ctl.state
         assert st is not None and st.status is ControllerStatus.RUNNING
         if DT * i > settings.ramp_time + 0.01:
-            out.append((np.array(st.q), np.asarray(tau).copy(), np.array(st.tau_spring)))
+            out.append((np.asarray(tau).copy(), -damping * np.array(rates), np.array(st.tau_spring)))
         x, y = st.tip_desired
         u = np.array([x, min(y, task.wall_y)])
     return out
 
 
 @pytest.mark.parametrize("damping", [0.0, 0.05])
-def test_wall_slide_holds_every_total_on_its_loads_side(damping: float) -> None:
-    """No total inside the band, each on its load's side, no chattering (with noisy rates too)."""
+def test_wall_slide_holds_every_load_on_its_side(damping: float) -> None:
+    """Load plus prestress never inside the band, each on its load's side, no chattering; the damping
+    (noisy rates) rides on top, and with none the commanded torques themselves keep the bound."""
     cycles = _slide(0.03, damping)
     assert len(cycles) > 2000
-    cmd = np.array([c for _, c, _ in cycles])
+    cmd = np.array([c for c, _, _ in cycles])
+    # no torque limit reached here; the damping rebuilt from the rates given, to ~1e-8 N*m (the
+    # estimator's closure rates at its estimate)
+    held = cmd - np.array([d for _, d, _ in cycles])
     load = np.array([s for _, _, s in cycles])
-    assert np.all(np.abs(cmd) >= 0.03 * (1.0 - 1e-9))
+    assert np.all(np.abs(held) >= 0.03 - 1e-7)
+    if damping == 0.0:
+        np.testing.assert_array_equal(cmd, held)
     for j in range(4):
-        signs = np.sign(cmd[:, j])
+        signs = np.sign(held[:, j])
         outside = np.abs(load[:, j]) >= 0.03
         # A load outside the band: the total on its side. Inside it the side is held (hysteresis), or
         # moved once when the load's sides admit no push (a neighbour switching).
         np.testing.assert_array_equal(signs[outside], np.sign(load[outside, j]))
         # The loads rise from zero once: every joint changes side at most once along the whole task.
         assert int(np.count_nonzero(np.diff(signs))) <= 1, j
-    without = np.array([c for _, c, _ in _slide(0.0, damping)])
+    without = np.array([c for c, _, _ in _slide(0.0, damping)])
     assert np.any(np.abs(without) < 0.03)  # what the bound changes

@@ -125,5 +125,5 @@ def test_stability_guard_checks_the_loop_of_the_three() -> None:
     r4 = guard.worst(s, K, poses)  # type: ignore[arg-type]
     r3 = guard.worst(s, K, poses, 3)  # type: ignore[arg-type]
     assert r3.spectral_radius != r4.spectral_radius
-    with pytest.raises(ValueError, match="index 0..3"):
+    with pytest.raises(ValueError, match=r"index 0\.\.3"):
         guard.check(s, out=4)  # type: ignore[arg-type]

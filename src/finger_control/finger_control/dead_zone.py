@@ -43,23 +43,30 @@ whose active bounds are all already satisfied by ``tau`` would be 0).
 :func:`smallest_push`, the plain enumeration of all ten, is the reference.
 
 The prestress (:meth:`DeadZoneGuard.hold`, what the controller runs with
-``prestress`` m > 0): seed 001's eq 14 on the *total* torque, the dead zone
-and the prestress in one programme with the bound ``max(db_i, m)``,
+``prestress`` m > 0): seed 001's eq 14 on the total of the load torque and
+the prestress, the dead zone and the prestress in one programme with the
+bound ``max(db_i, m)``,
 
     min ||delta||  subject to  C^T delta = 0,  s_i (tau_i + delta_i) >= max(db_i, m),
 
-with the sides ``s`` taken from the *load*, the torques of the springs (after
-the load distribution, without the damping): a load at least the bound from
-zero gives its own sign; one inside the band keeps the side of the cycle
-before (hysteresis: a load crossing zero changes side once, when it leaves the
-band on the other side), at the first cycle the pattern of the smallest pure
-prestress (:func:`finger_control.prestress.choose_signs`). Every joint whose
-total (load, damping and all) is not at least the bound on its side is
-pushed; when its sides admit no push, the pattern of other sides of the pushed
-joints whose push is smallest. A fixed pattern of the prestress *itself* (``s_i tau0_i >= m``, the
-former law) fights a load of the other sign (on the wall slide (-, -, -, +)
-against (+, +, +, +)); this bound adds only what each total lacks, on the
-load's side. Zero load gives the pure prestress of
+``tau`` the springs' torques (after the load distribution), with the sides
+``s`` taken from that load: a load at least the bound from zero gives its own
+sign; one inside the band keeps the side of the cycle before (hysteresis: a
+load crossing zero changes side once, when it leaves the band on the other
+side), at the first cycle the pattern of the smallest pure prestress
+(:func:`finger_control.prestress.choose_signs`). When those sides admit no
+push, the pattern of other sides of the joints short of their bound whose push
+is smallest (remembered, so the hysteresis holds it); when none admits one,
+nothing is pushed that cycle. The controller adds the damping after the push:
+the differentiated pots' noise in it (+-0.1 N*m on the simulator) would
+otherwise make a push in most cycles, against noise, and its fallback
+patterns chatter (``bench/bench_prestress.py``, tried). In steady state (rates
+0) the total commanded is the held one, so it is also out of the dead zone.
+
+A fixed pattern of the prestress *itself* (``s_i tau0_i >= m``, the former
+law, :mod:`finger_control.prestress`) fights a load of another pattern (on
+the wall slide (+, +, +, +) against (-, -, -, +)); this bound adds only what
+each load lacks, on the load's side. Zero load gives the pure prestress of
 :func:`finger_control.prestress.prestress` (for ``db_i <= m``).
 
 Units: N*m (torques), rad/rad (C); actuator order joints 1, 3, 4, 5.
@@ -366,7 +373,7 @@ class DeadZoneGuard:
         return out[0], out[1], out[2], out[3]
 
     def hold(self, c: G8, tau: Quad, load: Quad, bound: Quad, preferred: Signs | None = None) -> Quad:
-        """``tau + delta``: every total torque at least ``bound_i`` from zero on its load's side.
+        """``tau + delta``: every torque at least ``bound_i`` from zero on its load's side.
 
         Seed 001 eq 14 on the total torques (the module docstring): the smallest
         null-space ``delta`` (``C^T delta = 0``: no tip force, hence no tip
@@ -376,7 +383,7 @@ class DeadZoneGuard:
         Args:
             c: the actuated rows of the closure Jacobian at the measured pose
                 (flat like ``G8``, spanning the columns of ``G``) [rad/rad].
-            tau: the total torques (springs, load distribution, damping, clipped) [N*m].
+            tau: the torques to hold [N*m] (the controller: the load itself).
             load: the springs' torques after the load distribution [N*m] (the sides).
             bound: the least magnitude per actuator, ``max(db_i, prestress)`` [N*m], >= 0.
             preferred: the sides at the first cycle for a load inside its band
