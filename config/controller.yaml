@@ -20,7 +20,7 @@ compliance_controller:
     damping: [0.03, 0.03, 0.03, 0.03]       # [N*m*s/rad] joint damping (stable 0.02-0.05 on the sim)
     torque_limit: [1.4, 1.4, 0.9, 0.9]      # [N*m] below the bridge's clamp (hardware.yaml 1.5, 1.5, 1.0, 1.0)
     deadband_compensation: [0.02, 0.02, 0.02, 0.02]  # [N*m] the USM command dead zone (sim.yaml actuator_model)
-    prestress: 0.03              # [N*m] least |load + prestress| per actuator, on its load's side (seed 001 eq 14), tip-force free
+    prestress: 0.03              # [N*m] least |total torque| per actuator, on its load's side (seed 001 eq 14), tip-force free
     load_distribution:
       weights: [1.0, 1.0, 1.0, 1.0]  # [1] weighting M of the drives' share of the tip load, joints 1, 3, 4, 5
                                  # (seed 001 section 7.2, eq 12): a heavier drive carries less, the tip

@@ -204,7 +204,7 @@ def test_prestress_zero_is_the_plain_spring_damper_law() -> None:
 
 
 def test_prestress_law_is_the_spring_damper_law_held() -> None:
-    """prestress m: tau = clip(hold(k e) - d r), the bound max(db, m), the loads (and sides) the springs."""
+    """prestress m: tau = clip(hold(clip(k e - d r))), the bound max(db, m), the sides from the springs."""
     rng = np.random.default_rng(13)
     settings = controller_settings(prestress=0.04)
     law = JointBasedLaw(LawConfig.from_settings(settings), settings)
@@ -217,10 +217,10 @@ def test_prestress_law_is_the_spring_damper_law_held() -> None:
         ref = plain.compute(ctx)
         if i == 0:
             preferred = choose_signs(jacobian_rows(ctx.c), 0.04)  # type: ignore[arg-type]
-        held = guard.hold(ctx.c, ref.tau_spring, ref.tau_spring, bound, preferred)  # type: ignore[arg-type]
-        assert np.all(np.abs(np.array(held)) >= np.array(bound) * (1.0 - 1e-9))
-        lim, d, r = settings.torque_limit, settings.damping, ctx.rates
-        expected = [min(lim[j], max(-lim[j], held[j] - d[j] * r[j])) for j in range(4)]
+        held = guard.hold(ctx.c, ref.tau, ref.tau_spring, bound, preferred)  # type: ignore[arg-type]
+        lim = settings.torque_limit
+        expected = [min(lim[j], max(-lim[j], held[j])) for j in range(4)]
+        assert np.all(np.abs(np.array(expected)) >= np.array(bound) * (1.0 - 1e-9))
         out = law.compute(ctx)
         assert out.tau_spring == ref.tau_spring
         np.testing.assert_allclose(out.tau, expected, rtol=0.0, atol=1e-15)
@@ -257,26 +257,33 @@ def _slide(prestress_value: float, damping: float) -> list[tuple[np.ndarray, np.
 
 
 @pytest.mark.parametrize("damping", [0.0, 0.05])
-def test_wall_slide_holds_every_load_on_its_side(damping: float) -> None:
-    """Load plus prestress never inside the band, each on its load's side, no chattering; the damping
-    (noisy rates) rides on top, and with none the commanded torques themselves keep the bound."""
+def test_wall_slide_holds_every_total_on_its_loads_side(damping: float) -> None:
+    """No commanded total (damping of noisy rates included) inside the band, each on its load's side
+    while the load is outside it, and few side changes (no chattering)."""
     cycles = _slide(0.03, damping)
     assert len(cycles) > 2000
     cmd = np.array([c for c, _, _ in cycles])
-    # no torque limit reached here; the damping rebuilt from the rates given, to ~1e-8 N*m (the
-    # estimator's closure rates at its estimate)
-    held = cmd - np.array([d for _, d, _ in cycles])
     load = np.array([s for _, _, s in cycles])
-    assert np.all(np.abs(held) >= 0.03 - 1e-7)
+    inside = float(np.mean(np.any(np.abs(cmd) < 0.03 * (1.0 - 1e-9), axis=1)))
     if damping == 0.0:
-        np.testing.assert_array_equal(cmd, held)
+        assert inside == 0.0
+    else:
+        assert inside < 0.01  # a cycle whose sides admit no push keeps its torques (2 of 2289 here)
+    changes = []
     for j in range(4):
-        signs = np.sign(held[:, j])
+        signs = np.sign(cmd[:, j])
         outside = np.abs(load[:, j]) >= 0.03
-        # A load outside the band: the total on its side. Inside it the side is held (hysteresis), or
-        # moved once when the load's sides admit no push (a neighbour switching).
-        np.testing.assert_array_equal(signs[outside], np.sign(load[outside, j]))
-        # The loads rise from zero once: every joint changes side at most once along the whole task.
-        assert int(np.count_nonzero(np.diff(signs))) <= 1, j
+        # A load outside the band: the total on its side (but in a cycle whose sides admit no push,
+        # where the damping noise may carry it across). Inside it the side is held (hysteresis), or
+        # moved when the load's sides admit no push.
+        wrong = int(np.count_nonzero(signs[outside] != np.sign(load[outside, j])))
+        assert wrong <= (0 if damping == 0.0 else 0.01 * max(1, int(outside.sum()))), (j, wrong)
+        changes.append(int(np.count_nonzero(np.diff(signs))))
     without = np.array([c for c, _, _ in _slide(0.0, damping)])
-    assert np.any(np.abs(without) < 0.03)  # what the bound changes
+    without_changes = [int(np.count_nonzero(np.diff(np.sign(without[:, j])))) for j in range(4)]
+    if damping == 0.0:
+        assert max(changes) <= 1  # the loads rise from zero once: one side change per joint at most
+    else:
+        # the noise on the damping makes the unheld torques cross zero many times, the held ones hardly
+        assert sum(changes) <= 20 < sum(without_changes), (changes, without_changes)
+    assert np.mean(np.any(np.abs(without) < 0.03, axis=1)) > 0.3  # what the bound changes

@@ -36,12 +36,11 @@ Per cycle:
      (clipped to the torque limits; a fixed point over the cycles), so the
      ``T_phi . H`` term is compensated (Fig 7); without it ``tau = 0`` (Fig 6).
      With the prestress ``m`` on (``prestress`` > 0), seed 001's eq 14 bounds
-     the total of the load (the springs' torques) and the prestress: each is
-     at least ``max(db_i, m)`` from zero (``db`` the drives' dead zone,
-     ``deadband_compensation``) on the side of its load (the spring torque's
-     sign, hysteresis inside the band), by the smallest torque along the null
-     space of ``G^T``, so the tip force and stiffness are unchanged; the
-     damping is added after
+     the *total* torques (springs - damping): each is at least ``max(db_i,
+     m)`` from zero (``db`` the drives' dead zone, ``deadband_compensation``)
+     on the side of its load (the spring torque's sign, hysteresis inside the
+     band), by the smallest torque along the null space of ``G^T``, so the
+     tip force and stiffness are unchanged
      (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`; it replaces the
      former prestress of a sign pattern fixed at the start pose, which opposed
      the wall load on three joints, and keeps the drives out of their dead
@@ -113,7 +112,7 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   array code's.
 * *Stiffness synthesis* by :func:`finger_control.joint_synthesis.synthesize_flat`
   (eq 40 with the bounds, written out, ``k40`` returned at once when inside
-  them); the *prestress* push only in the cycles with a load torque short
+  them); the *prestress* push only in the cycles with a total torque short
   of its bound (the sides from the loads every cycle, four comparisons), by
   the first candidate that is optimal, the last active set first
   (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`, about 8 us).
@@ -442,23 +441,6 @@ class JointBasedLaw:
             u0, u1, u2, u3 = distribute(ctx.c, (s0, s1, s2, s3), inv_w)
         else:
             u0, u1, u2, u3 = s0, s1, s2, s3
-        if self._prestressed:
-            # Eq 14 on the load torques plus the prestress: each at least max(db_i, prestress) from
-            # zero on its load's side, pushed along the null space of C^T (= of G^T: no tip force,
-            # see _Cycle); the damping is added after (its pot noise would make the sides chatter).
-            c = ctx.c
-            assert c is not None
-            zone = ctx.zone
-            key, bound = self._bound_of
-            if key is not zone:
-                m = cfg.prestress
-                bound = (max(zone[0], m), max(zone[1], m), max(zone[2], m), max(zone[3], m))
-                self._bound_of = (zone, bound)
-            if not self._preferred_chosen:
-                self._preferred = choose_signs(jacobian_rows(c), cfg.prestress)
-                self._preferred_chosen = True
-            load = (u0, u1, u2, u3)
-            u0, u1, u2, u3 = self._guard.hold(c, load, load, bound, self._preferred)
         d0, d1, d2, d3 = cfg.damping
         r0, r1, r2, r3 = ctx.rates
         v0 = u0 - d0 * r0
@@ -471,6 +453,30 @@ class JointBasedLaw:
             l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
             l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
         )
+        if self._prestressed:
+            # Eq 14 on the total torques (load, damping and all): each at least max(db_i, prestress)
+            # from zero on its load's side, pushed along the null space of C^T (= of G^T: no tip
+            # force, see _Cycle).
+            c = ctx.c
+            assert c is not None
+            zone = ctx.zone
+            key, bound = self._bound_of
+            if key is not zone:
+                m = cfg.prestress
+                bound = (max(zone[0], m), max(zone[1], m), max(zone[2], m), max(zone[3], m))
+                self._bound_of = (zone, bound)
+            if not self._preferred_chosen:
+                self._preferred = choose_signs(jacobian_rows(c), cfg.prestress)
+                self._preferred_chosen = True
+            held = self._guard.hold(c, tau, (u0, u1, u2, u3), bound, self._preferred)
+            if held is not tau:
+                v0, v1, v2, v3 = held
+                tau = (
+                    l0 if v0 > l0 else (-l0 if v0 < -l0 else v0),
+                    l1 if v1 > l1 else (-l1 if v1 < -l1 else v1),
+                    l2 if v2 > l2 else (-l2 if v2 < -l2 else v2),
+                    l3 if v3 > l3 else (-l3 if v3 < -l3 else v3),
+                )
         return LawOutput(tau, (s0, s1, s2, s3), kq, kq, 0.0, infeasible)
 
     def _fallback(self, gp: G8, hp: H12, K: Stiffness2) -> Quad:

@@ -97,14 +97,14 @@ class ControllerSettings:
         deadband_compensation: the drives' command dead zone to pre-compensate,
             joints 1, 3, 4, 5 [N*m], >= 0 (an ultrasonic motor ignores commands
             below it and subtracts it from larger ones).
-        prestress: least magnitude of every actuator's load torque plus
-            prestress (the spring torque and an internal, tip-force-free torque
-            added to it; the damping comes on top), joint_based only; seed 001
-            eq 14 on that total, bound ``max(deadband_compensation_i,
-            prestress)``, on the side of each joint's load, hysteresis inside
-            the band (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`)
-            [N*m], >= 0; keeps each gear on the flank its load presses and each
-            drive out of its dead zone; 0: no internal torque at all.
+        prestress: least magnitude of every actuator's total torque (spring,
+            damping and an internal, tip-force-free torque added to hold it),
+            joint_based only; seed 001 eq 14 on the total, bound
+            ``max(deadband_compensation_i, prestress)``, on the side of each
+            joint's load (its spring torque), hysteresis inside the band
+            (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`) [N*m], >= 0;
+            keeps each gear on the flank its load presses and each drive out of
+            its dead zone; 0: no internal torque at all.
         load_weights: ``load_distribution.weights``, the weighting M of the
             drives' load, joints 1, 3, 4, 5, > 0 (seed 001 section 7.2, eq 12;
             joint_based only; :mod:`finger_control.load_distribution`): a
@@ -657,8 +657,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "prestress",
         "double",
-        "least magnitude of every actuator's spring (load) torque plus a tip-force-free internal "
-        "torque, on its load's side; joint_based only (seed 001 eq 14) [N*m]; 0: none",
+        "least magnitude of every actuator's total torque, on its load's side, held by a "
+        "tip-force-free internal torque; joint_based only (seed 001 eq 14) [N*m]; 0: none",
         0.0,
         1.0,
     ),

@@ -43,30 +43,32 @@ whose active bounds are all already satisfied by ``tau`` would be 0).
 :func:`smallest_push`, the plain enumeration of all ten, is the reference.
 
 The prestress (:meth:`DeadZoneGuard.hold`, what the controller runs with
-``prestress`` m > 0): seed 001's eq 14 on the total of the load torque and
-the prestress, the dead zone and the prestress in one programme with the
-bound ``max(db_i, m)``,
+``prestress`` m > 0): seed 001's eq 14 on the *total* torques (springs after
+the load distribution, minus the damping), the dead zone and the prestress in
+one programme with the bound ``max(db_i, m)``,
 
     min ||delta||  subject to  C^T delta = 0,  s_i (tau_i + delta_i) >= max(db_i, m),
 
-``tau`` the springs' torques (after the load distribution), with the sides
-``s`` taken from that load: a load at least the bound from zero gives its own
-sign; one inside the band keeps the side of the cycle before (hysteresis: a
-load crossing zero changes side once, when it leaves the band on the other
-side), at the first cycle the pattern of the smallest pure prestress
+with the sides ``s`` taken from the *load*, the springs' torques (without the
+damping): a load at least the bound from zero gives its own sign; one inside
+the band keeps the side of the cycle before (hysteresis: a load crossing zero
+changes side once, when it leaves the band on the other side), at the first
+cycle the pattern of the smallest pure prestress
 (:func:`finger_control.prestress.choose_signs`). When those sides admit no
-push, the pattern of other sides of the joints short of their bound whose push
-is smallest (remembered, so the hysteresis holds it); when none admits one,
-nothing is pushed that cycle. The controller adds the damping after the push:
-the differentiated pots' noise in it (+-0.1 N*m on the simulator) would
-otherwise make a push in most cycles, against noise, and its fallback
-patterns chatter (``bench/bench_prestress.py``, tried). In steady state (rates
-0) the total commanded is the held one, so it is also out of the dead zone.
+push, the pattern of other sides of the joints short of their bound *with their
+load inside the band* whose push is smallest (remembered, so the hysteresis
+holds it; a load outside the band always keeps its sign); when none admits
+one, nothing is pushed that cycle. The bound holds the total with its damping: the
+damping of the differentiated pots carries +-0.1 N*m of noise on the
+simulator, and a bound on the load alone (damping added after, tried) left
+the commanded torques crossing zero with it and joint 3's gear 6 % of the
+wall task inside its backlash gap (``bench/bench_prestress.py``); the price is
+the null-space torque that cancels that noise on the joints near zero.
 
 A fixed pattern of the prestress *itself* (``s_i tau0_i >= m``, the former
 law, :mod:`finger_control.prestress`) fights a load of another pattern (on
 the wall slide (+, +, +, +) against (-, -, -, +)); this bound adds only what
-each load lacks, on the load's side. Zero load gives the pure prestress of
+each total lacks, on the load's side. Zero load gives the pure prestress of
 :func:`finger_control.prestress.prestress` (for ``db_i <= m``).
 
 Units: N*m (torques), rad/rad (C); actuator order joints 1, 3, 4, 5.
@@ -305,20 +307,23 @@ class DeadZoneGuard:
         sides: Signs,
         inside: tuple[int, ...],
         smallest: bool = False,
+        flippable: tuple[int, ...] | None = None,
     ) -> tuple[Quad, Signs | None]:
         """The pushed torques and the sides they are on (None: no side pattern admits a push).
 
-        ``inside``: the joints whose bound ``sides_i tau_i >= zone_i`` fails; their
-        other sides are tried when ``sides`` admits no push: the first pattern that
-        admits one, or with ``smallest`` the one whose push is smallest.
+        ``inside``: the joints whose bound ``sides_i tau_i >= zone_i`` fails; the
+        other sides of those in ``flippable`` (default: all of them) are tried
+        when ``sides`` admits no push: the first pattern that admits one, or
+        with ``smallest`` the one whose push is smallest.
         """
         last = self._active
         best: tuple[float, Quad, Signs, tuple[int, ...]] | None = None
-        for flips in itertools.product((1, -1), repeat=len(inside)):
+        flip = inside if flippable is None else flippable
+        for flips in itertools.product((1, -1), repeat=len(flip)):
             s = sides
             if -1 in flips:
                 sl = list(sides)
-                for k, f in zip(inside, flips, strict=True):
+                for k, f in zip(flip, flips, strict=True):
                     sl[k] *= f
                 s = (sl[0], sl[1], sl[2], sl[3])
             b, lo = _bounds(tau, zone, s)
@@ -383,7 +388,7 @@ class DeadZoneGuard:
         Args:
             c: the actuated rows of the closure Jacobian at the measured pose
                 (flat like ``G8``, spanning the columns of ``G``) [rad/rad].
-            tau: the torques to hold [N*m] (the controller: the load itself).
+            tau: the total torques (springs, load distribution, damping, clipped) [N*m].
             load: the springs' torques after the load distribution [N*m] (the sides).
             bound: the least magnitude per actuator, ``max(db_i, prestress)`` [N*m], >= 0.
             preferred: the sides at the first cycle for a load inside its band
@@ -403,7 +408,9 @@ class DeadZoneGuard:
         P = projector(c)
         if P is None:
             return tau
-        held, used = self._search(P, tau, bound, s, inside, smallest=True)
+        # Only a side the load leaves open (its load inside the band) may move.
+        flippable = tuple(i for i in inside if -bound[i] < load[i] < bound[i])
+        held, used = self._search(P, tau, bound, s, inside, smallest=True, flippable=flippable)
         if used is not None:
             self._sides = used
         return held
