@@ -8,7 +8,8 @@
 * zero load gives the pure prestress of :func:`finger_control.prestress.prestress`;
 * in the controller: prestress 0 is the plain spring-damper law (no term at all),
   and with the prestress on the wall slide every total is at least the prestress
-  from zero on the load's side, each joint changing side at most once.
+  from zero on the load's side, each joint changing side at most once;
+* the same on three actuators (one drive out): ``hold_three`` on the prestress line.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from finger_control.hybrid_task import TaskMode
 from finger_control.kinematics import ACTUATED_JOINTS, FiveBar, FiveBarGeometry
 from finger_control.prestress import choose_signs, prestress
 from finger_control.stiffness_ramp import Stiffness2
+from finger_control.three_actuators import hold_three, prestress_direction
 
 GEOMETRY = FiveBarGeometry.from_params(shared_params())
 FINGER = FiveBar(GEOMETRY)
@@ -287,3 +289,85 @@ def test_wall_slide_holds_every_total_on_its_loads_side(damping: float) -> None:
         # the noise on the damping makes the unheld torques cross zero many times, the held ones hardly
         assert sum(changes) <= 20 < sum(without_changes), (changes, without_changes)
     assert np.mean(np.any(np.abs(without) < 0.03, axis=1)) > 0.3  # what the bound changes
+
+
+# ------------------------------------------------------------------ one actuator out: the bound on three
+
+
+@pytest.mark.parametrize("out", [0, 1, 2, 3])
+def test_hold_three_is_the_smallest_push_along_the_prestress_line(out: int) -> None:
+    rng = np.random.default_rng(30 + out)
+    keep = [j for j in range(4) if j != out]
+    checked = 0
+    for _ in range(60):
+        q, c8 = _pose(rng)
+        rows = np.array(c8).reshape(4, 2)
+        G = FINGER.actuated_jacobian(q)
+        tau = rng.uniform(-0.1, 0.1, 4)
+        tau[out] = 0.0
+        bound = np.full(4, rng.uniform(0.01, 0.05))
+        sides = rng.choice((-1, 1), 4)
+        res = hold_three(rows.tolist(), out, tau.tolist(), sides.tolist(), bound.tolist())
+        n = np.array(prestress_direction(rows.tolist(), out))
+        ts = np.linspace(-3.0, 3.0, 60001)
+        line = tau[keep][None, :] + ts[:, None] * n[None, :]
+        ok = np.all(sides[keep][None, :] * line >= bound[keep], axis=1)
+        if res is None:
+            assert not ok.any()
+            continue
+        held, used = res
+        assert tuple(used) == tuple(int(v) for v in sides)  # no flippable actuators given
+        delta = np.array(held) - tau
+        assert delta[out] == 0.0
+        np.testing.assert_allclose(G.T @ delta, 0.0, atol=1e-12)  # no tip force
+        assert np.all(sides[keep] * np.array(held)[keep] >= bound[keep] * (1.0 - 1e-9))
+        t = float(np.dot(delta[keep], n) / np.dot(n, n))
+        if ok.any():
+            assert abs(t) <= np.abs(ts[ok]).min() + 1e-4  # nothing admissible is smaller (grid step 1e-4)
+        checked += 1
+    assert checked > 10
+
+
+def test_three_actuator_law_holds_the_totals_of_the_three() -> None:
+    """Joint 5's drive out, the wall slide: the three totals at least the prestress from zero, on their
+    loads' sides, few side changes; the drive out gets nothing; prestress 0: the plain law."""
+    base = controller_settings()
+    task = replace(
+        base.task, mode=TaskMode.WALL_SLIDE, speed=0.02, duration=0.0, approach_time=0.8, dwell_time=0.2,
+        back_and_forth=False,
+    )
+    runs = {}
+    for pre in (0.0, 0.03):
+        settings = replace(
+            base, task=task, prestress=pre, damping=(0.0,) * 4, deadband_compensation=(0.0,) * 4
+        )
+        ctl = ComplianceController(GEOMETRY, settings)
+        ctl.set_actuators_out((3,), 0.0)
+        u = np.array([task.x_start, task.wall_y - 0.01])
+        n = math.ceil((task.approach_time + task.dwell_time + task.slide_duration() + 0.2) / DT)
+        rec = []
+        for i in range(n):
+            q = FINGER.inverse(u)
+            tau = ctl.update([float(v) for v in q[ACT]], [0.0] * 4, None, DT * i)
+            st = ctl.state
+            assert st is not None and st.status is not ControllerStatus.FAULT
+            if DT * i > settings.ramp_time + 0.01:
+                G = FINGER.actuated_jacobian(np.array(st.q))
+                rec.append((np.asarray(tau).copy(), np.array(st.tau_spring), G))
+            x, y = st.tip_desired
+            u = np.array([x, min(y, task.wall_y)])
+        runs[pre] = rec
+    held = np.array([c for c, _, _ in runs[0.03]])
+    plain = np.array([c for c, _, _ in runs[0.0]])
+    load = np.array([s for _, s, _ in runs[0.03]])
+    assert np.all(held[:, 3] == 0.0) and np.all(plain[:, 3] == 0.0)
+    np.testing.assert_array_equal(plain[:, :3], np.array([s for _, s, _ in runs[0.0]])[:, :3])  # no push
+    assert np.any(np.abs(plain[:, :3]) < 0.03)
+    assert np.all(np.abs(held[:, :3]) >= 0.03 * (1.0 - 1e-9))
+    for j in range(3):
+        outside = np.abs(load[:, j]) >= 0.03
+        np.testing.assert_array_equal(np.sign(held[outside, j]), np.sign(load[outside, j]))
+        assert int(np.count_nonzero(np.diff(np.sign(held[:, j])))) <= 1
+    # the push adds no tip force: G^T (held - springs) = 0 at the estimated pose
+    for (c, s, G) in runs[0.03][::50]:
+        np.testing.assert_allclose(G.T @ (c - s), 0.0, atol=1e-9)

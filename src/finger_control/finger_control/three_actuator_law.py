@@ -4,15 +4,18 @@ The three springs left get their stiffnesses from eq 34 on three
 (:func:`finger_control.three_actuators.synthesize_three_flat`: the unique
 solution when it is inside ``[k_min, k_max]``, else the nearest realisable
 one, flagged ``infeasible``); the one degree of redundancy left carries the
-prestress (:func:`finger_control.three_actuators.prestress_three`, sign
-pattern fixed when the law starts). The actuator out gets no torque at all
-(no spring, no damping, no prestress), so its joint is passive.
+prestress, as on four a bound on the *total* torques (seed 001 eq 14;
+:func:`finger_control.three_actuators.hold_three`): each of the three at least
+``max(db_i, prestress)`` from zero on its load's side (the spring torque's
+sign, hysteresis inside the band, at the first cycle the pattern of
+:func:`finger_control.three_actuators.choose_signs_three`), by the smallest
+torque along the prestress line, so also out of the drives' dead zone. The
+actuator out gets no torque at all (no spring, no damping, no prestress), so
+its joint is passive.
 
 Same per-cycle inputs as :class:`finger_control.controller.JointBasedLaw`
 (the scheduling pose's ``G8``/``H12``, the joint errors, the closure rows for
-the prestress), floats only. Not pushed out of the dead zone along the null
-space (:mod:`finger_control.dead_zone` is written for four); the controller's
-dead-zone pre-compensation still applies.
+the prestress), floats only; ``prestress`` 0 adds nothing (no push at all).
 
 Units: rad, rad/s, N*m, N*m/rad; actuator order joints 1, 3, 4, 5.
 """
@@ -24,7 +27,7 @@ from finger_control.fivebar_scalar import G8, H12, jacobian_rows
 from finger_control.stiffness_ramp import Stiffness2
 from finger_control.three_actuators import (
     choose_signs_three,
-    prestress_three,
+    hold_three,
     remaining_actuators,
     synthesize_three_flat,
 )
@@ -54,7 +57,8 @@ class ThreeActuatorLaw:
         self.needs_closure_rows = config.prestress > 0.0
         self._k: Quad | None = None
         self._infeasible = False
-        self._signs: tuple[float, float, float] | None = None
+        #: the sides of the last cycle (the hysteresis), None before the first.
+        self._sides: tuple[int, int, int, int] | None = None
         self._memo: tuple[G8, H12 | None, Stiffness2, Quad, Quad, bool] | None = None
 
     def compute(self, ctx: _Cycle) -> LawOutput:
@@ -87,19 +91,12 @@ class ThreeActuatorLaw:
         springs = [0.0, 0.0, 0.0, 0.0]
         for i in self._keep:
             springs[i] = _clip(kq[i] * e[i], lim[i])
-        pre = _ZERO4
-        if self.needs_closure_rows and ctx.c is not None:
-            rows = jacobian_rows(ctx.c)
-            if self._signs is None:
-                self._signs = choose_signs_three(rows, out)
-            if self._signs is not None:
-                p = prestress_three(rows, out, self._signs, cfg.prestress)
-                if p is not None:
-                    pre = p
         d, r = cfg.damping, ctx.rates
         tau = [0.0, 0.0, 0.0, 0.0]
         for i in self._keep:
-            tau[i] = _clip(springs[i] + pre[i] - d[i] * r[i], lim[i])
+            tau[i] = _clip(springs[i] - d[i] * r[i], lim[i])
+        if self.needs_closure_rows and ctx.c is not None:
+            self._hold(ctx, springs, tau)
         return LawOutput(
             (tau[0], tau[1], tau[2], tau[3]),
             (springs[0], springs[1], springs[2], springs[3]),
@@ -108,6 +105,38 @@ class ThreeActuatorLaw:
             0.0,
             infeasible,
         )
+
+    def _hold(self, ctx: _Cycle, load: list[float], tau: list[float]) -> None:
+        """Eq 14 on the totals ``tau`` (changed in place), the sides from ``load`` (the springs')."""
+        assert ctx.c is not None
+        cfg, out = self.config, self.out
+        m, zone, lim = cfg.prestress, ctx.zone, cfg.torque_limit
+        bound = (max(zone[0], m), max(zone[1], m), max(zone[2], m), max(zone[3], m))
+        rows = jacobian_rows(ctx.c)
+        prev = self._sides
+        if prev is None:
+            first = choose_signs_three(rows, out)
+            pref = [1, 1, 1, 1]
+            if first is not None:
+                for j, v in zip(self._keep, first, strict=True):
+                    pref[j] = 1 if v > 0.0 else -1
+            prev = (pref[0], pref[1], pref[2], pref[3])
+        sides = list(prev)
+        for j in self._keep:
+            if load[j] >= bound[j]:
+                sides[j] = 1
+            elif -load[j] >= bound[j]:
+                sides[j] = -1
+        short = [j for j in self._keep if sides[j] * tau[j] < bound[j]]
+        used = (sides[0], sides[1], sides[2], sides[3])
+        if short:
+            open_ = [j for j in short if -bound[j] < load[j] < bound[j]]
+            res = hold_three(rows, out, tau, used, bound, open_)
+            if res is not None:
+                held, used = res
+                for j in self._keep:
+                    tau[j] = _clip(held[j], lim[j])
+        self._sides = used
 
     def done(self, t: float) -> bool:
         """A plain law has nothing to blend."""

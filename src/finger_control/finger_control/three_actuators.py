@@ -477,3 +477,68 @@ def synthesize_three_flat(  # noqa: PLR0917 (closed-form scalar algebra, positio
         return _quad_with(out, exact), True
     fit = bounded_fit_three(A, (r0, r1, r2), k_min, k_max)
     return _quad_with(out, fit), False
+
+
+# ------------------------------------------------------------------ the total-torque bound on three
+
+
+def hold_three(  # noqa: PLR0917 (one programme's inputs)
+    rows: Sequence[Sequence[float]],
+    out: int,
+    tau: Sequence[float],
+    sides: Sequence[int],
+    bound: Sequence[float],
+    flippable: Sequence[int] = (),
+) -> tuple[Quad, tuple[int, int, int, int]] | None:
+    """Seed 001 eq 14 on the total torques of the three left: the smallest ``t`` with
+    ``s_j (tau_j + t n_j) >= bound_j`` (``t n`` the prestress line, ``G3^T n = 0``).
+
+    The one degree of redundancy makes it an interval: each bound gives ``t >=`` or
+    ``t <=`` a number (``s_j n_j`` > 0 or < 0); the smallest ``|t|`` in the
+    intersection is its end nearer 0, or 0 itself. When the sides admit no ``t``,
+    the other sides of the actuators in ``flippable`` are tried (the pattern whose
+    ``|t|`` is smallest).
+
+    Args:
+        rows: the four actuated rows (4, 2) (G [rad/m] or the closure rows [rad/rad]).
+        out: the actuator out; its entry is passed through (the caller gives it 0).
+        tau: the total torques of joints 1, 3, 4, 5 [N*m].
+        sides: the side (+1 / -1) each total keeps (``out``'s ignored).
+        bound: the least magnitude per actuator [N*m], >= 0.
+        flippable: actuators whose side may move when ``sides`` admit no push.
+
+    Returns:
+        (the held torques [N*m], the sides used), or None when no pattern admits one.
+    """
+    n = prestress_direction(rows, out)
+    keep = remaining_actuators(out)
+    flip = [j for j in flippable if j in keep]
+    best: tuple[float, Quad, tuple[int, int, int, int]] | None = None
+    for flips in itertools.product((1, -1), repeat=len(flip)):
+        s = [int(v) for v in sides]
+        for j, f in zip(flip, flips, strict=True):
+            s[j] *= f
+        lo, hi = -math.inf, math.inf
+        ok = True
+        for k, j in enumerate(keep):
+            a = s[j] * n[k]
+            r = bound[j] - s[j] * tau[j]
+            if a > 0.0:
+                lo = max(lo, r / a)
+            elif a < 0.0:
+                hi = min(hi, r / a)
+            elif r > 0.0:
+                ok = False
+        if not ok or lo > hi:
+            continue
+        t = 0.0 if lo <= 0.0 <= hi else (lo if lo > 0.0 else hi)
+        if best is None or abs(t) < best[0]:
+            held = list(tau)
+            for k, j in enumerate(keep):
+                held[j] = tau[j] + t * n[k]
+            best = abs(t), (held[0], held[1], held[2], held[3]), (s[0], s[1], s[2], s[3])
+        if not any(f < 0 for f in flips):
+            break  # the sides asked for admit a push: that one
+    if best is None:
+        return None
+    return best[1], best[2]
