@@ -8,7 +8,9 @@ with the detector on, compliance controller) stepped one 1 ms cycle at a time th
 experiment of config/ (approach, press 3 N, slide along x, dwell, slide back), with one fault of
 the simulator injected at cycle ``--at`` (mid slide) per run.
 
-``--mode hold`` holds the tip in free space instead (``task.hold_*``). Per run it prints, for the
+``--mode hold`` holds the tip in free space instead (``task.hold_*``); ``--prestress`` sets the
+controller's prestress, ``--healthy-only`` runs only the fault-free case (its false-alarm margin:
+the largest window residual and the smallest best-fit factor before any verdict). Per run it prints, for the
 phases *before* (cycles at - 2000 .. at), *failed* (at .. detection) and
 *after* (detection + 1000 .. end, on three):
 
@@ -68,8 +70,9 @@ def _true_stiffness(loop: SupervisedLoop) -> float | None:
     return float(np.linalg.norm(K - Kd) / np.linalg.norm(Kd))
 
 
-def run(fault: str, cycles: int, at: int, mode: str) -> dict[str, object]:
-    """One run; its figures and per-cycle series."""
+def run(fault: str, cycles: int, at: int, mode: str, prestress: float | None = None) -> dict[str, object]:
+    """One run (``prestress`` [N*m]: the controller's, None: config/controller.yaml's); its figures
+    and per-cycle series."""
     detector = FailureDetector(DetectorSettings(dead_band=(0.02,) * 4, speed_droop=(0.05,) * 4))
     series: list[tuple[int, float, float, float, bool]] = []
     dk: list[tuple[int, float]] = []
@@ -78,7 +81,10 @@ def run(fault: str, cycles: int, at: int, mode: str) -> dict[str, object]:
     max_residual = 0.0  # the largest |mean residual| of a full window before any verdict [N]
     min_factor = math.inf  # the smallest best-fit factor before any verdict
     t0 = time.perf_counter()
-    with SupervisedLoop(CONFIG, detector=detector, controller_overrides={"task.mode": mode}) as loop:
+    overrides: dict[str, object] = {"task.mode": mode}
+    if prestress is not None:
+        overrides["prestress"] = prestress
+    with SupervisedLoop(CONFIG, detector=detector, controller_overrides=overrides) as loop:
         for n in range(cycles):
             if fault and n == at:
                 loop.loop.runner.inject(Fault.parse(fault))
@@ -193,13 +199,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--at", type=int, default=5000, help="cycle of the injection (mid slide)")
     ap.add_argument("--figures", type=Path, default=None, help="folder for a PNG of each weak/dead drive run")
     ap.add_argument("--mode", choices=("wall_slide", "hold"), default="wall_slide", help="the task")
+    ap.add_argument(
+        "--prestress", type=float, default=None, help="[N*m] the controller's prestress (default: config)"
+    )
+    ap.add_argument(
+        "--healthy-only", action="store_true", help="only the run without a fault (the false-alarm margin)"
+    )
     args = ap.parse_args(argv)
     print("machine:", describe_machine())
     given = argv if argv is not None else sys.argv[1:]
     print("command:", " ".join([".venv/bin/python bench/bench_actuator_failure.py", *given]))
     print(f"detector + supervisor per cycle: {cycle_cost():.1f} us (mean of 20000 calls)")
-    for fault in SCENARIOS:
-        res = run(fault, args.cycles, args.at, args.mode)
+    for fault in SCENARIOS[:1] if args.healthy_only else SCENARIOS:
+        res = run(fault, args.cycles, args.at, args.mode, args.prestress)
         start = max(0, args.at - 2000)
         det = res["detected"]
         print(f"\n== {fault or 'healthy (no fault)'}   ({res['wall']:.1f} s wall for {args.cycles} cycles)")
