@@ -44,8 +44,9 @@ Live tuning, e.g. ``ros2 param set /compliance_controller stiffness.k_yy 800.0``
 the on-set callback builds the candidate settings as a whole (no side effect)
 and rejects, with a reason naming the nearest achievable value, a stiffness
 that is not symmetric positive definite, not finite, or not realisable by the
-bounded joint springs at the current pose and along the active task, or
-whose closed loop is unstable (``stability.*``: the plant model of
+bounded joint springs at the current pose and along the active task (with
+a drive out, ``actuators.disabled`` or found by the detector: by the three left,
+eq 34 on three), or whose closed loop is unstable (``stability.*``: the plant model of
 ``stability.plant_config``'s sim.yaml and hardware.yaml, see
 :mod:`finger_control.stiffness_guard`; the reason names the nearest stable K;
 a configured stiffness that fails is logged as an error at start-up); the

@@ -115,7 +115,7 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   them); the *prestress* push only in the cycles with a total torque short
   of its bound (the sides from the loads every cycle, four comparisons), by
   the first candidate that is optimal, the last active set first
-  (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`, about 8 us).
+  (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`, 13-15 us when it pushes).
 * *Reporting is lazy*: :attr:`ComplianceController.state` is built the first
   time it is read after an update, from values the cycle kept (the realised
   K of eq 34 and the tip force need ``G`` and ``H`` at the measured pose,
