@@ -328,7 +328,9 @@ class DeadZoneGuard:
                 s = (sl[0], sl[1], sl[2], sl[3])
             b, lo = _bounds(tau, zone, s)
             found: tuple[Quad, tuple[int, ...]] | None = None
-            if last:
+            if b[0] <= 0.0 and b[1] <= 0.0 and b[2] <= 0.0 and b[3] <= 0.0:
+                found = (0.0, 0.0, 0.0, 0.0), ()  # the other sides hold already: no push
+            elif last:
                 d = _kkt(P, b, lo, s, last)
                 if d is not None:
                     found = d, last
