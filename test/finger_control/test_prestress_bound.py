@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import sys
 from dataclasses import replace
@@ -28,11 +29,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from controller_harness import controller_settings, shared_params
 
 from finger_control.controller import ComplianceController, ControllerStatus, JointBasedLaw, LawConfig, _Cycle
-from finger_control.dead_zone import DeadZoneGuard
+from finger_control.dead_zone import DeadZoneGuard, smallest_push
 from finger_control.fivebar_scalar import ScalarFiveBar, jacobian_rows
 from finger_control.hybrid_task import TaskMode
 from finger_control.kinematics import ACTUATED_JOINTS, FiveBar, FiveBarGeometry
-from finger_control.prestress import choose_signs, prestress
+from finger_control.prestress import choose_signs, null_projector, prestress
 from finger_control.stiffness_ramp import Stiffness2
 from finger_control.three_actuators import hold_three, prestress_direction
 
@@ -129,6 +130,48 @@ def test_hold_is_the_optimum_of_its_quadratic_programme_and_adds_no_tip_force() 
         if ok.any():
             assert np.linalg.norm(cand[ok], axis=1).min() >= np.linalg.norm(delta) - 1e-12
     assert pushed > 40
+
+
+def test_hold_falls_back_to_the_smallest_push_over_the_open_sides() -> None:
+    """When the load's sides admit no push: the other sides of the joints short of their bound whose load
+    is inside the band, the pattern with the smallest push (the reference: the plain enumeration of the
+    ten candidates per pattern, zero when a pattern already holds); a load outside keeps its sign."""
+    rng = np.random.default_rng(17)
+    fallbacks = zero = 0
+    for _ in range(1500):
+        _, c8 = _pose(rng)
+        P = null_projector(np.array(c8).reshape(4, 2).tolist())
+        assert P is not None
+        load = rng.uniform(-0.06, 0.06, 4)
+        tau = load + rng.normal(0.0, 0.06, 4)
+        bound = (0.03, 0.03, 0.03, 0.03)
+        guard = DeadZoneGuard()
+        sides = guard.load_sides(_q4(load), bound, (1, 1, 1, 1))
+        held = np.array(guard.hold(c8, _q4(tau), _q4(load), bound, (1, 1, 1, 1)))  # type: ignore[arg-type]
+        primary, _ = smallest_push(P, _q4(tau), bound, sides)
+        if primary is not None:
+            np.testing.assert_allclose(held, tau + np.array(primary), rtol=0.0, atol=1e-12)
+            continue
+        short = [i for i in range(4) if sides[i] * tau[i] < 0.03]
+        open_ = [i for i in short if abs(load[i]) < 0.03]
+        best = None
+        for flips in itertools.product((1, -1), repeat=len(open_)):
+            s = list(sides)
+            for i, f in zip(open_, flips, strict=True):
+                s[i] *= f
+            d, _ = smallest_push(P, _q4(tau), bound, (s[0], s[1], s[2], s[3]))
+            if d is not None and (best is None or np.linalg.norm(d) < np.linalg.norm(best)):
+                best = np.array(d)
+        if best is None:
+            np.testing.assert_array_equal(held, tau)  # nothing admits a push: nothing pushed
+            continue
+        fallbacks += 1
+        zero += not best.any()
+        np.testing.assert_allclose(held, tau + best, rtol=0.0, atol=1e-12)
+        for i in range(4):
+            if abs(load[i]) >= 0.03:
+                assert np.sign(held[i]) == np.sign(load[i])  # a load outside the band keeps its sign
+    assert fallbacks > 100 and zero > 10  # 300 and 36 of the 1500 cases here
 
 
 def test_zero_load_is_the_pure_prestress() -> None:
