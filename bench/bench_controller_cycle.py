@@ -19,8 +19,13 @@ does, and timed on its own.
 
 Schemes: joint-based with and without the preload correction, operational,
 joint-based with the F/T force correction, each with ``stiffness_pose``
-planned and measured; then the transient paths, which are slower while they
-last: a stiffness ramp (K retargeted every 1.5 s, ``ramp_time`` 0.5 s) and a
+planned and measured; the ``dynamics`` scheme with each of its four laws
+(seed 001 eqs 17, 18, 29, 30, the configured prestress and gains) on the task
+it is for, free space: ``task.mode free_slide`` (the same timeline at ``y =
+hold_y``, back and forth without dwell; its own replay, the pots made the same
+way, no contact; the configured ``stiffness_pose``), once more with unequal
+``load_distribution.weights``; then the transient paths, which are slower
+while they last: a stiffness ramp (K retargeted every 1.5 s, ``ramp_time`` 0.5 s) and a
 law blend (the preload switch toggled every 1.5 s), timed over the cycles
 inside a ramp or blend only.
 """
@@ -45,8 +50,9 @@ for sub in ("src/finger_control", "test/finger_control", "bench"):
 from controller_harness import CASES, controller_settings, shared_params  # type: ignore[import-not-found]  # noqa: E402
 
 from finger_control.controller import ComplianceController  # noqa: E402
-from finger_control.controller_settings import ControllerSettings  # noqa: E402
-from finger_control.hybrid_task import HybridTask  # noqa: E402
+from finger_control.controller_settings import ControllerSettings, Scheme  # noqa: E402
+from finger_control.dynamics_laws import DynamicsLaw  # noqa: E402
+from finger_control.hybrid_task import HybridTask, TaskMode  # noqa: E402
 from finger_control.kinematics import ACTUATED_JOINTS, FiveBar, FiveBarGeometry  # noqa: E402
 from finger_control.params_file import load_params  # noqa: E402
 from finger_control.stiffness_ramp import Stiffness2  # noqa: E402
@@ -67,6 +73,12 @@ def slide_settings(**changes: Any) -> ControllerSettings:
     return replace(base, task=replace(base.task, back_and_forth=True, dwell_time=0.0))
 
 
+def free_slide_settings(**changes: Any) -> ControllerSettings:
+    """The ``dynamics`` scheme on the free-space slide (``task.mode free_slide``), back and forth."""
+    base = slide_settings(**changes)
+    return replace(base, scheme=Scheme.DYNAMICS, task=replace(base.task, mode=TaskMode.FREE_SLIDE))
+
+
 def make_inputs(settings: ControllerSettings, cycles: int, seed: int = 1) -> Inputs:
     """Pot angles, pot rates and wrench of every cycle [rad, rad/s, N] (see the module docstring)."""
     shared = shared_params()
@@ -78,7 +90,8 @@ def make_inputs(settings: ControllerSettings, cycles: int, seed: int = 1) -> Inp
     noise = float(sim["pot_model.noise"])
     rng = np.random.default_rng(seed)
     wall_y = settings.task.wall_y
-    start = (settings.task.x_start, wall_y - 0.010)
+    free = settings.task.mode is TaskMode.FREE_SLIDE
+    start = (settings.task.x_start, (settings.task.hold_y if free else wall_y) - 0.010)
     task = HybridTask(settings.task, start, 0.0)
     dy = settings.force.target / settings.stiffness.yy
     out: Inputs = []
@@ -171,16 +184,28 @@ def main() -> int:
         ("joint_based + correction + F/T force", {**CASES["joint_based+correction"], **ft}),
     ]
     worst = (0.0, 0.0)
-    for label, changes in schemes:
-        for pose in ("planned", "measured"):
-            settings = slide_settings(**changes, stiffness_pose=pose)
-            times, _, reads, first, status = run(settings, inputs)
-            a = np.asarray(times)
-            worst = (max(worst[0], float(np.percentile(a, 50))), max(worst[1], float(np.percentile(a, 99))))
-            print(
-                f"  {label:38s} {pose:8s} {_stats(times)}; first cycle {first:6.0f} us; "
-                f"state read p50 {np.percentile(reads, 50):5.1f} us; {status}"
-            )
+    rows: list[tuple[str, ControllerSettings, Inputs]] = [
+        (label, slide_settings(**changes, stiffness_pose=pose), inputs)
+        for label, changes in schemes
+        for pose in ("planned", "measured")
+    ]
+    free_inputs = make_inputs(free_slide_settings(), n)
+    unequal = {"load_weights": (1.0, 1.0, 2.0, 2.0)}
+    dyn_cases: list[tuple[str, DynamicsLaw, dict[str, Any]]] = [
+        (f"dynamics {law.value} (eq {law.equation})", law, {}) for law in DynamicsLaw
+    ]
+    dyn_cases.append(("dynamics amended_pd, weights 1,1,2,2", DynamicsLaw.AMENDED_PD, unequal))
+    for label, law, changes in dyn_cases:
+        dyn = replace(controller_settings().dynamics, law=law)
+        rows.append((label, free_slide_settings(dynamics=dyn, **changes), free_inputs))
+    for label, settings, replay in rows:
+        times, _, reads, first, status = run(settings, replay)
+        a = np.asarray(times)
+        worst = (max(worst[0], float(np.percentile(a, 50))), max(worst[1], float(np.percentile(a, 99))))
+        print(
+            f"  {label:38s} {settings.stiffness_pose:8s} {_stats(times)}; first cycle {first:6.0f} us; "
+            f"state read p50 {np.percentile(reads, 50):5.1f} us; {status}"
+        )
     print(f"  worst p50 {worst[0]:.1f} us, worst p99 {worst[1]:.1f} us over the schemes above")
 
     print("\n== transients (slower while they last): cycles inside a ramp or blend only")

@@ -25,9 +25,18 @@ diagonal of ``K_P`` on joints 1, 3 [N*m/rad] (computed torque: of ``Gb K_P``);
 joint-space stiffness on joints 1, 3 (the realised tip stiffness reported is
 that mapped to the tip, eq 34 with it).
 
-A cycle costs a median 165-204 us in CPython against 31 us for the joint-based
-scheme (``bench/bench_dynamics.py``): numpy on 2x2 and 4x2 arrays, where the
-other schemes' cycles are scalar code (:mod:`finger_control.controller`).
+Per cycle the law runs on floats (:meth:`DynamicsSchemeLaw.compute`): eq 7's
+terms and eq 12's distribution are the scalar closed forms of
+:mod:`finger_control.chain_dynamics_scalar` (``Gb``, ``Cb``, ``Qb`` and the
+``(A^T)^+_M`` / ``N`` of the 4 x 2 ``A`` expanded by hand, ``M`` diagonal),
+the four laws' feedback written out for diagonal gains; no numpy array is
+made and nothing is logged or parsed. :meth:`DynamicsSchemeLaw.compute_reference`
+is the same law on the numpy reference (:meth:`ClosedChainDynamics.terms_at`,
+:func:`finger_control.dynamics_laws.control_torques`);
+``test/finger_control/test_chain_dynamics_scalar.py`` holds the two equal to
+1e-9 relative for every law, with and without prestress and with unequal
+weights. ``bench/bench_controller_cycle.py`` and ``bench/bench_dynamics.py``
+time the cycle.
 Units: SI; actuator order joints 1, 3, 4, 5.
 """
 
@@ -38,6 +47,7 @@ import math
 import numpy as np
 
 from finger_control.chain_dynamics import ClosedChainDynamics
+from finger_control.chain_dynamics_scalar import ScalarChainDynamics, distribute
 from finger_control.controller import LawConfig, LawOutput, _Cycle
 from finger_control.dynamics_laws import control_torques
 from finger_control.dynamics_settings import DynamicsSettings
@@ -75,9 +85,73 @@ class DynamicsSchemeLaw:
         w = config.load_weights
         self._weights = None if w[0] == w[1] == w[2] == w[3] else np.array(w)
         self._prestress: PrestressTracker | None = None
+        # the per-cycle path's constants (floats)
+        self._scalar = ScalarChainDynamics(dynamics)
+        #: M^-1 of eq 12 (all equal weights: I, as the reference's None)
+        self._iw: Quad = (1.0, 1.0, 1.0, 1.0)
+        if self._weights is not None:
+            self._iw = (1.0 / w[0], 1.0 / w[1], 1.0 / w[2], 1.0 / w[3])
+        self._gains = (float(kp[0]), float(kp[1]), float(kd[0]), float(kd[1]))
+        #: the law as two flags read per cycle: feedback through Gb (eqs 18, 30), on joints 1, 3 (29, 30)
+        self._ct = self.settings.law.computed_torque
+        self._amended = self.settings.law.amended
+
+    def _prestress_c0(self, ctx: _Cycle) -> Quad | None:
+        """c0 of this cycle [N*m] (the tracker's least internal preload), or None."""
+        if not self.needs_closure_rows or ctx.c is None:
+            return None
+        tracker = self._prestress
+        if tracker is None:
+            signs = choose_signs(jacobian_rows(ctx.c), self.config.prestress)
+            if signs is None:
+                return None
+            tracker = self._prestress = PrestressTracker(signs, self.config.prestress)
+        return tracker.solve(ctx.c)
 
     def compute(self, ctx: _Cycle) -> LawOutput:
-        """The torques of this cycle."""
+        """The torques of this cycle, on floats (see the module docstring)."""
+        t1, t3, w1, w3 = ctx.q2
+        q1d, q3d, w1d, w3d, a1d, a3d = ctx.traj
+        # The chapter's tracking error e = q2 - q2_d [rad] and its rate [rad/s].
+        e1 = math.remainder(t1 - q1d, _TWO_PI)
+        e3 = math.remainder(t3 - q3d, _TWO_PI)
+        kp1, kp3, kd1, kd3 = self._gains
+        pd1 = kd1 * (w1 - w1d) + kp1 * e1
+        pd3 = kd3 * (w3 - w3d) + kp3 * e3
+        p1, p3, s1, s3, g11, g12, g22, c11, c12, c21, c22, qb1, qb3 = self._scalar.terms(
+            ctx.q, w1, w3, w1d, w3d
+        )
+        ct, amended = self._ct, self._amended
+        if not ct:  # eqs 17, 29: Gb q2''_d + Cb q2'_d + Qb (- K_D e' - K_P e)
+            fb1, fb3 = -pd1, -pd3
+            phi1 = g11 * a1d + g12 * a3d + c11 * w1d + c12 * w3d + qb1
+            phi3 = g12 * a1d + g22 * a3d + c21 * w1d + c22 * w3d + qb3
+            if not amended:
+                phi1 += fb1
+                phi3 += fb3
+        else:  # eqs 18, 30: Gb (q2''_d [- K_D e' - K_P e]) + Cb q2' + Qb
+            fb1 = -(g11 * pd1 + g12 * pd3)
+            fb3 = -(g12 * pd1 + g22 * pd3)
+            v1, v3 = (a1d, a3d) if amended else (a1d - pd1, a3d - pd3)
+            phi1 = g11 * v1 + g12 * v3 + c11 * w1 + c12 * w3 + qb1
+            phi3 = g12 * v1 + g22 * v3 + c21 * w1 + c22 * w3 + qb3
+        iw = self._iw
+        c = distribute(p1, p3, s1, s3, phi1, phi3, iw, self._prestress_c0(ctx))
+        if amended:  # the feedback straight on joints 1, 3
+            fb: Quad = (fb1, fb3, 0.0, 0.0)
+            u0, u1, u2, u3 = c[0] + fb1, c[1] + fb3, c[2], c[3]
+        else:
+            fb = distribute(p1, p3, s1, s3, fb1, fb3, iw, None)
+            u0, u1, u2, u3 = c
+        lim = self.config.torque_limit
+        tau: Quad = (_clip(u0, lim[0]), _clip(u1, lim[1]), _clip(u2, lim[2]), _clip(u3, lim[3]))
+        # the joint stiffness the feedback makes on joints 1, 3: K_P, or Gb K_P (computed torque)
+        k_base = (g11 * kp1, 0.5 * (g12 * kp3 + g12 * kp1), g22 * kp3) if ct else (kp1, 0.0, kp3)
+        k: Quad = (k_base[0], k_base[2], 0.0, 0.0)
+        return LawOutput(tau, fb, k, _ZERO4, 0.0, False, k_base)
+
+    def compute_reference(self, ctx: _Cycle) -> LawOutput:
+        """The torques of this cycle on the numpy reference (eq 7 and eq 12 as arrays)."""
         cfg = self.config
         law = self.settings.law
         t1, t3, w1, w3 = ctx.q2
@@ -87,17 +161,8 @@ class DynamicsSchemeLaw:
         # The chapter's tracking error e = q2 - q2_d [rad].
         e = np.array([math.remainder(t1 - q1d, _TWO_PI), math.remainder(t3 - q3d, _TWO_PI)])
         terms = self.dynamics.terms_at(ctx.q, w2, friction_rates=w2d)
-        c0 = None
-        if self.needs_closure_rows and ctx.c is not None:
-            tracker = self._prestress
-            if tracker is None:
-                signs = choose_signs(jacobian_rows(ctx.c), cfg.prestress)
-                if signs is not None:
-                    tracker = self._prestress = PrestressTracker(signs, cfg.prestress)
-            if tracker is not None:
-                pre = tracker.solve(ctx.c)
-                if pre is not None:
-                    c0 = np.array(pre)
+        pre = self._prestress_c0(ctx)
+        c0 = None if pre is None else np.array(pre)
         out = control_torques(
             law,
             terms,
