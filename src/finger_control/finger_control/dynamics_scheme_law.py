@@ -35,8 +35,13 @@ is the same law on the numpy reference (:meth:`ClosedChainDynamics.terms_at`,
 :func:`finger_control.dynamics_laws.control_torques`);
 ``test/finger_control/test_chain_dynamics_scalar.py`` holds the two equal to
 1e-9 relative for every law, with and without prestress and with unequal
-weights. ``bench/bench_controller_cycle.py`` and ``bench/bench_dynamics.py``
-time the cycle.
+weights. ``bench/bench_dynamics.py`` times ``ComplianceController.update`` at
+a median 43-44 us per law against 30 us for the joint-based scheme (165-204 us
+with the numpy law; 2-core Xeon, load average 2.3-2.7);
+``bench/bench_controller_cycle.py`` gives the p99s. Of a cycle's ~43 us, the
+law is ~12 us, the task trajectory's central differences (two inverse
+kinematics) ~8 us, the controller's common path the rest.
+
 Units: SI; actuator order joints 1, 3, 4, 5.
 """
 
