@@ -5,8 +5,11 @@ prestress."""
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from types import FrameType
 
 import numpy as np
 import pytest
@@ -194,3 +197,36 @@ def test_law_equals_its_reference_with_a_random_model(law: DynamicsLaw) -> None:
         for _ in range(10):
             ctx = random_cycle(rng)
             same_output(fast_law.compute(ctx), ref_law.compute_reference(ctx))
+
+
+def numpy_calls(fn: Callable[[], object]) -> list[str]:
+    """The numpy functions (Python or C) that ``fn()`` calls, seen by a profile hook."""
+    seen: list[str] = []
+
+    def hook(frame: FrameType, event: str, arg: object) -> None:
+        if event == "call" and "numpy" in frame.f_code.co_filename:
+            seen.append(frame.f_code.co_name)
+        elif event == "c_call":
+            owner = type(getattr(arg, "__self__", None)).__module__
+            if "numpy" in str(getattr(arg, "__module__", None) or "") or owner.startswith("numpy"):
+                seen.append(getattr(arg, "__name__", "?"))
+
+    sys.setprofile(hook)
+    try:
+        fn()
+    finally:
+        sys.setprofile(None)
+    return seen
+
+
+@pytest.mark.parametrize("law", list(DynamicsLaw))
+def test_the_cycle_calls_no_numpy(law: DynamicsLaw) -> None:
+    """``compute`` touches no numpy function (with prestress and unequal weights); the reference does."""
+    rng = np.random.default_rng(5)
+    cfg = law_config(law, 0.03, (1.0, 3.0, 0.5, 2.0))
+    dyn_law = DynamicsSchemeLaw(cfg, ClosedChainDynamics(FINGER, MODEL))
+    ctx = random_cycle(rng)
+    dyn_law.compute(ctx)  # the first cycle picks the prestress signs (numpy, once)
+    ctx = random_cycle(rng)
+    assert numpy_calls(lambda: dyn_law.compute(ctx)) == []
+    assert numpy_calls(lambda: dyn_law.compute_reference(ctx)) != []
