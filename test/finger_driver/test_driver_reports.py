@@ -130,3 +130,12 @@ def test_ft_reader_reports_a_lost_bus_not_only_stale(config_dir: Path) -> None:
     (report,) = ft_reports("ft", core.snapshot(5.0), "hub", True, link_lost="end of stream")
     assert report.level is Level.ERROR and "lost (end of stream)" in report.message
     assert values(report)["connection"] == "lost: end of stream"
+
+
+def test_cycle_report_carries_the_publish_time(config_dir: Path) -> None:
+    core = _core(config_dir)
+    timing = FrameTiming(answer_max=0.0004, publish_max=0.0123)
+    cycle = {r.name: r for r in actuator_reports("d", "active", core.snapshot(0.0), timing, "b")}["d: cycle"]
+    values = dict(cycle.values)
+    assert values["publish_time_max_ms"] == "12.300"
+    assert values["answer_time_max_ms"] == "0.400"

@@ -233,6 +233,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         self._frame_time_max = 0.0
         self._answer_time_mean = 0.0
         self._answer_time_max = 0.0
+        self._publish_time_max = 0.0
         self._last_error_log = 0.0
         self._last_error_text = ""
         self._link = ""
@@ -550,6 +551,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
                     self._answer_time_max = max(self._answer_time_max, spent)
             self._after(before, now)
         # The command is out: now what others read of this cycle.
+        started = time.perf_counter()
         samples, self._unpublished = self._unpublished, []
         for sample in samples:
             self._publish_joints(sample)
@@ -558,6 +560,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             law.publish()
         for _, _, flush in self._listeners:
             flush()
+        self._publish_time_max = max(self._publish_time_max, time.perf_counter() - started)
 
     def _check_ready(self, core: ActuatorDriverCore, now: float) -> None:
         """While configuring: set the ready event once the bridge and all four
@@ -725,9 +728,11 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             GC_PAUSES.longest,
             self._answer_time_mean,
             self._answer_time_max,
+            self._publish_time_max,
         )
         self._frame_time_max = 0.0
         self._answer_time_max = 0.0
+        self._publish_time_max = 0.0
         lifecycle = self._lifecycle + (" (deactivated by the fault)" if self._deactivated_by_fault else "")
         return actuator_reports(
             self.get_name(),

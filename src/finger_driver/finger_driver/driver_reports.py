@@ -61,6 +61,10 @@ class FrameTiming:
         answer_mean: [s] mean time from receiving the frame that closed a cycle to sending
             the command that answers it (host side: parse, law, encode, send).
         answer_max: [s] largest one since the previous report.
+        publish_max: [s] longest time, since the previous report, the receive thread spent
+            after a command went out publishing what others read of that cycle (in-cycle
+            layout: ``/joint_states`` and the controller's topics); the next cycle waits
+            for it.
     """
 
     frame_mean: float = 0.0
@@ -70,6 +74,7 @@ class FrameTiming:
     gc_pause_max: float = 0.0
     answer_mean: float = 0.0
     answer_max: float = 0.0
+    publish_max: float = 0.0
 
 
 def actuator_reports(
@@ -219,6 +224,7 @@ def actuator_reports(
                 ("gc_pause_max_ms", _ms(timing.gc_pause_max)),
                 ("answer_time_mean_ms", _ms(timing.answer_mean)),
                 ("answer_time_max_ms", _ms(timing.answer_max)),
+                ("publish_time_max_ms", _ms(timing.publish_max)),
                 ("handler_errors", str(timing.handler_errors)),
                 ("recv_errors", str(timing.recv_errors)),
             ),
