@@ -174,3 +174,33 @@ def test_guard_checks_the_dynamics_gains() -> None:
         scheme="dynamics", **FREE, **{"dynamics.law": "computed_torque", "dynamics.bandwidth": 150.0}
     )
     assert not guard.check(fast).ok
+
+
+def test_a_pot_left_out_feeds_nothing_back() -> None:
+    """Pot 1 reading 0.05 rad off (it does not fit the closure; the estimator leaves it out):
+    the dynamics law takes theta1 from the other pots, not from the bad one, so its torques
+    stay those of the clean readings (a PD on the bad pot would add kp * 0.05 = 0.8 N*m)."""
+    s = settings(scheme="dynamics", prestress=0.0, **{"task.mode": "hold"})
+    q = FINGER.inverse((s.task.hold_x + 0.002, s.task.hold_y))
+    runs = []
+    for offset in (0.0, 0.05):
+        ctl = ComplianceController(GEOMETRY, s, dynamics_model=MODEL)
+        for n in range(1500):
+            tau = ctl.update((q[0] + offset, q[2], q[3], q[4]), None, None, n * 1e-3)
+        st = ctl.state
+        assert st is not None
+        runs.append((np.array(tau), st.status.value, st.message))
+    (clean, status, _), (bad, bad_status, message) = runs
+    assert status == "running" and bad_status == "degraded" and "joint 1" in message
+    assert np.abs(bad - clean).max() < 0.05, (clean, bad)
+
+
+def test_with_a_drive_out_the_guard_checks_the_three_drive_loop() -> None:
+    """A drive out runs the three-actuator joint-based law whatever the scheme: the guard then
+    checks that loop (too-high PD gains of the unused dynamics law do not matter)."""
+    guard = StiffnessGuard.from_config(FINGER, CONFIG)
+    high = settings(scheme="dynamics", **FREE, **{"dynamics.kp": [80.0, 80.0]})
+    assert not guard.check(high).ok
+    on_three = guard.check(high, out=3)
+    joint = guard.check(replace(high, scheme=Scheme.JOINT_BASED), out=3)
+    assert (on_three.ok, on_three.reason) == (joint.ok, joint.reason)

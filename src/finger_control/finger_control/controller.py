@@ -1078,7 +1078,7 @@ class ComplianceController:
         need_h = law.needs_hessian
         ctx = self._ctx
         if law.needs_trajectory:
-            ctx.q, ctx.q2 = self._independent(mm, vel, q, t)
+            ctx.q, ctx.q2 = self._independent(mm, vel, q, t, suspect=fused.suspect, rates=rates)
             ctx.traj = self._trajectory(task, t, penetration, point, phi_d)
         ctx.err, ctx.rates, ctx.K, ctx.zone = err4, rates, K, settings.deadband_compensation
         plan = None
@@ -1151,13 +1151,29 @@ class ComplianceController:
         )
         return np.array(tau)
 
-    def _independent(self, mm: Quad, vel: Quad, fused: Q5, t: float) -> tuple[Q5, Quad]:
+    def _independent(
+        self,
+        mm: Quad,
+        vel: Quad,
+        fused: Q5,
+        t: float,
+        *,
+        suspect: int | None = None,
+        rates: Quad | None = None,
+    ) -> tuple[Q5, Quad]:
         """The independent coordinates as their own pots (joints 1, 3) read them, and the pose
         the nominal closure gives there (see ``_Cycle.q``, ``_Cycle.q2``).
 
         Seed 001 section 8 controls q2 as measured; the fused estimate would mix in the
-        other pots, whose fit a geometric error biases (section 8.2).
+        other pots, whose fit a geometric error biases (section 8.2). When the estimator
+        left pot 1 or 3 out (``suspect`` 0 or 1: it does not fit the closure), that pot
+        feeds nothing back: the fused pose [rad] and the estimator's actuated ``rates``
+        [rad/s] stand in for both coordinates until it fits again.
         """
+        if suspect in (0, 1) and rates is not None:
+            self._q2_prev = (t, fused[0], fused[2])
+            self._q2_rate = (rates[0], rates[1])
+            return fused, (fused[0], fused[2], rates[0], rates[1])
         t1, t3 = mm[0], mm[1]
         try:
             qi, _ = self._kin.forward(t1, t3)

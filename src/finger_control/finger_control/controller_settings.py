@@ -105,7 +105,10 @@ class ControllerSettings:
             below it and subtracts it from larger ones).
         prestress: least magnitude of every actuator's total torque (spring,
             damping and an internal, tip-force-free torque added to hold it),
-            joint_based only; seed 001 eq 14 on the total, bound
+            in the joint_based scheme; the dynamics scheme uses it as eq 18's
+            null-space ``c0`` instead (the smallest prestress of that size with
+            a sign pattern fixed when the law starts, not a bound on its total
+            torques); seed 001 eq 14 on the total, bound
             ``max(deadband_compensation_i, prestress)``, on the side of each
             joint's load (its spring torque), hysteresis inside the band
             (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`) [N*m], >= 0;

@@ -189,7 +189,8 @@ class StiffnessGuard:
             ``ok``; when not, the nearest stable K (the request scaled down) and the reason.
         """
         k = stiffness if stiffness is not None else settings.stiffness
-        if settings.scheme is Scheme.DYNAMICS:
+        if settings.scheme is Scheme.DYNAMICS and out is None:
+            # With a drive out the three-actuator joint-based law runs whatever the scheme.
             return self.check_dynamics(settings, k)
         K = np.array([[k.xx, k.xy], [k.xy, k.yy]])
         try:
