@@ -16,8 +16,8 @@ finger_stack:
                                  # (its threads run SCHED_FIFO at two levels; the lower one never got the CPU
                                  # back, and even SIGABRT went unhandled); lock step needs no pinning.
     lockstep_timeout: 0.5        # [s] --lockstep: wall time the bridge waits for the answer to a cycle
-    lockstep_host_timeout: 1.0   # [s] --lockstep: the driver's feedback_timeout and the F/T reader's
-                                 # stale_timeout. In lock step the simulator is the clock: it pauses for
+    lockstep_host_timeout: 1.0   # [s] --lockstep: the driver's feedback_timeout and command_timeout and
+                                 # the F/T reader's stale_timeout. In lock step the simulator is the clock: it pauses for
                                  # every late answer, so a host-time silence shorter than its own wait would
                                  # fault the host on the simulator's pauses. Keep it above lockstep_timeout.
     progress_period: 1.0         # [s] progress line (phase, time, force) while it runs

@@ -63,6 +63,7 @@ def test_lockstep_params_use_sim_time_and_outlast_the_simulators_pauses(
     sim = params["sim"]["ros__parameters"]  # type: ignore[index]
     assert sim["lockstep"] == {"enabled": True, "timeout": 0.5}
     assert params["actuator_driver"]["ros__parameters"]["feedback_timeout"] == 1.0  # type: ignore[index]
+    assert params["actuator_driver"]["ros__parameters"]["command_timeout"] == 1.0  # type: ignore[index]
     assert params["ft_sensor"]["ros__parameters"]["stale_timeout"] == 1.0  # type: ignore[index]
 
 

@@ -74,7 +74,7 @@ class StackOptions:
         layout: ``one_process`` or ``separate``.
         lockstep: deterministic lock-step mode (one-process layout only).
         lockstep_timeout: [s] the bridge's wait for each answer in lock step.
-        lockstep_host_timeout: [s] the driver's feedback and the F/T reader's stale timeouts
+        lockstep_host_timeout: [s] the driver's feedback and command timeouts and the F/T reader's stale timeout
             in lock step (above ``lockstep_timeout``: the simulator's pauses are no fault).
         hub_port: TCP port of the CAN hub on 127.0.0.1 (0: a free one).
         realtime_priority: SCHED_FIFO priority of the inner loop and the simulator (0: off).
@@ -210,6 +210,9 @@ def stack_params(options: StackOptions, port: int) -> dict[str, object]:
         # The simulator pauses for late answers: the host's silence timeouts must outlast that.
         driver = params["actuator_driver"]["ros__parameters"]  # type: ignore[index]
         driver["feedback_timeout"] = options.lockstep_host_timeout
+        # And the command's age: an answer the host computed slowly (75 ms once, with a core
+        # busy) is on time in lock step, and a 50 ms command timeout zeroed its torques.
+        driver["command_timeout"] = options.lockstep_host_timeout
         params["ft_sensor"]["ros__parameters"]["stale_timeout"] = options.lockstep_host_timeout  # type: ignore[index]
     return params
 
