@@ -75,7 +75,8 @@ class StackOptions:
         lockstep: deterministic lock-step mode (one-process layout only).
         lockstep_timeout: [s] the bridge's wait for each answer in lock step.
         lockstep_host_timeout: [s] the driver's feedback and command timeouts and the F/T
-            reader's stale timeout in lock step (above ``lockstep_timeout``: the simulator's pauses are no fault).
+            reader's stale timeout in lock step (above ``lockstep_timeout``: the simulator's
+            pauses are no fault).
         hub_port: TCP port of the CAN hub on 127.0.0.1 (0: a free one).
         realtime_priority: SCHED_FIFO priority of the inner loop and the simulator (0: off).
         progress_period: [s] between progress lines (0: none).
