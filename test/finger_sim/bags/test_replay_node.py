@@ -337,10 +337,11 @@ def test_clock_comes_out_at_the_asked_rate(
     expected = 50.0 * (hi - lo) / 1e9 / rate  # 50 per second of wall time
     print(f"\n/clock at rate {rate}: {len(window)} stamps in the window, {expected:.1f} expected")
     # The replay and this subscriber share one executor with 9 kHz of replayed messages: a late
-    # /clock tick is skipped, never bunched, so the count may fall short (79 % seen on a fresh
-    # clone) but never exceeds the asked rate; a rate ignored (twice the count at 2.0) or a
-    # /clock per message would pass the upper bound by far.
-    assert 0.6 * expected <= len(window) <= expected + 3
+    # /clock tick is skipped, so the count may fall short (79 % seen on a fresh clone); a replay
+    # that falls behind the wall clock spends more wall time in the window, so the count may
+    # also pass it a little (78 against 75 seen on a loaded fresh clone). A rate ignored (twice
+    # the count at 2.0) or a /clock per message would pass the upper bound by far.
+    assert 0.6 * expected <= len(window) <= 1.3 * expected + 3
     assert clocks == sorted(clocks)
 
 
