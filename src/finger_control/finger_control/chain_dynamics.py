@@ -51,8 +51,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from finger_control.kinematics import ACTUATED_JOINTS, FiveBar
-from finger_control.params_file import default_config_dir, load_params
-from finger_control.stability import LinkMass, PlantModel, StabilityError
+from finger_control.stability import LinkMass, PlantModel, StabilityError, plant_params
 
 FloatArray = NDArray[np.float64]
 Quad = tuple[float, float, float, float]
@@ -125,9 +124,7 @@ class ChainModel:
             StabilityError: a parameter is missing or invalid.
             ParamsFileError: a file is missing or malformed.
         """
-        folder = Path(config_dir) if config_dir is not None else default_config_dir()
-        params = load_params([folder / "hardware.yaml", folder / "sim.yaml"], node_name="sim")
-        return cls.from_params(params, friction=friction)
+        return cls.from_params(plant_params(config_dir), friction=friction)
 
 
 class ChainTerms(NamedTuple):

@@ -124,6 +124,17 @@ def _quad(values: Sequence[float]) -> Quad:
     return float(values[0]), float(values[1]), float(values[2]), float(values[3])
 
 
+def plant_params(config_dir: str | Path | None = None) -> dict[str, Any]:
+    """The simulator's flat parameters from ``hardware.yaml`` and ``sim.yaml`` in ``config_dir``
+    (default: the project's config/): what the controller's plant models are read from.
+
+    Raises:
+        ParamsFileError: a file is missing or malformed.
+    """
+    folder = Path(config_dir) if config_dir is not None else default_config_dir()
+    return load_params([folder / "hardware.yaml", folder / "sim.yaml"], node_name="sim")
+
+
 @dataclass(frozen=True)
 class PlantModel:
     """The simulated finger's parameters that enter the linearised loop.
@@ -210,9 +221,7 @@ class PlantModel:
             StabilityError: a parameter is missing or invalid.
             ParamsFileError: a file is missing or malformed.
         """
-        folder = Path(config_dir) if config_dir is not None else default_config_dir()
-        params = load_params([folder / "hardware.yaml", folder / "sim.yaml"], node_name="sim")
-        return cls.from_params(params, rigid_gears=rigid_gears)
+        return cls.from_params(plant_params(config_dir), rigid_gears=rigid_gears)
 
     def without_droop(self) -> PlantModel:
         """The same plant with ``speed_droop = 0`` (rotors keep their inertia)."""
