@@ -58,9 +58,11 @@ pytestmark = pytest.mark.ros
 SIM_OVERRIDES = {"gravity": [0.0, 0.0, -9.81], "can.watchdog_timeout": 0.3}
 # On a loaded shared machine the simulator falls behind real time: the drives may show on
 # later than 0.2 s after enabling (a spurious DRIVE_OFF in bring_up), and its 10 Hz
-# heartbeat may come further apart than 0.5 s (reported as lost).
+# heartbeat may come further apart than 0.5 s (reported as lost). A CI run once saw no
+# feedback for 0.71 s in mid-test (NO_FEEDBACK at the 0.5 s this was): tests that want
+# the timeout set their own.
 DRIVER_OVERRIDES = {
-    "feedback_timeout": 0.5,
+    "feedback_timeout": 1.0,  # the parameter's upper bound
     "diagnostics_period": 0.2,
     "configure_timeout": 3.0,
     "enable_timeout": 1.0,
@@ -840,3 +842,19 @@ def test_an_absurd_effort_command_is_clamped_counted_and_slew_limited(make_rig: 
     assert rig.fresh_diagnostics(lambda: int(rig.value("command", "rejected_and_clamped") or 0) >= 1)
     assert int(rig.value("command", "slew_limited") or 0) >= 5
     assert rig.mode() is DriverMode.ENABLED
+
+
+def test_a_shutdown_under_the_receive_thread_logs_no_error(
+    rig: Rig, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """SIGINT shuts the context down (rclpy's handler) while the receive thread still runs
+    cycles: its publishes then fail, and that is the end of the run, not an error."""
+    capfd.readouterr()
+    rclpy.try_shutdown(context=rig.context)
+    cycles = rig.snapshot().cycles
+    deadline = time.monotonic() + 5.0
+    while rig.snapshot().cycles < cycles + 50 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert rig.snapshot().cycles >= cycles + 50  # the thread ran on after the shutdown
+    errors = [line for line in capfd.readouterr().err.splitlines() if "receive thread" in line]
+    assert errors == []

@@ -36,6 +36,50 @@ def test_two_runs_give_the_same_physics_sample_for_sample() -> None:
     assert moved > 0.01
 
 
+def test_the_frozen_finger_reads_the_same_in_every_cycle(config_dir: Path) -> None:
+    """Before the host enables the drives every sample reads the same, whatever cycle the
+    host enables in (the stack's lifecycle gets there at no fixed cycle). The F/T pair goes
+    out every other cycle; while it drew from the pots' noise stream, the frozen pot
+    readings alternated between two values with the cycle's parity, and the law's first
+    sample, hence the whole run, depended on it."""
+    import uuid
+
+    import can
+
+    from finger_control.params_file import load_params
+    from finger_driver.protocol import ActuatorFeedback, FtForce, FtTorque, decode
+    from finger_sim.sim_runner import CONFIG_FILES, Lockstep, SimBridgeRunner
+
+    channel = f"frozen-{uuid.uuid4().hex}"
+    params = load_params([config_dir / name for name in CONFIG_FILES], node_name="sim")
+    assert float(params["pot_model.noise"]) > 0.0  # else the test would prove nothing
+    with can.Bus(interface="virtual", channel=channel) as host:
+        runner = SimBridgeRunner.from_params(
+            params,
+            can.Bus(interface="virtual", channel=channel),
+            seed=int(params.get("seed", 0)),
+            own_bus=True,
+            lockstep=Lockstep(timeout=1.0),
+        )
+        with runner:
+            runner.step_cycles(int(0.06 * runner.bridge.config.cycle_rate))  # past the boot
+            while host.recv(0.0) is not None:
+                pass
+            runner.step_cycles(12)
+            assert runner.frozen
+            pots: list[tuple[int, tuple[int, ...]]] = []
+            ft: list[tuple[type, tuple[int, ...]]] = []
+            while (message := host.recv(0.0)) is not None:
+                frame = decode(message.arbitration_id, bytes(message.data))
+                if isinstance(frame, ActuatorFeedback):
+                    pots.append((frame.pair, frame.pot_counts))
+                elif isinstance(frame, FtForce | FtTorque):
+                    ft.append((type(frame), frame.counts))
+    assert len(pots) == 24 and len(ft) >= 10
+    assert len(set(pots)) == 2  # one reading per pair, the same in all twelve cycles
+    assert len(set(ft)) == 2
+
+
 @pytest.mark.slow
 def test_the_run_depends_on_its_inputs() -> None:
     """The comparison above can fail: another seed gives other sensor noise, other physics."""

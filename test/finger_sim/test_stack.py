@@ -8,8 +8,10 @@ judge the run as a user would, from its bag and its exit status.
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import string
+import time
 from pathlib import Path
 
 import pytest
@@ -22,6 +24,7 @@ from finger_sim.stack import (
     build_options,
     free_port,
     judge_bag,
+    lockstep_wall_bound,
     main,
     parse_set,
     process_specs,
@@ -171,8 +174,11 @@ def test_build_options_reads_stack_yaml(config_dir: Path, tmp_path: Path) -> Non
     options = build_options(args)
     assert options.layout == "one_process" and options.cycle_rate == 1000.0
     assert options.lockstep  # stack.yaml: lock step unless asked for real time
+    # Lock step: 14 s of simulated time, the wall clock only bounds it.
+    assert options.end_time == 14.0 and options.duration == lockstep_wall_bound(14.0) == 60.0
     args.real_time = True
     assert not build_options(args).lockstep
+    assert build_options(args).end_time is None and build_options(args).duration == 14.0
     args.real_time, args.separate_processes = False, True
     assert not build_options(args).lockstep  # the separate layout cannot lock-step
     assert options.check.target == 3.0 and options.check.force_band == 1.5
@@ -204,6 +210,41 @@ def test_lockstep_slide_passes_its_check_from_the_bag(
     assert check.pressed and check.ok and not check.faults
     assert check.fy_max_error < 1.5 and check.window is not None
     assert (out / "figures" / "contact_force.png").is_file()
+    # The 9 s are simulated time: the ground truth runs to the end however loaded the machine.
+    from finger_sim.bags.series import iter_decoded
+
+    last = max(item.msg.header.stamp.sec + 1e-9 * item.msg.header.stamp.nanosec
+               for item in iter_decoded(out / "bag", ["/sim/contact_wrench"]))
+    assert last >= 9.0 - 0.05, last
+
+
+def test_a_lockstep_run_short_of_its_simulated_time_says_so(config_dir: Path, tmp_path: Path) -> None:
+    """The wall-time bound ends a run whose simulated clock crawls: that is a failed run."""
+    from finger_sim.stack import _watch
+
+    class Node:
+        faults: tuple[str, ...] = ()
+
+        def update_probes(self) -> None: ...
+
+        def task_time(self) -> float:
+            return 0.4
+
+        def line(self) -> str:
+            return ""
+
+    class Executor:
+        def spin_once(self, timeout_sec: float) -> None:
+            time.sleep(timeout_sec)
+
+    class Group:
+        def check_alive(self) -> None: ...
+
+    options = _options(tmp_path, config_dir, duration=0.2, end_time=5.0, progress_period=0.0)
+    problems = _watch(Group(), (Node(), Executor()), options)  # type: ignore[arg-type]
+    assert problems == ["the simulated time reached 0.40 s of 5.00 s within the 0 s wall-time bound"]
+    reached = _options(tmp_path, config_dir, duration=0.2, end_time=0.3, progress_period=0.0)
+    assert _watch(Group(), (Node(), Executor()), reached) == []  # type: ignore[arg-type]
 
 
 @pytest.mark.slow
@@ -250,3 +291,20 @@ def test_set_option_from_the_command_line(
     assert code == 0
     assert "damping:" in capsys.readouterr().out
     assert main(["--set", "bad", "--output", str(out), "--config-dir", str(config_dir)]) == 2
+
+
+def test_without_a_domain_the_stack_claims_one(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from finger_control.domain_claim import CLAIM_DIR_ENV, claim_domain
+    from finger_sim.stack import claim_domain_env
+
+    monkeypatch.setenv(CLAIM_DIR_ENV, str(tmp_path))
+    monkeypatch.setenv("ROS_DOMAIN_ID", "17")
+    assert claim_domain_env() is None and os.environ["ROS_DOMAIN_ID"] == "17"  # the user's
+    monkeypatch.delenv("ROS_DOMAIN_ID")
+    claim = claim_domain_env()
+    assert claim is not None and os.environ["ROS_DOMAIN_ID"] == str(claim.domain)
+    others = [claim_domain(folder=tmp_path) for _ in range(99)]  # every other domain
+    assert claim.domain not in {c.domain for c in others}
+    for c in others:
+        c.release()
+    claim.release()

@@ -584,6 +584,8 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             idle(now)
 
     def _on_pump_error(self, exc: BaseException, where: str) -> None:
+        if not self.context.ok():
+            return  # rclpy shut down (SIGINT) under the thread: its publishes fail, the run ends
         now = time.monotonic()
         text = describe_error(exc)
         if where == "recv":

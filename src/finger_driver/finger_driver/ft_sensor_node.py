@@ -252,6 +252,8 @@ class FtSensorNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
             self.get_logger().error(f"F/T data stale: publishing stopped{cause}")
 
     def _on_pump_error(self, exc: BaseException, where: str) -> None:
+        if not self.context.ok():
+            return  # rclpy shut down (SIGINT) under the thread: its publishes fail, the run ends
         text = describe_error(exc)
         if where == "reconnect":
             if text != self._last_error:

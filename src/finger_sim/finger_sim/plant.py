@@ -33,6 +33,7 @@ Faults (each clearable, all cleared by :meth:`clear_faults`):
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -149,9 +150,12 @@ class FingerPlant:
         seed = params.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise SimConfigError(f"sim parameter 'seed' must be an integer >= 0, got {seed!r}")
+        # One noise stream per sensor: a draw of the F/T sensor (500 Hz) never shifts the
+        # pots' noise (1 kHz), so a reading depends on its own sensor's draws alone.
         self.rng = np.random.default_rng(seed)
+        self.ft_rng = np.random.default_rng((seed, 1))
         self.pots = Potentiometers.from_params(params, self.rng)
-        self.ft = ForceTorqueSensor.from_params(params, self.rng)
+        self.ft = ForceTorqueSensor.from_params(params, self.ft_rng)
         wall_y = read_float(params, "experiment.wall_y")
         offset = read_floats(params, "ft_model.origin_offset", 3)
         origin = (offset[0], wall_y + offset[1], offset[2])
@@ -209,6 +213,18 @@ class FingerPlant:
         return cls(load_params(paths, node_name=NODE_NAME))
 
     # ----------------------------------------------------------------- inputs
+    def noise_state(self) -> tuple[Mapping[str, Any], Mapping[str, Any]]:
+        """A copy of the sensors' noise generators' states (pots, F/T), for
+        :meth:`restore_noise`."""
+        pots, ft = self.rng.bit_generator.state, self.ft_rng.bit_generator.state
+        return copy.deepcopy(dict(pots)), copy.deepcopy(dict(ft))
+
+    def restore_noise(self, state: tuple[Mapping[str, Any], Mapping[str, Any]]) -> None:
+        """Put the sensors' noise generators back at ``state`` (from :meth:`noise_state`):
+        the readings from here repeat those that followed it."""
+        self.rng.bit_generator.state = copy.deepcopy(dict(state[0]))
+        self.ft_rng.bit_generator.state = copy.deepcopy(dict(state[1]))
+
     def set_motor_commands(self, torques: Sequence[float], enabled: Sequence[bool]) -> None:
         """Torque commands [N*m, joint side, actuator order 1, 3, 4, 5] and enable flags.
 

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import bisect
 import collections
-import copy
 import logging
 import math
 import threading
@@ -223,7 +222,7 @@ class SimBridgeRunner:
         self._answer_latency: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self._late_answers = 0
         # The sensor noise's generator as it starts, to restart it in lock step.
-        self._rng_start = copy.deepcopy(plant.rng.bit_generator.state)
+        self._noise_start = plant.noise_state()
         self.lock = threading.RLock()
         """Held while the loop steps; hold it to read or change the plant from another thread."""
         self._own_bus = own_bus
@@ -361,7 +360,7 @@ class SimBridgeRunner:
         """Start the lock step: the first command with a drive enabled arrived."""
         self._armed = True
         self._lockstep_start = self.plant.time
-        self.plant.rng.bit_generator.state = copy.deepcopy(self._rng_start)
+        self.plant.restore_noise(self._noise_start)
         self.bridge.restart_schedule(self._time, self._seed)
         LOG.info("lock step armed at simulated time %.4f s", self.plant.time)
 
@@ -461,7 +460,7 @@ class SimBridgeRunner:
             frozen = self.frozen
             if frozen:
                 # Every waiting sample reads the same: the noise restarts from the seed.
-                self.plant.rng.bit_generator.state = copy.deepcopy(self._rng_start)
+                self.plant.restore_noise(self._noise_start)
             frames = self.bridge.tick(self._time)
             self._send(frames)
             self._accepted_at_feedback = self.bridge.accepted_commands

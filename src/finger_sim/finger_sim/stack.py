@@ -6,7 +6,8 @@ process (``finger-control-stack``: sense, compute and command in one thread, see
 :mod:`finger_driver.control_stack`); with ``--separate-processes`` as three
 processes talking over topics. Runs the paper's hybrid wall experiment (seed 000
 section 5: position along x, 3 N along y from K_yy = 500 N/m) for ``--duration``
-seconds, printing progress (phase, time, force); stops everything with SIGINT; then
+seconds (of simulated time in lock step), printing progress (phase, time, force); stops
+everything with SIGINT; then
 judges the run from its bag (:mod:`finger_sim.run_check`: the finger pressed, the
 ground-truth force stayed in the band of ``config/stack.yaml``, no driver fault, no
 dropped torque) and writes the figures.
@@ -19,7 +20,9 @@ failed), 2 for bad options or configuration (refused before anything starts).
 recorded physics whatever else the machine does (the mode for results tables).
 
 Every child runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the stack's own
-``ROS_DOMAIN_ID``. The run folder (``--output``, default ``runs/stack_<time>``) keeps
+``ROS_DOMAIN_ID``: the one in the environment, else one claimed for the run that no other
+finger stack or test session on the machine holds (:mod:`finger_control.domain_claim`).
+The run folder (``--output``, default ``runs/stack_<time>``) keeps
 the generated params file, each process's log, the bag (``bag/``), the figures
 (``figures/``) and the verdict (``verdict.txt``).
 """
@@ -40,6 +43,7 @@ from typing import Any
 
 import yaml
 
+from finger_control.domain_claim import DomainClaim, DomainClaimError, claim_domain
 from finger_control.errors import FingerControlError
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.realtime import STALL_DUMP_ENV
@@ -62,7 +66,8 @@ class StackOptions:
     """What one run of the stack does.
 
     Attributes:
-        duration: [s] how long the experiment runs once every node is up.
+        duration: [s] how long the experiment runs once every node is up (wall time; with
+            ``end_time`` only its bound).
         output: run folder (created).
         config_dir: folder holding the params files of ``CONFIG_FILES`` and ``stack.yaml``.
         cycle_rate: [Hz] bridge feedback / command cycle (``can.cycle_rate``).
@@ -354,8 +359,9 @@ def run_stack(options: StackOptions) -> int:
                     wait_for(lambda: _node_up(monitor, RECORDER_NODE), 30.0, "the recorder node", group)
                 if spec.name == "sim":
                     wait_for(lambda: _accepts(port), 30.0, "the simulator's CAN hub", group)
-            print(f"finger-stack: {len(specs)} processes up; running the wall experiment "
-                  f"for {options.duration:.1f} s")
+            span = (f"{options.end_time:.1f} s of simulated time (at most {options.duration:.0f} s)"
+                    if options.end_time is not None else f"{options.duration:.1f} s")
+            print(f"finger-stack: {len(specs)} processes up; running the wall experiment for {span}")
             problems += _watch(group, monitor, options)
             names = [s.name for s in specs if s.name != "record"]
             codes = group.stop(names)
@@ -430,6 +436,9 @@ def _watch(group: ProcessGroup, monitor: Any, options: StackOptions) -> list[str
         if options.progress_period > 0.0 and time.monotonic() >= next_line:
             next_line += options.progress_period
             print(f"finger-stack: {node.line()}", flush=True)
+    if options.end_time is not None:
+        return [f"the simulated time reached {max(node.task_time(), 0.0):.2f} s of {options.end_time:.2f} s "
+                f"within the {options.duration:.0f} s wall-time bound"]
     return []
 
 
@@ -497,6 +506,12 @@ def _lockstep(args: argparse.Namespace, stack: dict[str, Any]) -> bool:
     return wanted and not getattr(args, "real_time", False) and not args.separate_processes
 
 
+def lockstep_wall_bound(duration: float) -> float:
+    """[s] wall time a lock-step run of ``duration`` [s of simulated time] may take: four
+    times as long (a real-time factor of 0.25), at least a minute."""
+    return max(60.0, 4.0 * duration)
+
+
 def build_options(args: argparse.Namespace) -> StackOptions:
     """The run's options from the command line over ``config/stack.yaml`` and the params files.
 
@@ -520,13 +535,19 @@ def build_options(args: argparse.Namespace) -> StackOptions:
         raise StackConfigError(f"config: {err}") from err
     output = args.output or Path("runs") / time.strftime("stack_%Y%m%d_%H%M%S")
     domain = int(os.environ.get("ROS_DOMAIN_ID", "") or random.randint(1, 100))
+    duration = float(args.duration if args.duration is not None else stack.get("duration", 14.0))
+    lockstep = _lockstep(args, stack)
     options = StackOptions(
-        duration=float(args.duration if args.duration is not None else stack.get("duration", 14.0)),
+        # Lock step: the experiment's time is simulated time, the same in every run however
+        # loaded the machine (at a real-time factor of 0.5 a wall-clock duration cut the
+        # run at half its slide); the wall clock only bounds it.
+        duration=lockstep_wall_bound(duration) if lockstep else duration,
+        end_time=duration if lockstep else None,
         output=output, config_dir=config_dir, cycle_rate=cycle_rate, ft_rate=ft_rate,
         scheme=args.scheme, preload_correction=not args.no_preload_correction,
         record=not args.no_record, domain_id=domain,
         layout="separate" if args.separate_processes else str(stack.get("layout", "one_process")),
-        lockstep=_lockstep(args, stack),
+        lockstep=lockstep,
         lockstep_timeout=float(stack.get("lockstep_timeout", 0.5)),
         lockstep_host_timeout=float(stack.get("lockstep_host_timeout", 1.0)),
         hub_port=args.hub_port,
@@ -565,7 +586,10 @@ def parse_set(text: str) -> tuple[str, str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``finger-stack``."""
     parser = argparse.ArgumentParser(prog="finger-stack", description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=None, help="[s] experiment time (stack.yaml: 14)")
+    parser.add_argument(
+        "--duration", type=float, default=None,
+        help="[s] experiment time, simulated in lock step (stack.yaml: 14)",
+    )
     parser.add_argument("--output", type=Path, default=None, help="run folder (default runs/stack_<time>)")
     parser.add_argument("--config-dir", type=Path, default=None, help="params files (default: config/)")
     parser.add_argument("--cycle-rate", type=float, default=None,
@@ -597,6 +621,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.output = BY_HAND_OUTPUT
     ensure_local_ros_env()
     try:
+        claim = None if args.print_commands else claim_domain_env()
+    except DomainClaimError as err:
+        print(f"finger-stack: {err}; set ROS_DOMAIN_ID", file=sys.stderr)
+        return 2
+    try:
         options = build_options(args)
     except StackConfigError as err:
         print(f"finger-stack: {err}", file=sys.stderr)
@@ -611,6 +640,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
+    finally:
+        if claim is not None:
+            claim.release()
+
+
+def claim_domain_env() -> DomainClaim | None:
+    """Without ``ROS_DOMAIN_ID`` in the environment: claim a domain no other finger stack
+    or test session here holds (:mod:`finger_control.domain_claim`) and put it in the
+    environment, for this run and its children. With it: ``None``, the user's choice
+    stands.
+
+    Raises:
+        DomainClaimError: every domain is claimed or the claim folder is unusable.
+    """
+    if os.environ.get("ROS_DOMAIN_ID"):
+        return None
+    claim = claim_domain()
+    os.environ["ROS_DOMAIN_ID"] = str(claim.domain)
+    return claim
 
 
 if __name__ == "__main__":
