@@ -2,7 +2,9 @@
 # of its own: finger-stack reads it (section finger_stack) and passes the values on.
 finger_stack:
   ros__parameters:
-    duration: 14.0               # [s] experiment time once every node is up
+    duration: 14.0               # [s] experiment time once every node is up; in lock step simulated
+                                 # time from the first enabled command (the wall clock bounds it at
+                                 # max(60 s, 4 x duration), and a run cut by that bound fails)
     layout: one_process          # one_process (driver + F/T reader + controller in one process) | separate
     lockstep: true               # the simulated finger waits for each cycle's answer (deterministic; RTF <= 1).
                                  # Real time (--real-time) misses 3-5 % of the 1 kHz cycles on this 2-core

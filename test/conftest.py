@@ -33,12 +33,21 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 if os.environ.get("FINGER_TEST_DOMAIN_ID"):
     os.environ["ROS_DOMAIN_ID"] = os.environ["FINGER_TEST_DOMAIN_ID"]
 else:
-    from finger_control.domain_claim import claim_domain
+    import sys
+
+    from finger_control.domain_claim import DOMAINS, DomainClaimError, claim_domain
 
     # Claimed for the whole session (the lock goes with the process): no finger-stack or
     # other test session on this machine picks it meanwhile. Never the user's own domain.
-    _SESSION_DOMAIN = claim_domain()
-    os.environ["ROS_DOMAIN_ID"] = str(_SESSION_DOMAIN.domain)
+    _users = os.environ.get("ROS_DOMAIN_ID", "")
+    try:
+        _SESSION_DOMAIN = claim_domain([d for d in DOMAINS if str(d) != _users])
+        os.environ["ROS_DOMAIN_ID"] = str(_SESSION_DOMAIN.domain)
+    except DomainClaimError as _err:
+        _fallback = 20 + os.getpid() % 70
+        _fallback += 1 if str(_fallback) == _users else 0
+        print(f"conftest: {_err}; the tests use ROS domain {_fallback}, unclaimed", file=sys.stderr)
+        os.environ["ROS_DOMAIN_ID"] = str(_fallback)
 os.environ["PYTHONPATH"] = os.pathsep.join([*SRC_PATHS, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
 
 

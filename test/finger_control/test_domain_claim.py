@@ -42,7 +42,7 @@ def test_a_claim_held_by_another_process_is_skipped(tmp_path: Path) -> None:
     )
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == "7"
-        with pytest.raises(DomainClaimError):
+        with pytest.raises(DomainClaimError, match="is claimed"):
             claim_domain([7], tmp_path)
         with claim_domain([7, 8], tmp_path) as other:
             assert other.domain == 8
@@ -61,8 +61,46 @@ def test_the_order_is_random_and_the_error_is_the_packages(tmp_path: Path) -> No
         claim_domain([1], blocked / "sub")
 
 
+def test_a_file_this_user_cannot_open_is_skipped_not_fatal(tmp_path: Path) -> None:
+    """Another user's lock file the kernel will not open for us (protected_regular, a
+    0600 file): that domain is not ours, the next one is."""
+    (tmp_path / "3.lock").mkdir()  # opening it as a file fails (IsADirectoryError): unusable
+    with claim_domain([3, 4], tmp_path) as claim:
+        assert claim.domain == 4
+    with pytest.raises(DomainClaimError, match="is claimed"):
+        claim_domain([3], tmp_path)
+
+
+def test_an_existing_folder_is_never_widened(tmp_path: Path) -> None:
+    folder = tmp_path / "mine"
+    folder.mkdir(mode=0o700)
+    with claim_domain([5], folder):
+        pass
+    assert folder.stat().st_mode & 0o777 == 0o700
+    assert (folder / "5.lock").stat().st_mode & 0o777 == 0o644  # others can test the lock
+
+
+def test_a_domain_for_the_run_is_claimed_and_given_back(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from finger_control.domain_claim import CLAIM_DIR_ENV, domain_for_run
+
+    monkeypatch.setenv(CLAIM_DIR_ENV, str(tmp_path))
+    monkeypatch.setenv("ROS_DOMAIN_ID", "17")
+    with domain_for_run() as domain:
+        assert domain is None and os.environ["ROS_DOMAIN_ID"] == "17"  # the user's stands
+    monkeypatch.delenv("ROS_DOMAIN_ID")
+    with domain_for_run() as domain:
+        assert domain is not None and os.environ["ROS_DOMAIN_ID"] == str(domain)
+        with pytest.raises(DomainClaimError, match="is claimed"):
+            claim_domain([domain], tmp_path)  # held while the run lives
+    assert "ROS_DOMAIN_ID" not in os.environ
+    with claim_domain([domain], tmp_path):  # given back
+        pass
+
+
 def test_the_test_session_holds_its_own_claim() -> None:
     if os.environ.get("FINGER_TEST_DOMAIN_ID"):
         pytest.skip("the domain was given by FINGER_TEST_DOMAIN_ID")
-    with pytest.raises(DomainClaimError):
+    with pytest.raises(DomainClaimError, match="is claimed"):
         claim_domain([int(os.environ["ROS_DOMAIN_ID"])])

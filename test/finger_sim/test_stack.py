@@ -8,7 +8,6 @@ judge the run as a user would, from its bag and its exit status.
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 import string
 import time
@@ -179,7 +178,11 @@ def test_build_options_reads_stack_yaml(config_dir: Path, tmp_path: Path) -> Non
     args.real_time = True
     assert not build_options(args).lockstep
     assert build_options(args).end_time is None and build_options(args).duration == 14.0
-    args.real_time, args.separate_processes = False, True
+    for bad in (0.0, -5.0, float("nan"), float("inf")):  # refused, also under the lock step's bound
+        args.real_time, args.duration = False, bad
+        with pytest.raises(StackConfigError, match="--duration must be positive"):
+            build_options(args)
+    args.real_time, args.separate_processes, args.duration = False, True, None
     assert not build_options(args).lockstep  # the separate layout cannot lock-step
     assert options.check.target == 3.0 and options.check.force_band == 1.5
 
@@ -242,7 +245,7 @@ def test_a_lockstep_run_short_of_its_simulated_time_says_so(config_dir: Path, tm
 
     options = _options(tmp_path, config_dir, duration=0.2, end_time=5.0, progress_period=0.0)
     problems = _watch(Group(), (Node(), Executor()), options)  # type: ignore[arg-type]
-    assert problems == ["the simulated time reached 0.40 s of 5.00 s within the 0 s wall-time bound"]
+    assert problems == ["the simulated time reached 0.40 s of 5.00 s within the 0.2 s wall-time bound"]
     reached = _options(tmp_path, config_dir, duration=0.2, end_time=0.3, progress_period=0.0)
     assert _watch(Group(), (Node(), Executor()), reached) == []  # type: ignore[arg-type]
 
@@ -291,20 +294,3 @@ def test_set_option_from_the_command_line(
     assert code == 0
     assert "damping:" in capsys.readouterr().out
     assert main(["--set", "bad", "--output", str(out), "--config-dir", str(config_dir)]) == 2
-
-
-def test_without_a_domain_the_stack_claims_one(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    from finger_control.domain_claim import CLAIM_DIR_ENV, claim_domain
-    from finger_sim.stack import claim_domain_env
-
-    monkeypatch.setenv(CLAIM_DIR_ENV, str(tmp_path))
-    monkeypatch.setenv("ROS_DOMAIN_ID", "17")
-    assert claim_domain_env() is None and os.environ["ROS_DOMAIN_ID"] == "17"  # the user's
-    monkeypatch.delenv("ROS_DOMAIN_ID")
-    claim = claim_domain_env()
-    assert claim is not None and os.environ["ROS_DOMAIN_ID"] == str(claim.domain)
-    others = [claim_domain(folder=tmp_path) for _ in range(99)]  # every other domain
-    assert claim.domain not in {c.domain for c in others}
-    for c in others:
-        c.release()
-    claim.release()

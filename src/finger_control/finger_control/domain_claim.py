@@ -9,7 +9,8 @@ held a test session's joint states.
 So whoever picks a domain for itself (``finger-stack`` without ``ROS_DOMAIN_ID``, the
 test session) claims it first: an exclusive ``flock`` on
 ``<claim_dir>/<domain>.lock``, held as long as the claim object lives and dropped by
-the kernel when the process ends, however it ends. Processes that do not claim (a
+the kernel when the process ends, however it ends (its children started meanwhile do not
+hold it). Processes that do not claim (a
 ``ros2 run`` with a domain the user chose) are not seen; a domain the user sets is
 always respected.
 
@@ -22,7 +23,8 @@ import fcntl
 import os
 import random
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
@@ -71,21 +73,54 @@ class DomainClaim:
 
 
 def _try_claim(folder: Path, domain: int) -> DomainClaim | None:
+    """The claim of ``domain``, or ``None`` when someone holds it or its file cannot be
+    opened (another user's file the kernel will not let this user open: not ours to use)."""
     path = folder / f"{domain}.lock"
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)
-    except OSError as err:
-        raise DomainClaimError(f"cannot open the domain claim {path}: {err}") from err
-    handle = os.fdopen(fd, "rb")
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            os.fchmod(fd, 0o644)  # whatever the umask: other users open it to test the lock
+        except FileExistsError:  # made by another process just now
+            return _try_claim(folder, domain)
+        except OSError:
+            return None
+    except OSError:
+        return None
+    try:
+        handle = os.fdopen(fd, "rb")
+    except OSError:  # not a regular file (a folder in its place)
+        os.close(fd)
+        return None
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
+    except OSError:  # BlockingIOError: held; anything else: not usable either
         handle.close()
         return None
-    except OSError as err:
-        handle.close()
-        raise DomainClaimError(f"cannot lock the domain claim {path}: {err}") from err
     return DomainClaim(domain, handle)
+
+
+def _claim_folder(folder: Path | None) -> Path:
+    """The claim folder, made if missing; the shared default is made world-writable
+    (sticky) by whoever makes it, a folder that exists is never widened."""
+    shared = folder is None
+    folder = claim_dir() if folder is None else folder
+    try:
+        folder.mkdir(parents=True)
+    except FileExistsError:
+        pass
+    except OSError as err:
+        raise DomainClaimError(f"cannot make the domain claim folder {folder}: {err}") from err
+    else:
+        if shared:
+            try:
+                folder.chmod(0o1777)  # every user's stacks claim here (sticky: each keeps its files)
+            except OSError as err:
+                raise DomainClaimError(f"cannot open the domain claim folder {folder} to all: {err}") from err
+    if not folder.is_dir():
+        raise DomainClaimError(f"the domain claim folder {folder} is not a folder")
+    return folder
 
 
 def claim_domain(
@@ -95,24 +130,42 @@ def claim_domain(
 
     Args:
         candidates: the domain ids to choose from.
-        folder: the claim folder (default :func:`claim_dir`); made if missing, writable by
-            every user.
+        folder: the claim folder (default :func:`claim_dir`, made world-writable when this
+            call makes it); made if missing.
         rng: the random order's generator (default: the module's).
 
     Raises:
-        DomainClaimError: every candidate is held, or the folder cannot be made or used.
+        DomainClaimError: no candidate could be claimed (all held, or their files not
+            usable by this user), or the folder cannot be made.
     """
-    folder = claim_dir() if folder is None else folder
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        if folder.stat().st_uid == os.getuid():
-            folder.chmod(0o1777)  # every user's stacks claim here (sticky: each keeps its files)
-    except OSError as err:
-        raise DomainClaimError(f"cannot make the domain claim folder {folder}: {err}") from err
+    folder = _claim_folder(folder)
     order = list(candidates)
     (rng or random).shuffle(order)
     for domain in order:
         claim = _try_claim(folder, domain)
         if claim is not None:
             return claim
-    raise DomainClaimError(f"every ROS domain of {len(order)} is claimed in {folder}")
+    raise DomainClaimError(f"every ROS domain of {len(order)} is claimed (or not usable) in {folder}")
+
+
+@contextmanager
+def domain_for_run() -> Iterator[int | None]:
+    """For the block: ``ROS_DOMAIN_ID`` as the environment has it (the user's choice stands;
+    yields ``None``), else a domain claimed and put in the environment, for this process
+    and the children it starts (yields it; the variable is removed and the claim released
+    after). Only this process holds the lock: children left running after it was killed
+    are no longer protected.
+
+    Raises:
+        DomainClaimError: as :func:`claim_domain`.
+    """
+    if os.environ.get("ROS_DOMAIN_ID"):
+        yield None
+        return
+    claim = claim_domain()
+    os.environ["ROS_DOMAIN_ID"] = str(claim.domain)
+    try:
+        yield claim.domain
+    finally:
+        os.environ.pop("ROS_DOMAIN_ID", None)
+        claim.release()

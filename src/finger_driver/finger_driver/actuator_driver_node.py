@@ -584,8 +584,6 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             idle(now)
 
     def _on_pump_error(self, exc: BaseException, where: str) -> None:
-        if not self.context.ok():
-            return  # rclpy shut down (SIGINT) under the thread: its publishes fail, the run ends
         now = time.monotonic()
         text = describe_error(exc)
         if where == "recv":
@@ -594,6 +592,8 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
                     before = self._core.mode
                     self._core.on_bus_error(now, f"receive failed: {text}")
                     self._after(before, now)
+        if not self.context.ok():
+            return  # rclpy shut down (SIGINT) under the thread: its publishes fail, the run ends
         if where == "reconnect":
             if text != self._last_error_text:  # one line per distinct reason while retrying
                 self._last_error_text = text

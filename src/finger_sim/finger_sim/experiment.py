@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from finger_control.domain_claim import DomainClaimError, domain_for_run
 from finger_control.hybrid_task import TaskMode, TaskSettings
 from finger_control.kinematics import FiveBar, FiveBarGeometry
 from finger_control.params_file import default_config_dir, load_params
@@ -65,7 +66,7 @@ from finger_sim.experiment_analysis import (
     window_mean,
 )
 from finger_sim.run_check import RunCheckConfig
-from finger_sim.stack import CONFIG_FILES, StackOptions, run_stack
+from finger_sim.stack import CONFIG_FILES, StackOptions, lockstep_wall_bound, run_stack
 
 CONTROLLER = "compliance_controller"
 SPEEDS = (0.020, 0.005)  # [m/s]
@@ -258,7 +259,7 @@ def run_once(
     if probes:
         all_sets.append(("record", "topics", [*setup.recorded, PROBE_TOPIC]))
     options = StackOptions(
-        duration=max(60.0, 4.0 * end),
+        duration=lockstep_wall_bound(end),
         output=out,
         config_dir=setup.config_dir,
         cycle_rate=setup.cycle_rate,
@@ -278,6 +279,10 @@ def run_once(
     print(f"finger-experiment: run {name} ({case.title}, task {task.mode.value}"
           + (f" at {task.speed * 1e3:g} mm/s" if task.mode is TaskMode.WALL_SLIDE else "") + ")", flush=True)
     run_stack(options)
+    verdict = out / "verdict.txt"
+    text = verdict.read_text(encoding="utf-8") if verdict.is_file() else ""
+    if "wall-time bound" in text:  # cut short: the bag does not hold the whole task
+        raise RuntimeError(text.strip().splitlines()[-1])
     return out / "bag"
 
 
@@ -601,6 +606,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="20 mm/s, joint and operational cases, one probe pose (tests)")
     args = parser.parse_args(argv)
     ensure_local_ros_env()
+    try:
+        with domain_for_run():  # the user's ROS_DOMAIN_ID, else one claimed for the experiment
+            return _run(args)
+    except DomainClaimError as err:
+        print(f"finger-experiment: {err}; set ROS_DOMAIN_ID", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         setup = build_setup(args)
         setup.output.mkdir(parents=True, exist_ok=False)

@@ -30,6 +30,7 @@ the generated params file, each process's log, the bag (``bag/``), the figures
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import random
 import shlex
@@ -43,7 +44,7 @@ from typing import Any
 
 import yaml
 
-from finger_control.domain_claim import DomainClaim, DomainClaimError, claim_domain
+from finger_control.domain_claim import DomainClaimError, domain_for_run
 from finger_control.errors import FingerControlError
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.realtime import STALL_DUMP_ENV
@@ -125,8 +126,10 @@ class StackOptions:
     figures: bool = True
 
     def __post_init__(self) -> None:
-        if not (self.duration > 0.0):
+        if not (math.isfinite(self.duration) and self.duration > 0.0):
             raise StackConfigError(f"--duration must be positive [s], got {self.duration!r}")
+        if self.end_time is not None and not (math.isfinite(self.end_time) and self.end_time > 0.0):
+            raise StackConfigError(f"end time must be positive [s of simulated time], got {self.end_time!r}")
         if self.layout not in LAYOUTS:
             raise StackConfigError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
         if self.lockstep and self.layout != "one_process":
@@ -438,7 +441,7 @@ def _watch(group: ProcessGroup, monitor: Any, options: StackOptions) -> list[str
             print(f"finger-stack: {node.line()}", flush=True)
     if options.end_time is not None:
         return [f"the simulated time reached {max(node.task_time(), 0.0):.2f} s of {options.end_time:.2f} s "
-                f"within the {options.duration:.0f} s wall-time bound"]
+                f"within the {options.duration:.1f} s wall-time bound"]
     return []
 
 
@@ -536,6 +539,8 @@ def build_options(args: argparse.Namespace) -> StackOptions:
     output = args.output or Path("runs") / time.strftime("stack_%Y%m%d_%H%M%S")
     domain = int(os.environ.get("ROS_DOMAIN_ID", "") or random.randint(1, 100))
     duration = float(args.duration if args.duration is not None else stack.get("duration", 14.0))
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise StackConfigError(f"--duration must be positive [s], got {duration!r}")
     lockstep = _lockstep(args, stack)
     options = StackOptions(
         # Lock step: the experiment's time is simulated time, the same in every run however
@@ -620,19 +625,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.print_commands and args.output is None:
         args.output = BY_HAND_OUTPUT
     ensure_local_ros_env()
+    if args.print_commands:
+        return _print_commands(args)
     try:
-        claim = None if args.print_commands else claim_domain_env()
+        with domain_for_run():
+            return _run(args)
     except DomainClaimError as err:
         print(f"finger-stack: {err}; set ROS_DOMAIN_ID", file=sys.stderr)
         return 2
+
+
+def _print_commands(args: argparse.Namespace) -> int:
+    try:
+        print_commands(build_options(args))
+    except StackConfigError as err:
+        print(f"finger-stack: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    """One run on the domain the environment names."""
     try:
         options = build_options(args)
     except StackConfigError as err:
         print(f"finger-stack: {err}", file=sys.stderr)
         return 2
-    if args.print_commands:
-        print_commands(options)
-        return 0
     try:
         return run_stack(options)
     except (TimeoutError, RuntimeError, OSError) as err:
@@ -640,25 +658,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
-    finally:
-        if claim is not None:
-            claim.release()
-
-
-def claim_domain_env() -> DomainClaim | None:
-    """Without ``ROS_DOMAIN_ID`` in the environment: claim a domain no other finger stack
-    or test session here holds (:mod:`finger_control.domain_claim`) and put it in the
-    environment, for this run and its children. With it: ``None``, the user's choice
-    stands.
-
-    Raises:
-        DomainClaimError: every domain is claimed or the claim folder is unusable.
-    """
-    if os.environ.get("ROS_DOMAIN_ID"):
-        return None
-    claim = claim_domain()
-    os.environ["ROS_DOMAIN_ID"] = str(claim.domain)
-    return claim
 
 
 if __name__ == "__main__":
