@@ -56,7 +56,9 @@ def run(out: Path, duration: float, busy: bool) -> int:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=12.0, help="[s] of simulated time per run (default 12)")
+    parser.add_argument(
+        "--duration", type=float, default=12.0, help="[s] of simulated time per run (default 12)"
+    )
     parser.add_argument("--busy", action="store_true", help="keep one core busy during the second run")
     args = parser.parse_args()
     print(f"machine: {describe_machine()}")

@@ -77,5 +77,6 @@ compliance_controller:
     joint_state_timeout: 0.02    # [s] older joint states stop commanding
     wrench_timeout: 0.05         # [s] older wrenches are ignored by the force correction
     driver_diagnostic_name: actuator_driver   # /diagnostics status prefix of the driver (ERROR/STALE: stop)
+    ft_diagnostic_name: ft_sensor  # /diagnostics status prefix of the F/T reader (latched fault: no force correction)
     frame_id: finger_base        # frame of ~/tip and ~/tip_force
     state_decimation: 10         # ~/tip, ~/tip_force, ~/stiffness every 10th cycle (100 Hz at 1 kHz)

@@ -460,3 +460,45 @@ def test_dynamics_scheme_runs_and_its_gains_are_checked(ros_context: Any) -> Non
         assert np.abs(standard[2:]).max() > 1e-4 and np.abs(standard - amended).max() > 1e-4
     finally:
         rig.close()
+
+
+def test_a_latched_ft_fault_turns_the_force_correction_off_until_it_clears(rig: Rig) -> None:
+    """The F/T reader keeps publishing a saturated sensor's samples (for the record); while
+    its /diagnostics report a latched fault the law gets no wrench (``~/cycle_input`` flags)."""
+    from diagnostic_msgs.msg import KeyValue
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import DurabilityPolicy
+
+    from finger_control.cycle_record import FLAG_WRENCH, I_FLAGS
+
+    flags: list[int] = []
+    history = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    rig.node.create_subscription(
+        Float64MultiArray, f"/{NODE_NAME}/cycle_input", lambda m: flags.append(int(m.data[I_FLAGS])), history
+    )
+    wrench_pub = rig.node.create_publisher(WrenchStamped, "/ft_sensor/wrench", qos_profile_sensor_data)
+    rig.node.create_timer(0.005, lambda: wrench_pub.publish(WrenchStamped()))
+
+    def with_wrench(expected: bool) -> bool:
+        n = len(flags)
+        ok = rig.spin_until(lambda: len(flags) > n + 10, 3.0)
+        return ok and all(bool(f & FLAG_WRENCH) is expected for f in flags[n + 5:])
+
+    assert rig.spin_until(lambda: bool(flags) and bool(flags[-1] & FLAG_WRENCH), 5.0)
+    array = DiagnosticArray()
+    status = DiagnosticStatus(name="ft_sensor: sensor", message="fault latched: saturated (fy) at seq 3")
+    status.level = DiagnosticStatus.ERROR
+    status.values = [KeyValue(key="faults", value="SATURATED"),
+                     KeyValue(key="fault_reason", value="saturated (fy) at seq 3")]
+    array.status = [status]
+    assert rig.spin_until(lambda: rig.diag_pub.get_subscription_count() > 0, 3.0)
+    rig.diag_pub.publish(array)
+    assert rig.spin_until(lambda: rig.controller._ft_fault != "", 2.0)
+    assert with_wrench(False)
+    assert rig.controller.commanding  # still commanding: open loop, not stopped
+    status.level = DiagnosticStatus.OK
+    status.values = [KeyValue(key="faults", value="none"), KeyValue(key="fault_reason", value="")]
+    rig.diag_pub.publish(array)
+    assert rig.spin_until(lambda: rig.controller._ft_fault == "", 2.0)
+    assert with_wrench(True)

@@ -217,8 +217,10 @@ def test_invalid_parameter_rejected_as_a_whole(rig: FtRig) -> None:
 
 def test_saturation_is_a_latched_fault(rig: FtRig) -> None:
     assert rig.spin_until(lambda: len(rig.wrenches) > 5)
+    assert not rig.node.fault_latched
     rig.sim.inject(Fault.parse("ft_saturation"))
     assert rig.spin_until(lambda: rig.node.snapshot().faults & FtFault.SATURATED)
+    assert rig.node.fault_latched  # the one-process law's wrench is None from here
     assert not rig.call(rig.reset_client).success  # still saturated
     rig.sim.clear_faults()
     samples = rig.node.snapshot().samples
@@ -228,6 +230,7 @@ def test_saturation_is_a_latched_fault(rig: FtRig) -> None:
     assert int(rig.value("saturated_samples") or 0) >= 1
     assert rig.call(rig.reset_client).success
     assert rig.fresh_status(lambda s: s.level == DiagnosticStatus.OK)
+    assert not rig.node.fault_latched
 
 
 def test_sensor_fault_bit_is_latched_and_not_published(rig: FtRig) -> None:

@@ -195,6 +195,15 @@ NODE_PARAMETERS: tuple[tuple[ParamSpec, Any], ...] = (
         "actuator_driver",
     ),
     (
+        ParamSpec(
+            "ft_diagnostic_name",
+            "string",
+            "a /diagnostics status whose name starts with this reporting a latched F/T fault "
+            "(saturation, sensor fault) turns the force correction off until it clears",
+        ),
+        "ft_sensor",
+    ),
+    (
         ParamSpec("frame_id", "string", "frame of ~/tip and ~/tip_force (the finger's base frame)"),
         "finger_base",
     ),
@@ -403,6 +412,9 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         self._js_timeout = float(p("joint_state_timeout").value)
         self._wrench_timeout = float(p("wrench_timeout").value)
         self._diag_name = str(p("driver_diagnostic_name").value)
+        self._ft_diag_name = str(p("ft_diagnostic_name").value)
+        #: The F/T reader's latched fault ("" when none): no force correction meanwhile.
+        self._ft_fault = ""
         self._frame_id = str(p("frame_id").value)
         self._decimation = int(p("state_decimation").value)
         self._guard: StiffnessGuard | None = None
@@ -655,6 +667,9 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         if "driver_diagnostic_name" in node:
             self._diag_name = str(node["driver_diagnostic_name"])
             self._driver_faults.clear()
+        if "ft_diagnostic_name" in node:
+            self._ft_diag_name = str(node["ft_diagnostic_name"])
+            self._set_ft_fault("")
         if "frame_id" in node:
             self._frame_id = str(node["frame_id"])
         if "state_decimation" in node:
@@ -694,6 +709,11 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
+            if status.name.startswith(self._ft_diag_name) and status.name.endswith(": sensor"):
+                faults = next((kv.value for kv in status.values if kv.key == "faults"), "")
+                reason = next((kv.value for kv in status.values if kv.key == "fault_reason"), "")
+                self._set_ft_fault((reason or faults) if faults not in ("", "none") else "")
+                continue
             if not status.name.startswith(self._diag_name):
                 continue
             level = status.level
@@ -705,6 +725,17 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
                 self._driver_faults[status.name] = f"drives off ({mode}): {status.message}"
             else:
                 self._driver_faults.pop(status.name, None)
+
+    def _set_ft_fault(self, reason: str) -> None:
+        """The F/T reader's latched fault (``""``: none), logged when it changes: while one
+        is latched the force correction gets no wrench (its samples may sit at the rails)."""
+        if reason == self._ft_fault:
+            return
+        self._ft_fault = reason
+        if reason:
+            self.get_logger().warning(f"F/T fault latched ({reason}): force correction off until it clears")
+        else:
+            self.get_logger().info("F/T fault cleared: force correction uses the wrench again")
 
     # ------------------------------------------------------------- control
     def _stop(self, reason: str) -> None:
@@ -752,7 +783,8 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             return  # timer mode: no new joint state since the last cycle, nothing new to command
         self._used = sample
         w = self._wrench
-        wrench = (w[0], w[1]) if w is not None and now - w[2] <= self._wrench_timeout else None
+        fresh = w is not None and now - w[2] <= self._wrench_timeout and not self._ft_fault
+        wrench = (w[0], w[1]) if fresh and w is not None else None
         self.step(sample, wrench)
         self.publish_pending()
 

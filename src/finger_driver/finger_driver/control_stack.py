@@ -67,8 +67,12 @@ def build_nodes(**node_kwargs: Any) -> tuple[ActuatorDriverNode, FtSensorNode, C
     controller = ComplianceControllerNode(**node_kwargs)
 
     def wrench() -> tuple[float, float] | None:
+        # The reader's own latch, read in wire order (deterministic, unlike /diagnostics):
+        # a saturated or faulted sensor gives the force correction nothing.
         sample = ft.latest
-        return None if sample is None else (sample.wrench[0], sample.wrench[1])
+        if sample is None or ft.fault_latched:
+            return None
+        return (sample.wrench[0], sample.wrench[1])
 
     period = 1.0 / float(driver.get_parameter("can.cycle_rate").value)
     law = controller.in_cycle_law(period, wrench)

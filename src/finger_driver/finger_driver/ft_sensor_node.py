@@ -290,6 +290,12 @@ class FtSensorNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
         """The last published sample (``None`` before the first or while stale)."""
         return self._latest
 
+    @property
+    def fault_latched(self) -> bool:
+        """Whether a saturation or sensor fault is latched (until ``~/reset``): the samples
+        still go out, for the record, but are no measurement to control on."""
+        return bool(self._core.faults)
+
     def _publish(self, sample: WrenchSample, frame_id: str) -> None:
         self._latest = sample
         msg = WrenchStamped()
