@@ -5,11 +5,6 @@
   for the session with :func:`finger_control.domain_claim.claim_domain`, which
   ``finger-stack`` uses too), so parallel runs and other users never see each other.
 * Subprocesses import the packages from this checkout's ``src/``.
-* No garbage-collector pause inside a test: collections run between tests. In
-  this long process a full collection walks everything earlier tests left (up to
-  177 ms measured), and every thread of the test stops meanwhile: an in-process
-  simulator then sends no feedback for that long. (Freezing the older objects
-  instead, with ``gc.freeze``, made 16 node and subprocess tests fail.)
 * ``ros_context`` gives a test its own initialised rclpy context and shuts it
   down afterwards; ``spin_until`` spins an executor until a condition holds or
   a deadline passes (never sleep-and-hope).
@@ -17,7 +12,6 @@
 
 from __future__ import annotations
 
-import gc
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -35,13 +29,14 @@ if os.environ.get("FINGER_TEST_DOMAIN_ID"):
 else:
     import sys
 
-    from finger_control.domain_claim import DOMAINS, DomainClaimError, claim_domain
+    from finger_control.domain_claim import DomainClaimError, claim_domain
 
     # Claimed for the whole session (the lock goes with the process): no finger-stack or
     # other test session on this machine picks it meanwhile. Never the user's own domain.
     _users = os.environ.get("ROS_DOMAIN_ID", "")
     try:
-        _SESSION_DOMAIN = claim_domain([d for d in DOMAINS if str(d) != _users])
+        # 20..89, the range the sessions always used (a stack's claims come from 1..100).
+        _SESSION_DOMAIN = claim_domain([d for d in range(20, 90) if str(d) != _users])
         os.environ["ROS_DOMAIN_ID"] = str(_SESSION_DOMAIN.domain)
     except DomainClaimError as _err:
         _fallback = 20 + os.getpid() % 70
@@ -49,24 +44,6 @@ else:
         print(f"conftest: {_err}; the tests use ROS domain {_fallback}, unclaimed", file=sys.stderr)
         os.environ["ROS_DOMAIN_ID"] = str(_fallback)
 os.environ["PYTHONPATH"] = os.pathsep.join([*SRC_PATHS, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-
-
-_TESTS_RUN = [0]
-FULL_COLLECTION_EVERY = 25
-"""Tests between two full collections (each walks every object of the session)."""
-
-
-@pytest.fixture(autouse=True)
-def _no_gc_pause_in_a_test() -> Iterator[None]:
-    """No cyclic collection while a test runs; its young garbage is collected after it,
-    and everything every ``FULL_COLLECTION_EVERY`` tests."""
-    gc.disable()
-    try:
-        yield
-    finally:
-        gc.enable()
-        _TESTS_RUN[0] += 1
-        gc.collect(2 if _TESTS_RUN[0] % FULL_COLLECTION_EVERY == 0 else 1)
 
 
 @pytest.fixture

@@ -198,15 +198,23 @@ class Rig:
         assert self.spin_until(lambda: self.snapshot().frames_sent > sent + 5, 5.0)
 
     def close(self) -> None:
-        """Idempotent."""
+        """Idempotent; every step runs even when one fails (a node left alive keeps its name's
+        rosout publisher registered, and its DDS participant lives on, into later tests)."""
         if self.closed:
             return
         self.closed = True
-        self.sim.shutdown()
-        self.executor.shutdown()
-        self.driver.destroy_node()
-        self.client.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        # Not context.destroy(): a participant destroyed at once, just before the next test
+        # creates its own, left that test's services unmatched for 20 s, every time.
+        steps = (self.sim.shutdown, self.executor.shutdown, self.driver.destroy_node,
+                 self.client.destroy_node, lambda: rclpy.try_shutdown(context=self.context))
+        errors = []
+        for step in steps:
+            try:
+                step()
+            except Exception as err:  # report after all steps ran
+                errors.append(err)
+        if errors:
+            raise errors[0]
 
 
 @pytest.fixture
@@ -475,6 +483,9 @@ def test_pot_open_wire_faults_joint(rig: Rig) -> None:
     rig.assert_safe()
     snap = rig.snapshot()
     assert snap.actuators[2].faults & ActuatorFault.OUT_OF_RANGE and snap.actuators[2].pot_counts == 4095
+    # The executor may not have delivered the fault cycle's joint states yet (a CI run read
+    # an older one): wait for one published after the fault.
+    assert rig.spin_until(lambda: bool(rig.joints) and math.isnan(rig.joints[-1].position[3]))
     msg = rig.joints[-1]
     assert math.isnan(msg.position[3]) and math.isnan(msg.position[1])
     assert math.isfinite(msg.position[0])
