@@ -228,6 +228,37 @@ def test_frames_during_the_rawmode_grace_are_held_not_lost() -> None:
             local.shutdown()
 
 
+def test_a_frame_sent_while_a_client_enters_raw_mode_comes_after_its_ok(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Another thread's frame can reach the hub between a client's ``< rawmode >`` and the
+    hub's write of ``< ok >`` (a CI run saw it). It must be held behind the ``< ok >``: the
+    stock client reads its ``< ok >`` with one ``recv`` and compares it exactly."""
+    from finger_sim import can_hub as hub_module
+
+    original = hub_module.CanHub._message
+    local_box: list[can.BusABC] = []
+
+    def message_then_a_frame(self: CanHub, client: object, body: str, batch: list) -> None:
+        original(self, client, body, batch)
+        if body.strip() == "rawmode":  # the frame lands right after the command is taken
+            local_box[0].send(can.Message(arbitration_id=0x180, data=b"\x01", is_extended_id=False))
+
+    monkeypatch.setattr(hub_module.CanHub, "_message", message_then_a_frame)
+    with CanHub(port=0, rawmode_grace=0.05) as hub:
+        local_box.append(hub.local_bus("can0"))
+        sock = _raw_connect(hub)
+        try:
+            sock.sendall(b"< open can0 >")
+            assert sock.recv(64) == b"< ok >"
+            sock.sendall(b"< rawmode >")
+            time.sleep(0.2)  # past the grace: the held frame is out too; both wait in the socket
+            assert _recv_text(sock, b"< ok >")[:6] == b"< ok >"
+        finally:
+            sock.close()
+            local_box[0].shutdown()
+
+
 # ---------------------------------------------------------------------------- lifecycle
 
 

@@ -875,9 +875,15 @@ class CanHub:
                 client.malformed_run = 0
                 return
             if command == "rawmode" and client.state == client.OPEN and len(tokens) == 1:
+                # The turn's replies, this "< ok >" last, are queued before the client is RAW:
+                # a frame that another thread broadcasts meanwhile then comes after them (the
+                # stock client reads "< ok >" with one recv and compares it exactly; a CI run
+                # had the frames first, queued while the reply waited for the turn's end).
+                client.replies.append(b"< ok >")
+                self._reply(client, b"".join(client.replies))
+                client.replies.clear()
                 client.state = client.RAW
                 client.ready_at = time.monotonic() + self._grace
-                client.replies.append(b"< ok >")
                 client.malformed_run = 0
                 return
             if command == "echo" and len(tokens) == 1:
