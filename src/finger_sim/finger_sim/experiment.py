@@ -282,7 +282,9 @@ def run_once(
     verdict = out / "verdict.txt"
     text = verdict.read_text(encoding="utf-8") if verdict.is_file() else ""
     if "wall-time bound" in text:  # cut short: the bag does not hold the whole task
-        raise RuntimeError(text.strip().splitlines()[-1])
+        # ValueError: run_checked runs it once more, as for any bag missing part of the task
+        # (a CI run had one stack hang at start-up; its retry is printed with this reason).
+        raise ValueError(text.strip().splitlines()[-1])
     return out / "bag"
 
 
