@@ -38,3 +38,34 @@ def test_quick_experiment_writes_the_table_figures_and_measures_the_stack(
     # along the wall the probes see the 5000 N/m of K_xx (within 10 %)
     assert abs(k["measured"][0][0] - 5000.0) < 500.0
     assert abs(k["measured"][0][0] - k["reported"][0][0]) < 0.1 * k["reported"][0][0]
+
+
+def test_a_run_cut_by_the_wall_bound_is_run_once_more(
+    tmp_path: Path, config_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A stack run the wall-time bound ended (a stack that hung at start-up, a crawling
+    simulated clock) has no whole task in its bag: ``run_checked`` runs it again."""
+    import argparse
+
+    from finger_sim import experiment
+
+    setup = experiment.build_setup(argparse.Namespace(config_dir=config_dir, output=tmp_path, quick=True))
+    runs: list[str] = []
+
+    def cut_short(options: experiment.StackOptions) -> int:
+        runs.append(options.output.name)
+        options.output.mkdir(parents=True)
+        verdict = "ok\n" if len(runs) > 1 else (
+            "FAILED: the simulated time reached 0.00 s of 7.30 s within the 60.0 s wall-time bound\n"
+        )
+        (options.output / "verdict.txt").write_text(verdict, encoding="utf-8")
+        return 0 if len(runs) > 1 else 1
+
+    monkeypatch.setattr(experiment, "run_stack", cut_short)
+
+    def attempt(name: str) -> Path:
+        return experiment.run_once(setup, name, experiment.CASES[0], setup.task(), end=7.3)
+
+    bag = experiment.run_checked(setup, "joint_probe_wall", attempt)
+    assert runs == ["joint_probe_wall", "joint_probe_wall_retry1"]
+    assert bag == tmp_path / "joint_probe_wall_retry1" / "bag"
