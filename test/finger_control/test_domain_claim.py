@@ -104,3 +104,20 @@ def test_the_test_session_holds_its_own_claim() -> None:
         pytest.skip("the domain was given by FINGER_TEST_DOMAIN_ID")
     with pytest.raises(DomainClaimError, match="is claimed"):
         claim_domain([int(os.environ["ROS_DOMAIN_ID"])])
+
+
+def test_an_entry_point_without_a_domain_says_why_and_exits_2(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from finger_control.domain_claim import CLAIM_DIR_ENV, run_on_own_domain
+
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    monkeypatch.setenv(CLAIM_DIR_ENV, str(blocked / "sub"))  # the folder cannot be made
+    monkeypatch.delenv("ROS_DOMAIN_ID")
+    ran: list[str] = []
+    assert run_on_own_domain("finger-stack", lambda: ran.append(os.environ["ROS_DOMAIN_ID"]) or 0) == 2
+    assert ran == [] and "finger-stack: cannot make the domain claim folder" in capsys.readouterr().err
+    monkeypatch.setenv(CLAIM_DIR_ENV, str(tmp_path / "ok"))
+    assert run_on_own_domain("finger-stack", lambda: ran.append(os.environ["ROS_DOMAIN_ID"]) or 7) == 7
+    assert len(ran) == 1 and "ROS_DOMAIN_ID" not in os.environ  # given back after the run

@@ -783,8 +783,9 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             return  # timer mode: no new joint state since the last cycle, nothing new to command
         self._used = sample
         w = self._wrench
-        fresh = w is not None and now - w[2] <= self._wrench_timeout and not self._ft_fault
-        wrench = (w[0], w[1]) if fresh and w is not None else None
+        wrench: tuple[float, float] | None = None
+        if w is not None and now - w[2] <= self._wrench_timeout and not self._ft_fault:
+            wrench = (w[0], w[1])
         self.step(sample, wrench)
         self.publish_pending()
 

@@ -22,8 +22,9 @@ from __future__ import annotations
 import fcntl
 import os
 import random
+import sys
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
@@ -169,3 +170,15 @@ def domain_for_run() -> Iterator[int | None]:
     finally:
         os.environ.pop("ROS_DOMAIN_ID", None)
         claim.release()
+
+
+def run_on_own_domain(label: str, run: Callable[[], int]) -> int:
+    """``run()`` inside :func:`domain_for_run`, for an entry point's ``main``: its exit
+    status, or 2 with one line on stderr (``label: reason; set ROS_DOMAIN_ID``) when no
+    domain can be claimed."""
+    try:
+        with domain_for_run():
+            return run()
+    except DomainClaimError as err:
+        print(f"{label}: {err}; set ROS_DOMAIN_ID", file=sys.stderr)
+        return 2

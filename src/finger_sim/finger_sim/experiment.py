@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from finger_control.domain_claim import DomainClaimError, domain_for_run
+from finger_control.domain_claim import run_on_own_domain
 from finger_control.hybrid_task import TaskMode, TaskSettings
 from finger_control.kinematics import FiveBar, FiveBarGeometry
 from finger_control.params_file import default_config_dir, load_params
@@ -608,12 +608,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="20 mm/s, joint and operational cases, one probe pose (tests)")
     args = parser.parse_args(argv)
     ensure_local_ros_env()
-    try:
-        with domain_for_run():  # the user's ROS_DOMAIN_ID, else one claimed for the experiment
-            return _run(args)
-    except DomainClaimError as err:
-        print(f"finger-experiment: {err}; set ROS_DOMAIN_ID", file=sys.stderr)
-        return 2
+    # The user's ROS_DOMAIN_ID, else one claimed for the run (finger_control.domain_claim).
+    return run_on_own_domain("finger-experiment", lambda: _run(args))
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -33,7 +33,6 @@ Faults (each clearable, all cleared by :meth:`clear_faults`):
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -214,16 +213,14 @@ class FingerPlant:
 
     # ----------------------------------------------------------------- inputs
     def noise_state(self) -> tuple[Mapping[str, Any], Mapping[str, Any]]:
-        """A copy of the sensors' noise generators' states (pots, F/T), for
-        :meth:`restore_noise`."""
-        pots, ft = self.rng.bit_generator.state, self.ft_rng.bit_generator.state
-        return copy.deepcopy(dict(pots)), copy.deepcopy(dict(ft))
+        """The sensors' noise generators' states (pots, F/T), for :meth:`restore_noise`
+        (numpy hands out a fresh dict each time and copies one it is given back)."""
+        return self.rng.bit_generator.state, self.ft_rng.bit_generator.state
 
     def restore_noise(self, state: tuple[Mapping[str, Any], Mapping[str, Any]]) -> None:
         """Put the sensors' noise generators back at ``state`` (from :meth:`noise_state`):
         the readings from here repeat those that followed it."""
-        self.rng.bit_generator.state = copy.deepcopy(dict(state[0]))
-        self.ft_rng.bit_generator.state = copy.deepcopy(dict(state[1]))
+        self.rng.bit_generator.state, self.ft_rng.bit_generator.state = state
 
     def set_motor_commands(self, torques: Sequence[float], enabled: Sequence[bool]) -> None:
         """Torque commands [N*m, joint side, actuator order 1, 3, 4, 5] and enable flags.

@@ -44,7 +44,7 @@ from typing import Any
 
 import yaml
 
-from finger_control.domain_claim import DomainClaimError, domain_for_run
+from finger_control.domain_claim import run_on_own_domain
 from finger_control.errors import FingerControlError
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.realtime import STALL_DUMP_ENV
@@ -627,12 +627,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ensure_local_ros_env()
     if args.print_commands:
         return _print_commands(args)
-    try:
-        with domain_for_run():
-            return _run(args)
-    except DomainClaimError as err:
-        print(f"finger-stack: {err}; set ROS_DOMAIN_ID", file=sys.stderr)
-        return 2
+    # The user's ROS_DOMAIN_ID, else one claimed for the run (finger_control.domain_claim).
+    return run_on_own_domain("finger-stack", lambda: _run(args))
 
 
 def _print_commands(args: argparse.Namespace) -> int:
