@@ -10,7 +10,13 @@ hypervisor took it: steal), or kernel work that preempts even FIFO 99. Gaps on e
 at the same moment (starts within ``--together`` of each other) are the whole machine
 frozen: then every process of the stack stops at once, the simulator as much as the
 host, and whichever timer runs first when the machine resumes sees the whole silence.
-``--busy`` keeps one core busy with ``python3 -c 'while True: pass'`` meanwhile.
+``--busy`` keeps one core busy with ``python3 -c 'while True: pass'`` meanwhile; ``--hogs N``
+runs N such programs (2: both cores busy).
+
+What it showed (2026-12-16, this project's 2-core VM, 15-20 s each): no gap of 90 ms or
+more with nothing else running or with one core busy, and a dozen or more of about 100 ms
+with both cores busy. The host takes a CPU away for a whole 100 ms when the guest keeps
+both busy; a stack that needs most of the two CPUs meets it too.
 """
 
 from __future__ import annotations
@@ -49,18 +55,23 @@ def main() -> int:
                         help="[s] a wake-up this late is a gap (default 0.004)")
     parser.add_argument("--together", type=float, default=0.002,
                         help="[s] gaps on all CPUs starting within this are one freeze (default 0.002)")
-    parser.add_argument("--busy", action="store_true", help="keep one core busy meanwhile")
+    parser.add_argument("--busy", action="store_true", help="keep one core busy meanwhile (= --hogs 1)")
+    parser.add_argument("--hogs", type=int, default=0, help="busy programs to run meanwhile (default 0)")
+    parser.add_argument("--long", type=float, default=0.09,
+                        help="[s] gaps this long are counted apart (default 0.09: the host's 100 ms)")
     args = parser.parse_args()
+    hogs = max(args.hogs, 1 if args.busy else 0)
     cpus = sorted(os.sched_getaffinity(0))
     print(f"machine: {describe_machine()}; load average before: {os.getloadavg()[0]:.2f}")
     print(f"command: {' '.join(sys.argv)}")
-    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.busy else None
+    hog_procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
+    print(f"busy programs meanwhile: {hogs}")
     try:
         probes = [subprocess.Popen([sys.executable, "-c", PROBE, str(c), str(args.duration), str(args.gap)],
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cpus]
         outputs = [p.communicate(timeout=args.duration + 30.0) for p in probes]
     finally:
-        if hog is not None:
+        for hog in hog_procs:
             hog.kill()
             hog.wait()
     gaps: list[list[tuple[float, float]]] = []
@@ -72,8 +83,10 @@ def main() -> int:
     for cpu, found in zip(cpus, gaps, strict=True):
         lost = sum(g for _, g in found)
         worst = max((g for _, g in found), default=0.0)
+        long_gaps = sum(1 for _, g in found if g >= args.long)
         print(f"cpu{cpu}: {len(found)} gaps > {args.gap * 1e3:.0f} ms, {lost * 1e3:.0f} ms in all "
-              f"({100 * lost / args.duration:.2f} %), longest {worst * 1e3:.1f} ms")
+              f"({100 * lost / args.duration:.2f} %), longest {worst * 1e3:.1f} ms; "
+              f"{long_gaps} of {args.long * 1e3:.0f} ms or more")
     frozen: list[float] = []  # [s] the shortest of the simultaneous gaps, per freeze
     for start, gap in gaps[0]:
         matches = [[g for s, g in found if abs(s - start) <= args.together] for found in gaps[1:]]

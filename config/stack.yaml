@@ -18,10 +18,13 @@ finger_stack:
                                  # (its threads run SCHED_FIFO at two levels; the lower one never got the CPU
                                  # back, and even SIGABRT went unhandled); lock step needs no pinning.
     lockstep_timeout: 0.5        # [s] --lockstep: wall time the bridge waits for the answer to a cycle
-    lockstep_host_timeout: 1.0   # [s] --lockstep: the driver's feedback_timeout and command_timeout and
+    lockstep_host_timeout: 3.0   # [s] --lockstep: the driver's feedback_timeout and command_timeout and
                                  # the F/T reader's stale_timeout. In lock step the simulator is the clock: it pauses for
                                  # every late answer, so a host-time silence shorter than its own wait would
                                  # fault the host on the simulator's pauses. Keep it above lockstep_timeout.
+                                 # It was 1 s until a quiet-machine run of the main job latched NO_FEEDBACK
+                                 # (no feedback for 1.0 s: the simulator's loop thread sat in a 1 ms receive
+                                 # wait for over 0.7 s, its stack dump showed; cause not found).
     progress_period: 1.0         # [s] progress line (phase, time, force) while it runs
     check:                       # the run passes when (judged from its bag, simulator ground truth):
       force_band: 1.5            # [N] |Fy - experiment.force| stays within this while pressing

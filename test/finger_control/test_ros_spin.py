@@ -85,3 +85,62 @@ def test_an_error_without_a_shutdown_is_raised() -> None:
             spin_until_shutdown(executor, timeout_sec=0.01)
     finally:
         shutdown(executor.context)
+
+
+SIGINT_PROBE = """
+import os, signal, sys, threading
+import rclpy
+from finger_control.ros_spin import shutdown, spin_until_shutdown, start_ros
+assert start_ros([], "probe") is None
+node = rclpy.create_node("sigint_probe")
+executor = rclpy.executors.SingleThreadedExecutor()
+executor.add_node(node)
+node.create_timer(0.0005, lambda: None)  # the main thread is inside spin_once all the time
+threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+try:
+    spin_until_shutdown(executor, timeout_sec=0.05)
+    print("spin ended; context ok:", rclpy.ok())
+except KeyboardInterrupt:
+    print("KeyboardInterrupt out of the spin")
+node.destroy_node()
+shutdown()
+print("handler after shutdown:", signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+"""
+
+
+def test_a_sigint_during_the_spin_ends_it_without_a_keyboard_interrupt() -> None:
+    """rclpy's handler shuts the context down; the Python handler raises nothing while
+    the loop spins (Python's default one would, anywhere in ``spin_once``)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[2] / "src"
+    env = dict(os.environ)  # the session's own ROS domain, local discovery (conftest)
+    packages = ("finger_control", "finger_driver", "finger_sim")
+    env["PYTHONPATH"] = os.pathsep.join(str(src / pkg) for pkg in packages)
+    result = subprocess.run(
+        [sys.executable, "-c", SIGINT_PROBE], capture_output=True, text=True, timeout=60, check=False, env=env
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "spin ended; context ok: False" in result.stdout, result.stdout + result.stderr
+    assert "handler after shutdown: True" in result.stdout
+    assert "Traceback" not in result.stderr, result.stderr
+
+
+def test_a_sigint_outside_the_spin_still_raises() -> None:
+    """Start-up and clean-up keep Python's behaviour: KeyboardInterrupt."""
+    import signal
+
+    from finger_control.ros_spin import SigintDuringSpin
+
+    handler = SigintDuringSpin()
+    with pytest.raises(KeyboardInterrupt):
+        handler(signal.SIGINT, None)
+    handler = SigintDuringSpin()
+    handler.spinning = True
+    handler(signal.SIGINT, None)  # the first one while spinning: nothing
+    with pytest.raises(KeyboardInterrupt):
+        handler(signal.SIGINT, None)  # a second one: the stop hangs
+    assert handler.count == 2

@@ -90,6 +90,12 @@ def run_lockstep(
     params.update(overrides)
     driver_files = [CONFIG / "hardware.yaml", CONFIG / "driver.yaml"]
     driver_params = load_params(driver_files, node_name="actuator_driver")
+    # As finger-stack in lock step: the host's silence timeouts raised, the simulator is the
+    # clock (config/stack.yaml). At the driver's 50 ms a machine freeze during the test
+    # suite latched NO_FEEDBACK, and the torques, hence the physics, differed from cycle 99.
+    stack_params = load_params(CONFIG / "stack.yaml", node_name="finger_stack")
+    host_timeout = float(stack_params["lockstep_host_timeout"])
+    driver_params.update({"feedback_timeout": host_timeout, "command_timeout": host_timeout})
     driver_params.update(overrides)
     shared = load_params(CONFIG / "finger.yaml")
     settings = ControllerSettings.from_params(
@@ -169,4 +175,5 @@ def run_lockstep(
             runner.shutdown()
             thread.join(2.0)
         assert runner.stats().lockstep_timeouts == 0, "the host missed a lock-step answer"
+        assert not core.fault_reason, f"the host latched a fault: {core.fault_reason}"
     return truth[:cycles]

@@ -37,15 +37,22 @@ def spin_until_shutdown(
         RuntimeError: an rclpy error while the context is still valid.
     """
     context = executor.context
-    while context.ok() and not done():
-        try:
-            executor.spin_once(timeout_sec=timeout_sec)
-        except ExternalShutdownException:
-            return
-        except RuntimeError:  # rclpy's RCLError derives from RuntimeError
-            if _shutting_down(context):
+    sigint = _sigint_handler()
+    if sigint is not None:
+        sigint.spinning = True  # a SIGINT now only ends the loop (rclpy shuts the context)
+    try:
+        while context.ok() and not done():
+            try:
+                executor.spin_once(timeout_sec=timeout_sec)
+            except ExternalShutdownException:
                 return
-            raise
+            except RuntimeError:  # rclpy's RCLError derives from RuntimeError
+                if _shutting_down(context):
+                    return
+                raise
+    finally:
+        if sigint is not None:
+            sigint.spinning = False
 
 
 SHUTDOWN_GRACE = 0.5
@@ -66,12 +73,15 @@ def _shutting_down(context: Any, grace: float = SHUTDOWN_GRACE) -> bool:
 
 
 def shutdown(context: Any = None) -> None:
-    """``rclpy.try_shutdown`` that tolerates the signal handler having shut down first."""
+    """``rclpy.try_shutdown`` that tolerates the signal handler having shut down first;
+    Python's default SIGINT handler back (:func:`restore_sigint_handler`)."""
     try:
         rclpy.try_shutdown(context=context)
     except RuntimeError:
         if context is not None and context.ok():
             raise
+    finally:
+        restore_sigint_handler()
 
 
 CONFIG_ERROR = 2
@@ -86,9 +96,65 @@ def _rclpy_config_errors() -> tuple[type[BaseException], ...]:
     return (ParameterException, ParameterConfigError, ParamsFileError)
 
 
+class SigintDuringSpin:
+    """The Python-level SIGINT handler of a node's process, installed before
+    ``rclpy.init`` (rclpy's own handler, in C, chains to it). rclpy's handler shuts the
+    context down and :func:`spin_until_shutdown` ends by itself; Python's default handler
+    would also raise ``KeyboardInterrupt`` wherever the main thread happens to be. Seen
+    once on a loaded machine: inside rclpy's ``Task`` constructor in ``spin_once``, whose
+    ``__del__`` then printed a traceback. So while the spin loop runs (:attr:`spinning`)
+    the first SIGINT raises nothing; before and after it (start-up, clean-up), and for a
+    second SIGINT (a stop that hangs), ``KeyboardInterrupt`` as usual.
+    """
+
+    def __init__(self) -> None:
+        self.spinning = False
+        self.count = 0
+        """SIGINTs received."""
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.count += 1
+        if not self.spinning or self.count > 1:
+            raise KeyboardInterrupt
+
+
+def _sigint_handler() -> SigintDuringSpin | None:
+    """The installed :class:`SigintDuringSpin`, if this is the main thread and it is."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    handler = signal.getsignal(signal.SIGINT)
+    return handler if isinstance(handler, SigintDuringSpin) else None
+
+
+def _install_sigint_handler() -> None:
+    """:class:`SigintDuringSpin` as the SIGINT handler, when Python's default one is in
+    place and this is the main thread (else nothing: an embedding program's own
+    handler stays)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, SigintDuringSpin())
+
+
+def restore_sigint_handler() -> None:
+    """Python's default SIGINT handler back, if :func:`start_ros` installed its own
+    (called by :func:`shutdown`)."""
+    import signal
+
+    if _sigint_handler() is not None:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def start_ros(argv: list[str] | None, label: str) -> str | None:
     """Local discovery, the command line's params read and checked
-    (:func:`finger_control.node_config.use_arguments`), then ``rclpy.init``.
+    (:func:`finger_control.node_config.use_arguments`), the SIGINT handler
+    (:class:`SigintDuringSpin`), then ``rclpy.init``.
 
     Returns:
         ``None`` when ROS is up, else the one-line reason it is not (a params file
@@ -105,9 +171,11 @@ def start_ros(argv: list[str] | None, label: str) -> str | None:
         use_arguments(sys.argv if argv is None else argv)
     except ParamsFileError as err:
         return f"{label}: {err}"
+    _install_sigint_handler()  # before rclpy.init, which chains its own handler to it
     try:
         rclpy.init(args=argv)
     except RuntimeError as err:  # rcl's RCLError: arguments it cannot parse
+        restore_sigint_handler()
         text = " ".join(str(err).split())
         return f"{label}: cannot start: {text}"
     return None

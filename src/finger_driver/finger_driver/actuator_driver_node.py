@@ -150,7 +150,12 @@ DRIVER_PARAMS: tuple[ParamSpec, ...] = (
         "missed_cycle_limit", "int", 3, "consecutive cycles without feedback that fault an actuator", 1, 100
     ),
     ParamSpec(
-        "feedback_timeout", "double", 0.05, "[s] total feedback silence that faults the actuators", 0.001, 1.0
+        "feedback_timeout",
+        "double",
+        0.05,
+        "[s] total feedback silence that faults the actuators (over 1 s: for lock step)",
+        0.001,
+        10.0,
     ),
     ParamSpec(
         "enable_timeout", "double", 0.2, "[s] all drives must show on this soon after enabling", 0.001, 10.0

@@ -113,7 +113,7 @@ class StackOptions:
     layout: str = "one_process"
     lockstep: bool = False
     lockstep_timeout: float = 0.5
-    lockstep_host_timeout: float = 1.0
+    lockstep_host_timeout: float = 3.0
     hub_port: int = 0
     realtime_priority: int = 50
     progress_period: float = 1.0
@@ -554,7 +554,7 @@ def build_options(args: argparse.Namespace) -> StackOptions:
         layout="separate" if args.separate_processes else str(stack.get("layout", "one_process")),
         lockstep=lockstep,
         lockstep_timeout=float(stack.get("lockstep_timeout", 0.5)),
-        lockstep_host_timeout=float(stack.get("lockstep_host_timeout", 1.0)),
+        lockstep_host_timeout=float(stack.get("lockstep_host_timeout", 3.0)),
         hub_port=args.hub_port,
         realtime_priority=int(
             stack.get("realtime_priority", 50) if args.realtime_priority is None else args.realtime_priority
