@@ -192,12 +192,12 @@ def analyse(wire: Wire, soft_start: float, rate: float) -> dict[str, float]:
     }
 
 
-def cpu_seconds(pid: int) -> float:
-    """utime + stime of a process [s] (0 when it is gone)."""
+def cpu_seconds(pid: int) -> float | None:
+    """utime + stime of a process [s] (None when it is gone)."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
-        return 0.0
+        return None
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
@@ -258,11 +258,19 @@ def run_case(layout: str, rate: float, load: str, duration: float, keep: Path, *
             sniffer.start()
         time.sleep(3.0)  # every process up
         procs = children(stack.pid)
-        cpu0 = {name: cpu_seconds(pid) for name, pid in procs.items()}
         t0 = time.monotonic()
-        time.sleep(max(0.0, duration - 4.0))
-        cpu = {name: 100.0 * (cpu_seconds(pid) - cpu0[name]) / (time.monotonic() - t0)
-               for name, pid in procs.items()}
+        cpu0 = {name: c for name, pid in procs.items() if (c := cpu_seconds(pid)) is not None}
+        last = {name: (c, t0) for name, c in cpu0.items()}
+        end = t0 + max(0.0, duration - 4.0)
+        # Read while the processes live: a run that faults ends early, and a process that is
+        # gone has no CPU time to read (the table showed negative figures for such runs).
+        while time.monotonic() < end and stack.poll() is None:
+            time.sleep(0.5)
+            for name, pid in procs.items():
+                used = cpu_seconds(pid)
+                if used is not None and name in last:
+                    last[name] = (used, time.monotonic())
+        cpu = {name: 100.0 * (used - cpu0[name]) / (at - t0) for name, (used, at) in last.items() if at > t0}
         printed, _ = stack.communicate(timeout=duration + 120.0)
     finally:
         stop.set()
@@ -281,7 +289,7 @@ def run_case(layout: str, rate: float, load: str, duration: float, keep: Path, *
     np.savez(out / "wire.npz", feedback=np.array(wire.feedback),
              commands=np.array([c[0] for c in wire.commands]))  # hub stamps [s], for a closer look
     figures: dict[str, object] = dict(analyse(wire, soft_start=0.1, rate=rate))
-    figures["cpu"] = ", ".join(f"{k} {v:.0f}%" for k, v in sorted(cpu.items()))
+    figures["cpu"] = ", ".join(f"{k} {v:.0f}%" for k, v in sorted(cpu.items())) or "- (ended before read)"
     check = re.search(r"max error ([0-9.]+) N", printed)
     rms = re.search(r"RMS error ([0-9.]+) N", printed)
     figures["fmax"] = float(check.group(1)) if check else float("nan")
