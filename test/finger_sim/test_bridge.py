@@ -735,3 +735,44 @@ def test_min_gap_gives_the_host_its_cycle_after_a_late_one(config_dir: Path, hub
     assert plain.min() < 0.0006  # the late cycles' 0.6 ms came out of the next ones
     gapped = _feedback_gaps(config_dir, hub, 0.0009, 300)
     assert gapped.min() >= 0.0009 * 0.95, np.sort(gapped)[:5]
+
+
+class _OversleepingBus:
+    """A virtual bus whose tenth ``recv`` returns 0.3 s after its timeout (a loop thread
+    that was not run when its wait ended)."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.calls = 0
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        self.calls += 1
+        message = self.bus.recv(timeout=timeout)
+        if self.calls == 10 and message is None:
+            time.sleep(0.3)
+        return message
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+def test_a_receive_wait_that_overran_its_timeout_is_counted_and_logged(
+    config_dir: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    bus = _OversleepingBus(f"oversleep-{time.monotonic_ns()}")
+    runner = SimBridgeRunner.from_config_dir(config_dir, bus, {"can.cycle_rate": 1000.0}, own_bus=True)
+    with caplog.at_level("WARNING", logger="finger_sim.sim_runner"):
+        try:
+            runner.start()
+            deadline = time.monotonic() + WAIT
+            while runner.stats().overslept_receives == 0 and time.monotonic() < deadline:
+                time.sleep(0.05)
+        finally:
+            runner.shutdown()
+    stats = runner.stats()
+    assert stats.overslept_receives == 1, stats
+    assert 0.25 < stats.max_oversleep < 0.5, stats
+    assert any("took" in r.getMessage() and "without one" in r.getMessage() for r in caplog.records)

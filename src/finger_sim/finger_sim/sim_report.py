@@ -109,6 +109,8 @@ def diagnostic_reports(
             ("external_force [N]", f"{external_force[0]:.3f}, {external_force[1]:.3f}"),
             ("lockstep", "armed" if stats.lockstep_armed else ("waiting" if stats.lockstep else "off")),
             ("lockstep_timeouts", str(stats.lockstep_timeouts)),
+            ("overslept_receives", str(stats.overslept_receives)),
+            ("max_oversleep [ms]", _fmt(stats.max_oversleep * 1e3)),
             ("gc_pause_max [ms]", _fmt(gc_pause_max * 1e3)),
             ("answer_latency_p50 [ms]", _fmt(answers[0] * 1e3)),
             ("answer_latency_p99 [ms]", _fmt(answers[1] * 1e3)),

@@ -73,6 +73,9 @@ LOG = logging.getLogger(__name__)
 
 CONFIG_FILES = ("finger.yaml", "hardware.yaml", "sim.yaml")
 LATENCY_WINDOW = 10_000
+OVERSLEEP_MARGIN = 0.2
+"""[s] a receive wait that returns without a frame this much after its timeout is counted
+and logged (``RunnerStats.overslept_receives``)."""
 """Cycles over which the host's answer latency is kept (10 s at 1 kHz)."""
 """The params files the simulator reads from a config directory, in order."""
 
@@ -147,6 +150,10 @@ class RunnerStats:
         lockstep_armed: whether it started (the host enabled the drives).
         lockstep_timeouts: cycles that ran on without the host's answer.
         lockstep_start: [s] simulated time at which the lock step started (NaN before).
+        overslept_receives: receive waits that returned more than
+            :data:`OVERSLEEP_MARGIN` after the timeout they were given, without a frame
+            (the loop thread was not run when its wait ended; each is logged).
+        max_oversleep: [s] the longest such overrun.
     """
 
     cycles: int
@@ -165,6 +172,8 @@ class RunnerStats:
     lockstep_armed: bool = False
     lockstep_timeouts: int = 0
     lockstep_start: float = math.nan
+    overslept_receives: int = 0
+    max_oversleep: float = 0.0
 
 
 def _to_message(frame: WireFrame) -> can.Message:
@@ -221,6 +230,8 @@ class SimBridgeRunner:
         self._feedback_sent_at: float | None = None
         self._answer_latency: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self._late_answers = 0
+        self._overslept = 0
+        self._max_oversleep = 0.0
         # The sensor noise's generator as it starts, to restart it in lock step.
         self._noise_start = plant.noise_state()
         self.lock = threading.RLock()
@@ -601,12 +612,34 @@ class SimBridgeRunner:
             remaining = deadline - clock()
             if remaining <= 0.0:
                 break
+            asked = clock()
             message = self.bus.recv(timeout=remaining)
+            self._check_oversleep(remaining, clock() - asked, message is not None)
             if message is not None:
                 self._step_plant()  # on the commands before this one: the step the feedback promised
                 with self.lock:
                     self._handle(message, self._time)
         return self._answered
+
+    def _check_oversleep(self, asked: float, took: float, framed: bool) -> None:
+        """Count and log a receive wait of ``asked`` [s] that took ``took`` [s], more than
+        :data:`OVERSLEEP_MARGIN` over (whether or not it ended with a frame: one that
+        came after the timeout should not have ended it). Lock-step runs saw the
+        simulator silent for 1-3 s with this thread inside a wait of at most a period
+        (its stack dump) until a frame from the host woke it; this says how long each
+        such wait really took."""
+        over = took - asked
+        if over <= OVERSLEEP_MARGIN:
+            return
+        self._overslept += 1
+        self._max_oversleep = max(self._max_oversleep, over)
+        LOG.warning(
+            "a receive wait of %.3f ms took %.1f ms and ended %s (%d so far)",
+            asked * 1e3,
+            took * 1e3,
+            "with a frame" if framed else "without one",
+            self._overslept,
+        )
 
     def _await_answer(self, timeout: float) -> None:
         """Lock step: wait until a valid command arrived since the last feedback, or
@@ -681,6 +714,8 @@ class SimBridgeRunner:
             lockstep_armed=self._armed,
             lockstep_timeouts=self._lockstep_timeouts,
             lockstep_start=self._lockstep_start,
+            overslept_receives=self._overslept,
+            max_oversleep=self._max_oversleep,
         )
 
     def bridge_stats(self) -> BridgeStats:
