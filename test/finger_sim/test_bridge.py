@@ -10,6 +10,7 @@ depends on wall-clock timing.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -776,3 +777,51 @@ def test_a_receive_wait_that_overran_its_timeout_is_counted_and_logged(
     assert stats.overslept_receives == 1, stats
     assert 0.25 < stats.max_oversleep < 0.5, stats
     assert any("took" in r.getMessage() and "without one" in r.getMessage() for r in caplog.records)
+
+
+class _StuckOnceBus(_OversleepingBus):
+    """A virtual bus whose tenth ``recv`` does not end at its timeout: only ``wake``
+    ends it (as a frame from the host ended the simulator's stuck waits)."""
+
+    def __init__(self, channel: str) -> None:
+        super().__init__(channel)
+        self.woken = threading.Event()
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        self.calls += 1
+        if self.calls == 10:
+            self.woken.wait()
+            return None
+        return self.bus.recv(timeout=timeout)
+
+    def wake(self) -> None:
+        self.woken.set()
+
+
+def test_a_receive_wait_stuck_past_its_timeout_is_woken_and_the_loop_runs_on(config_dir: Path) -> None:
+    bus = _StuckOnceBus(f"stuck-{time.monotonic_ns()}")
+    runner = SimBridgeRunner.from_config_dir(config_dir, bus, {"can.cycle_rate": 1000.0}, own_bus=True)
+    try:
+        runner.start()
+        deadline = time.monotonic() + WAIT
+        while runner.stats().cycles < 200 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        runner.shutdown()
+    stats = runner.stats()
+    assert bus.woken.is_set() and stats.woken_waits == 1, stats
+    assert stats.cycles >= 200, stats  # stuck for ever without the watchdog
+
+
+def test_a_wake_ends_a_hub_bus_wait_with_no_frame_and_frames_still_come(hub: CanHub) -> None:
+    channel = f"wake-{time.monotonic_ns()}"
+    with hub.local_bus(channel) as waiting, hub.local_bus(channel) as other:
+        threading.Timer(0.05, waiting.wake).start()
+        start = time.monotonic()
+        assert waiting._recv_internal(timeout=WAIT) == (None, False)  # the low-level wait ends
+        assert time.monotonic() - start < WAIT / 2
+        waiting.wake()  # nobody waits: the next recv takes it, then waits on for its time
+        assert waiting.recv(timeout=0.05) is None
+        other.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        message = waiting.recv(timeout=WAIT)
+        assert message is not None and message.arbitration_id == 0x123

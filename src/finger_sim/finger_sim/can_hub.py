@@ -272,6 +272,10 @@ class _TcpClient:
         return self.eof or self.out_dead or self.drop_reason is not None
 
 
+_WAKE: Any = object()
+"""What :meth:`HubBus.wake` puts in the queue: no frame."""
+
+
 class HubBus(can.BusABC):  # type: ignore[misc]  # python-can is untyped here
     """An in-process client of a :class:`CanHub`: a python-can bus whose frames go to
     every other client of its channel and which receives theirs.
@@ -296,19 +300,27 @@ class HubBus(can.BusABC):  # type: ignore[misc]  # python-can is untyped here
         self.channel = channel
         self.channel_info = f"finger_sim CAN hub {channel} (local)"
         self.receive_own_messages = receive_own_messages
-        self._queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()  # frames, or _WAKE
         super().__init__(channel=channel, **kwargs)
 
     def _deliver(self, message: can.Message) -> None:
         self._queue.put(message)
 
+    def wake(self) -> None:
+        """End a ``recv`` waiting now (it returns ``None`` if its timeout is past, else
+        waits on); without one waiting, the next ``recv`` looks once more. For a
+        watchdog of the thread that waits (``finger_sim.sim_runner``)."""
+        self._queue.put(_WAKE)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
             if timeout is not None and timeout <= 0:
-                return self._queue.get_nowait(), False
-            return self._queue.get(timeout=timeout), False
+                item = self._queue.get_nowait()
+            else:
+                item = self._queue.get(timeout=timeout)
         except queue.Empty:
             return None, False
+        return (None, False) if item is _WAKE else (item, False)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Put a frame on the hub's bus (``timeout`` is ignored: the hub buffers).

@@ -111,6 +111,7 @@ def diagnostic_reports(
             ("lockstep_timeouts", str(stats.lockstep_timeouts)),
             ("overslept_receives", str(stats.overslept_receives)),
             ("max_oversleep [ms]", _fmt(stats.max_oversleep * 1e3)),
+            ("woken_waits", str(stats.woken_waits)),
             ("gc_pause_max [ms]", _fmt(gc_pause_max * 1e3)),
             ("answer_latency_p50 [ms]", _fmt(answers[0] * 1e3)),
             ("answer_latency_p99 [ms]", _fmt(answers[1] * 1e3)),

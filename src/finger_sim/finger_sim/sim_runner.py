@@ -74,8 +74,13 @@ LOG = logging.getLogger(__name__)
 CONFIG_FILES = ("finger.yaml", "hardware.yaml", "sim.yaml")
 LATENCY_WINDOW = 10_000
 OVERSLEEP_MARGIN = 0.2
-"""[s] a receive wait that returns without a frame this much after its timeout is counted
-and logged (``RunnerStats.overslept_receives``)."""
+"""[s] a receive wait that returns this much after its timeout is counted and logged
+(``RunnerStats.overslept_receives``)."""
+WAKE_PERIOD = 0.02
+"""[s] how often the wait watchdog looks at the loop thread's receive wait."""
+WAKE_MARGIN = 0.03
+"""[s] a receive wait this far past its timeout is ended by the watchdog
+(``RunnerStats.woken_waits``)."""
 """Cycles over which the host's answer latency is kept (10 s at 1 kHz)."""
 """The params files the simulator reads from a config directory, in order."""
 
@@ -151,9 +156,10 @@ class RunnerStats:
         lockstep_timeouts: cycles that ran on without the host's answer.
         lockstep_start: [s] simulated time at which the lock step started (NaN before).
         overslept_receives: receive waits that returned more than
-            :data:`OVERSLEEP_MARGIN` after the timeout they were given, without a frame
-            (the loop thread was not run when its wait ended; each is logged).
+            :data:`OVERSLEEP_MARGIN` after the timeout they were given (each is logged).
         max_oversleep: [s] the longest such overrun.
+        woken_waits: receive waits that the wait watchdog ended, :data:`WAKE_MARGIN`
+            past their timeout (each is logged).
     """
 
     cycles: int
@@ -174,6 +180,7 @@ class RunnerStats:
     lockstep_start: float = math.nan
     overslept_receives: int = 0
     max_oversleep: float = 0.0
+    woken_waits: int = 0
 
 
 def _to_message(frame: WireFrame) -> can.Message:
@@ -232,6 +239,9 @@ class SimBridgeRunner:
         self._late_answers = 0
         self._overslept = 0
         self._max_oversleep = 0.0
+        self._wait_until = math.inf  # [s] monotonic end of the loop thread's receive wait now
+        self._woken = 0
+        self._watchdog: threading.Thread | None = None
         # The sensor noise's generator as it starts, to restart it in lock step.
         self._noise_start = plant.noise_state()
         self.lock = threading.RLock()
@@ -550,7 +560,32 @@ class SimBridgeRunner:
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, name="sim-bridge", daemon=True)
         self._thread.start()
+        if callable(getattr(self.bus, "wake", None)):
+            self._watchdog = threading.Thread(target=self._watch_waits, name="sim-wait-watchdog", daemon=True)
+            self._watchdog.start()
         return self
+
+    def _watch_waits(self) -> None:
+        """End a receive wait of the loop thread that is :data:`WAKE_MARGIN` past its
+        timeout (the bus's ``wake``). Two lock-step runs saw the loop thread stay 1 and
+        3 s in a wait of at most a period, until a frame from the host woke it (the host
+        had faulted on the silence by then); a wake-up is what such a frame did."""
+        wake = self.bus.wake
+        clock = time.monotonic
+        while not self._stop.wait(WAKE_PERIOD):
+            until = self._wait_until
+            late = clock() - until
+            if late > WAKE_MARGIN:
+                self._woken += 1
+                wake()
+                if self._woken in (1, 10, 100) or self._woken % 1000 == 0:
+                    LOG.warning(
+                        "the loop thread's receive wait was %.0f ms past its timeout: woken (%d so far)",
+                        late * 1e3,
+                        self._woken,
+                    )
+                if self._wait_until == until:
+                    self._wait_until = math.inf  # once per wait (unless a new one began)
 
     @property
     def running(self) -> bool:
@@ -613,7 +648,9 @@ class SimBridgeRunner:
             if remaining <= 0.0:
                 break
             asked = clock()
+            self._wait_until = asked + remaining
             message = self.bus.recv(timeout=remaining)
+            self._wait_until = math.inf
             self._check_oversleep(remaining, clock() - asked, message is not None)
             if message is not None:
                 self._step_plant()  # on the commands before this one: the step the feedback promised
@@ -671,6 +708,9 @@ class SimBridgeRunner:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=1.0)
+            self._watchdog = None
 
     def shutdown(self) -> None:
         """Stop and, if it owns it, shut the bus down (idempotent)."""
@@ -716,6 +756,7 @@ class SimBridgeRunner:
             lockstep_start=self._lockstep_start,
             overslept_receives=self._overslept,
             max_oversleep=self._max_oversleep,
+            woken_waits=self._woken,
         )
 
     def bridge_stats(self) -> BridgeStats:
