@@ -7,9 +7,10 @@ finger_stack:
                                  # max(60 s, 4 x duration), and a run cut by that bound fails)
     layout: one_process          # one_process (driver + F/T reader + controller in one process) | separate
     lockstep: true               # the simulated finger waits for each cycle's answer (deterministic; RTF <= 1).
-                                 # Real time (--real-time) misses 3-5 % of the 1 kHz cycles on this 2-core
-                                 # machine and then exceeds the +-1.5 N band in about half the runs
-                                 # (bench/bench_stack.py); lock step holds it whatever the load.
+                                 # Real time (--real-time) faulted within seconds in every 30 s run at the
+                                 # last measurement on this 2-core VM, whose host takes a CPU away for 100 ms
+                                 # when the guest keeps both busy (README, Measured); lock step holds whatever
+                                 # the load.
     realtime_priority: 50        # SCHED_FIFO priority of the inner loop and the simulator (0 = off);
                                  # refused without privileges, then logged and run at normal priority
     pin_cpus: false              # true: the simulator on the first CPU, the inner-loop process on the second
