@@ -25,7 +25,9 @@ finger_stack:
                                  # fault the host on the simulator's pauses. Keep it above lockstep_timeout.
                                  # It was 1 s until a quiet-machine run of the main job latched NO_FEEDBACK
                                  # (no feedback for 1.0 s: the simulator's loop thread sat in a 1 ms receive
-                                 # wait for over 0.7 s, its stack dump showed; cause not found).
+                                 # wait for over 0.7 s, its stack dump showed; cause not found). 3 s alone
+                                 # did not cure that (one run stuck 3 s): the simulator's wait watchdog ends
+                                 # such a wait now (README, Lock step).
     progress_period: 1.0         # [s] progress line (phase, time, force) while it runs
     check:                       # the run passes when (judged from its bag, simulator ground truth):
       force_band: 1.5            # [N] |Fy - experiment.force| stays within this while pressing

@@ -91,20 +91,22 @@ SIGINT_PROBE = """
 import os, signal, sys, threading
 import rclpy
 from finger_control.ros_spin import shutdown, spin_until_shutdown, start_ros
-assert start_ros([], "probe") is None
-node = rclpy.create_node("sigint_probe")
-executor = rclpy.executors.SingleThreadedExecutor()
-executor.add_node(node)
-node.create_timer(0.0005, lambda: None)  # the main thread is inside spin_once all the time
-threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
-try:
-    spin_until_shutdown(executor, timeout_sec=0.05)
-    print("spin ended; context ok:", rclpy.ok())
-except KeyboardInterrupt:
-    print("KeyboardInterrupt out of the spin")
-node.destroy_node()
-shutdown()
-print("handler after shutdown:", signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+for run in (1, 2):  # twice in one process: as tests that call main() more than once
+    assert start_ros([], "probe") is None
+    node = rclpy.create_node("sigint_probe")
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    node.create_timer(0.0005, lambda: None)  # the main thread is inside spin_once all the time
+    threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+    try:
+        spin_until_shutdown(executor, timeout_sec=0.05, done=lambda: False)
+        print(f"run {run}: spin ended; context ok: {rclpy.ok()}", flush=True)
+    except KeyboardInterrupt:
+        print(f"run {run}: KeyboardInterrupt out of the spin", flush=True)
+    node.destroy_node()
+    executor.shutdown()
+    shutdown()
+    print(f"run {run}: default handler back:", signal.getsignal(signal.SIGINT) is signal.default_int_handler)
 """
 
 
@@ -118,14 +120,16 @@ def test_a_sigint_during_the_spin_ends_it_without_a_keyboard_interrupt() -> None
 
     src = Path(__file__).resolve().parents[2] / "src"
     env = dict(os.environ)  # the session's own ROS domain, local discovery (conftest)
-    packages = ("finger_control", "finger_driver", "finger_sim")
-    env["PYTHONPATH"] = os.pathsep.join(str(src / pkg) for pkg in packages)
+    packages = [str(src / pkg) for pkg in ("finger_control", "finger_driver", "finger_sim")]
+    env["PYTHONPATH"] = os.pathsep.join(packages + [p for p in [env.get("PYTHONPATH", "")] if p])
     result = subprocess.run(
-        [sys.executable, "-c", SIGINT_PROBE], capture_output=True, text=True, timeout=60, check=False, env=env
+        [sys.executable, "-c", SIGINT_PROBE], capture_output=True, text=True, timeout=30, check=False, env=env
     )
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert "spin ended; context ok: False" in result.stdout, result.stdout + result.stderr
-    assert "handler after shutdown: True" in result.stdout
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output
+    for run in (1, 2):  # the second run fails if the first displaced rclpy's own handler
+        assert f"run {run}: spin ended; context ok: False" in result.stdout, output
+        assert f"run {run}: default handler back: True" in result.stdout, output
     assert "Traceback" not in result.stderr, result.stderr
 
 

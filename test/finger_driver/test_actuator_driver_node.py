@@ -62,7 +62,7 @@ SIM_OVERRIDES = {"gravity": [0.0, 0.0, -9.81], "can.watchdog_timeout": 0.3}
 # feedback for 0.71 s in mid-test (NO_FEEDBACK at the 0.5 s this was): tests that want
 # the timeout set their own.
 DRIVER_OVERRIDES = {
-    "feedback_timeout": 1.0,  # the parameter's upper bound
+    "feedback_timeout": 1.0,  # above that 0.71 s; the ~/reset test needs it stale within 1 s
     "diagnostics_period": 0.2,
     "configure_timeout": 3.0,
     "enable_timeout": 1.0,

@@ -809,7 +809,7 @@ def test_a_receive_wait_stuck_past_its_timeout_is_woken_and_the_loop_runs_on(con
     finally:
         runner.shutdown()
     stats = runner.stats()
-    assert bus.woken.is_set() and stats.woken_waits == 1, stats
+    assert bus.woken.is_set() and stats.woken_waits >= 1, stats
     assert stats.cycles >= 200, stats  # stuck for ever without the watchdog
 
 

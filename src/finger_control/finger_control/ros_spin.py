@@ -39,6 +39,7 @@ def spin_until_shutdown(
     context = executor.context
     sigint = _sigint_handler()
     if sigint is not None:
+        sigint.count = 0
         sigint.spinning = True  # a SIGINT now only ends the loop (rclpy shuts the context)
     try:
         while context.ok() and not done():
@@ -81,7 +82,8 @@ def shutdown(context: Any = None) -> None:
         if context is not None and context.ok():
             raise
     finally:
-        restore_sigint_handler()
+        if context is None:  # the default context: the one main() started
+            restore_sigint_handler()
 
 
 CONFIG_ERROR = 2
@@ -130,13 +132,18 @@ def _sigint_handler() -> SigintDuringSpin | None:
 
 
 def _install_sigint_handler() -> None:
-    """:class:`SigintDuringSpin` as the SIGINT handler, when Python's default one is in
-    place and this is the main thread (else nothing: an embedding program's own
-    handler stays)."""
+    """:class:`SigintDuringSpin` as the SIGINT handler, when this is the main thread,
+    Python's default handler is in place and rclpy's is not (else nothing: an embedding
+    program's own handler stays, and ``signal.signal`` would displace rclpy's C handler
+    without rclpy knowing, so that its next ``init`` would not put it back)."""
     import signal
     import threading
 
+    from rclpy.signals import SignalHandlerOptions, get_current_signal_handlers_options
+
     if threading.current_thread() is not threading.main_thread():
+        return
+    if get_current_signal_handlers_options() != SignalHandlerOptions.NO:
         return
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, SigintDuringSpin())
@@ -144,10 +151,15 @@ def _install_sigint_handler() -> None:
 
 def restore_sigint_handler() -> None:
     """Python's default SIGINT handler back, if :func:`start_ros` installed its own
-    (called by :func:`shutdown`)."""
+    (called by :func:`shutdown`): rclpy's handlers are uninstalled first (they put the
+    one they chain to back), so that a later ``rclpy.init`` in this process installs them
+    again and :func:`start_ros` can put its own in front."""
     import signal
 
+    from rclpy.signals import uninstall_signal_handlers
+
     if _sigint_handler() is not None:
+        uninstall_signal_handlers()
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 

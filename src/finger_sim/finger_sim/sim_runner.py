@@ -72,7 +72,9 @@ if TYPE_CHECKING:
 LOG = logging.getLogger(__name__)
 
 CONFIG_FILES = ("finger.yaml", "hardware.yaml", "sim.yaml")
+"""The params files the simulator reads from a config directory, in order."""
 LATENCY_WINDOW = 10_000
+"""Cycles over which the host's answer latency is kept (10 s at 1 kHz)."""
 OVERSLEEP_MARGIN = 0.2
 """[s] a receive wait that returns this much after its timeout is counted and logged
 (``RunnerStats.overslept_receives``)."""
@@ -81,8 +83,6 @@ WAKE_PERIOD = 0.02
 WAKE_MARGIN = 0.03
 """[s] a receive wait this far past its timeout is ended by the watchdog
 (``RunnerStats.woken_waits``)."""
-"""Cycles over which the host's answer latency is kept (10 s at 1 kHz)."""
-"""The params files the simulator reads from a config directory, in order."""
 
 FloatArray = NDArray[np.float64]
 
@@ -158,8 +158,9 @@ class RunnerStats:
         overslept_receives: receive waits that returned more than
             :data:`OVERSLEEP_MARGIN` after the timeout they were given (each is logged).
         max_oversleep: [s] the longest such overrun.
-        woken_waits: receive waits that the wait watchdog ended, :data:`WAKE_MARGIN`
-            past their timeout (each is logged).
+        woken_waits: receive waits the wait watchdog found :data:`WAKE_MARGIN` past
+            their timeout and woke (a loop thread merely kept off the CPU that long, with
+            its wait over, counts too); logged at the 1st, 10th, 100th and every 1000th.
     """
 
     cycles: int
@@ -239,7 +240,9 @@ class SimBridgeRunner:
         self._late_answers = 0
         self._overslept = 0
         self._max_oversleep = 0.0
-        self._wait_until = math.inf  # [s] monotonic end of the loop thread's receive wait now
+        # (number, [s] monotonic end) of the loop thread's receive wait now; one attribute,
+        # so the watchdog reads both at once.
+        self._wait: tuple[int, float] = (0, math.inf)
         self._woken = 0
         self._watchdog: threading.Thread | None = None
         # The sensor noise's generator as it starts, to restart it in lock step.
@@ -560,7 +563,8 @@ class SimBridgeRunner:
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, name="sim-bridge", daemon=True)
         self._thread.start()
-        if callable(getattr(self.bus, "wake", None)):
+        watching = self._watchdog is not None and self._watchdog.is_alive()
+        if callable(getattr(self.bus, "wake", None)) and not watching:
             self._watchdog = threading.Thread(target=self._watch_waits, name="sim-wait-watchdog", daemon=True)
             self._watchdog.start()
         return self
@@ -572,10 +576,13 @@ class SimBridgeRunner:
         had faulted on the silence by then); a wake-up is what such a frame did."""
         wake = self.bus.wake
         clock = time.monotonic
-        while not self._stop.wait(WAKE_PERIOD):
-            until = self._wait_until
+        woken = -1  # the number of the last wait woken: each at most once
+        while not self._stop.is_set():
+            time.sleep(WAKE_PERIOD)  # not a timed lock wait: the kind that got stuck
+            number, until = self._wait
             late = clock() - until
-            if late > WAKE_MARGIN:
+            if late > WAKE_MARGIN and number != woken:
+                woken = number
                 self._woken += 1
                 wake()
                 if self._woken in (1, 10, 100) or self._woken % 1000 == 0:
@@ -584,8 +591,6 @@ class SimBridgeRunner:
                         late * 1e3,
                         self._woken,
                     )
-                if self._wait_until == until:
-                    self._wait_until = math.inf  # once per wait (unless a new one began)
 
     @property
     def running(self) -> bool:
@@ -648,9 +653,12 @@ class SimBridgeRunner:
             if remaining <= 0.0:
                 break
             asked = clock()
-            self._wait_until = asked + remaining
-            message = self.bus.recv(timeout=remaining)
-            self._wait_until = math.inf
+            number = self._wait[0] + 1
+            self._wait = (number, asked + remaining)
+            try:
+                message = self.bus.recv(timeout=remaining)
+            finally:
+                self._wait = (number, math.inf)
             self._check_oversleep(remaining, clock() - asked, message is not None)
             if message is not None:
                 self._step_plant()  # on the commands before this one: the step the feedback promised
@@ -705,6 +713,8 @@ class SimBridgeRunner:
         """Stop the real-time thread (idempotent); the runner can be started again.
         An error that stopped the loop stays in :attr:`error`."""
         self._stop.set()
+        if callable(getattr(self.bus, "wake", None)):
+            self.bus.wake()  # a stuck wait ends now, not only at the join's timeout
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
