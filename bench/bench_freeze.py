@@ -11,7 +11,8 @@ at the same moment (starts within ``--together`` of each other) are the whole ma
 frozen: then every process of the stack stops at once, the simulator as much as the
 host, and whichever timer runs first when the machine resumes sees the whole silence.
 ``--busy`` keeps one core busy with ``python3 -c 'while True: pass'`` meanwhile; ``--hogs N``
-runs N such programs (2: both cores busy).
+runs N such programs (2: both cores busy); ``--duty F`` one more that is busy for the fraction
+F of every millisecond and sleeps the rest (a loop that leaves its CPU idle time).
 
 What it showed (2026-12-16, this project's 2-core VM, 15-20 s each): no gap of 90 ms or
 more with nothing else running or with one core busy, and a dozen or more of about 100 ms
@@ -31,6 +32,16 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "bench"))
 from machine import describe_machine  # noqa: E402
+
+DUTY = """
+import sys, time
+busy = float(sys.argv[1]) * 1e-3
+while True:
+    start = time.perf_counter()
+    while time.perf_counter() - start < busy:
+        pass
+    time.sleep(max(0.0, 1e-3 - busy - 60e-6))
+"""
 
 PROBE = """
 import os, sys, time
@@ -57,6 +68,8 @@ def main() -> int:
                         help="[s] gaps on all CPUs starting within this are one freeze (default 0.002)")
     parser.add_argument("--busy", action="store_true", help="keep one core busy meanwhile (= --hogs 1)")
     parser.add_argument("--hogs", type=int, default=0, help="busy programs to run meanwhile (default 0)")
+    parser.add_argument("--duty", type=float, default=0.0,
+                        help="one more program busy this fraction of every 1 ms (default 0: none)")
     parser.add_argument("--long", type=float, default=0.09,
                         help="[s] gaps this long are counted apart (default 0.09: the host's 100 ms)")
     args = parser.parse_args()
@@ -65,7 +78,10 @@ def main() -> int:
     print(f"machine: {describe_machine()}; load average before: {os.getloadavg()[0]:.2f}")
     print(f"command: {' '.join(sys.argv)}")
     hog_procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
-    print(f"busy programs meanwhile: {hogs}")
+    if args.duty > 0.0:
+        hog_procs.append(subprocess.Popen([sys.executable, "-c", DUTY, str(min(args.duty, 1.0))]))
+    duty = f", and one busy {100 * args.duty:.0f} % of each ms" if args.duty > 0.0 else ""
+    print(f"busy programs meanwhile: {hogs}{duty}")
     try:
         probes = [subprocess.Popen([sys.executable, "-c", PROBE, str(c), str(args.duration), str(args.gap)],
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cpus]

@@ -659,25 +659,24 @@ class SimBridgeRunner:
                 message = self.bus.recv(timeout=remaining)
             finally:
                 self._wait = (number, math.inf)
-            self._check_oversleep(remaining, clock() - asked, message is not None)
+            took = clock() - asked
+            if took - remaining > OVERSLEEP_MARGIN:  # rare: the call only then
+                self._note_oversleep(remaining, took, message is not None)
             if message is not None:
                 self._step_plant()  # on the commands before this one: the step the feedback promised
                 with self.lock:
                     self._handle(message, self._time)
         return self._answered
 
-    def _check_oversleep(self, asked: float, took: float, framed: bool) -> None:
+    def _note_oversleep(self, asked: float, took: float, framed: bool) -> None:
         """Count and log a receive wait of ``asked`` [s] that took ``took`` [s], more than
         :data:`OVERSLEEP_MARGIN` over (whether or not it ended with a frame: one that
         came after the timeout should not have ended it). Lock-step runs saw the
         simulator silent for 1-3 s with this thread inside a wait of at most a period
         (its stack dump) until a frame from the host woke it; this says how long each
         such wait really took."""
-        over = took - asked
-        if over <= OVERSLEEP_MARGIN:
-            return
         self._overslept += 1
-        self._max_oversleep = max(self._max_oversleep, over)
+        self._max_oversleep = max(self._max_oversleep, took - asked)
         LOG.warning(
             "a receive wait of %.3f ms took %.1f ms and ended %s (%d so far)",
             asked * 1e3,

@@ -553,8 +553,8 @@ def build_options(args: argparse.Namespace) -> StackOptions:
         record=not args.no_record, domain_id=domain,
         layout="separate" if args.separate_processes else str(stack.get("layout", "one_process")),
         lockstep=lockstep,
-        lockstep_timeout=float(stack.get("lockstep_timeout", 0.5)),
-        lockstep_host_timeout=float(stack.get("lockstep_host_timeout", 3.0)),
+        lockstep_timeout=float(stack.get("lockstep_timeout", StackOptions.lockstep_timeout)),
+        lockstep_host_timeout=float(stack.get("lockstep_host_timeout", StackOptions.lockstep_host_timeout)),
         hub_port=args.hub_port,
         realtime_priority=int(
             stack.get("realtime_priority", 50) if args.realtime_priority is None else args.realtime_priority
