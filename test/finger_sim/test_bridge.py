@@ -739,17 +739,21 @@ def test_min_gap_gives_the_host_its_cycle_after_a_late_one(config_dir: Path, hub
 
 
 class _OversleepingBus:
-    """A virtual bus whose tenth ``recv`` returns 0.3 s after its timeout (a loop thread
-    that was not run when its wait ended)."""
+    """A virtual bus whose first waiting ``recv`` (a timeout above 0) from the tenth call
+    on returns 0.3 s after its timeout (a loop thread that was not run when its wait
+    ended); polls (timeout 0) are not measured and never overrun."""
 
     def __init__(self, channel: str) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.calls = 0
+        self.overran = False
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         self.calls += 1
         message = self.bus.recv(timeout=timeout)
-        if self.calls == 10 and message is None:
+        waiting = timeout is None or timeout > 0.0
+        if self.calls >= 10 and not self.overran and waiting and message is None:
+            self.overran = True
             time.sleep(0.3)
         return message
 
@@ -780,16 +784,20 @@ def test_a_receive_wait_that_overran_its_timeout_is_counted_and_logged(
 
 
 class _StuckOnceBus(_OversleepingBus):
-    """A virtual bus whose tenth ``recv`` does not end at its timeout: only ``wake``
-    ends it (as a frame from the host ended the simulator's stuck waits)."""
+    """A virtual bus whose first waiting ``recv`` (a timeout above 0) from the tenth call
+    on does not end at its timeout: only ``wake`` ends it (as a frame from the host ended
+    the simulator's stuck waits). Polls (timeout 0, the drain before each feedback) never
+    stick: they do not wait, and the watchdog watches waits only."""
 
     def __init__(self, channel: str) -> None:
         super().__init__(channel)
         self.woken = threading.Event()
+        self.stuck = False
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         self.calls += 1
-        if self.calls == 10:
+        if self.calls >= 10 and not self.stuck and (timeout is None or timeout > 0.0):
+            self.stuck = True
             self.woken.wait()
             return None
         return self.bus.recv(timeout=timeout)
