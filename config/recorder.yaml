@@ -34,6 +34,8 @@ record:
     queue_size: 100000            # [messages] writer queue bound; beyond it messages are dropped and counted
     subscription_depth: 5000      # [messages] keep-last depth of the recorder's subscriptions (holds the lock-step
                                   # simulator's latched 4000-sample ground truth for a late subscription)
+    turn_pause: 0.003             # [s] pause after each executor turn: what arrives meanwhile waits in the
+                                  # subscriptions' queues and is taken in one burst (half the recorder's CPU at 1 kHz)
     diagnostics_period: 1.0       # [s] per-topic counts on /diagnostics
     start_paused: false           # start paused (resume with the ~/resume service)
 

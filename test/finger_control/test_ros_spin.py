@@ -3,6 +3,7 @@ twice (the signal handler first, then main's finally) is not an error."""
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import pytest
@@ -23,6 +24,46 @@ def test_spin_ends_when_done_and_runs_callbacks(ros_context: Any) -> None:
     spin_until_shutdown(executor, lambda: len(ticks) >= 5, timeout_sec=0.01)
     assert len(ticks) >= 5
     node.destroy_node()
+
+
+def test_a_pause_after_each_turn_lets_messages_gather_for_one_burst(ros_context: Any) -> None:
+    from std_msgs.msg import Int32
+
+    node = rclpy.create_node("spin_pause_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    publisher = node.create_publisher(Int32, "/spin_pause_probe", 100)
+    turns: list[int] = []  # messages waiting per executor turn: 1 + what the callback drains
+    subscription: Any = None
+
+    def burst(msg: Int32) -> None:
+        taken = 1
+        while True:
+            with subscription.handle:
+                more = subscription.handle.take_message(subscription.msg_type, False)
+            if more is None:
+                break
+            taken += 1
+        turns.append(taken)
+
+    subscription = node.create_subscription(Int32, "/spin_pause_probe", burst, 100)
+    stop = threading.Event()
+
+    def publish() -> None:  # not the executor's timer: that would run once per turn too
+        while not stop.wait(0.001):
+            publisher.publish(Int32())
+
+    thread = threading.Thread(target=publish, daemon=True)
+    thread.start()
+    try:
+        spin_until_shutdown(executor, lambda: sum(turns) >= 40, timeout_sec=0.01, pause_sec=0.02)
+        # With 20 ms pauses a message every millisecond gives many per turn; without the
+        # pause (pause_sec=0) the subscription is served as each one comes, one a turn.
+        assert max(turns) >= 3
+    finally:
+        stop.set()
+        thread.join()
+        node.destroy_node()
 
 
 def test_spin_ends_when_the_context_shuts_down(ros_context: Any) -> None:

@@ -80,6 +80,63 @@ def test_real_time_task_time_starts_at_the_first_command_seen(ros_context: Any) 
         monitor.destroy_node()
 
 
+def test_one_callback_takes_every_ground_truth_sample_already_waiting(
+    ros_context: Any, spin_until: Any
+) -> None:
+    monitor = StackMonitor(lockstep=True, context=ros_context)
+    peer = Node("monitor_truth", context=ros_context)
+    truth = peer.create_publisher(
+        WrenchStamped, "/sim/contact_wrench", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    )
+    calls: list[float] = []
+    burst = monitor._on_wrench_burst
+    monitor._on_wrench_burst = lambda msg: (calls.append(1.0), burst(msg))  # type: ignore[method-assign]
+    monitor._wrench_sub.callback = monitor._on_wrench_burst
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(monitor)
+    try:
+        assert spin_until(executor, lambda: monitor._wrench_sub.get_publisher_count() > 0, timeout=10.0)
+        forces = (1.0, 4.5, 2.0, 3.0)
+        for i, fy in enumerate(forces):
+            msg = _wrench_at(0.1 * (i + 1))
+            msg.wrench.force.y = fy
+            truth.publish(msg)
+        assert spin_until(executor, lambda: monitor.fy == 3.0, timeout=10.0)
+        assert monitor.fy_max == 4.5  # every sample seen, not only the newest
+        assert monitor.sim_time == pytest.approx(0.4)
+        assert len(calls) < len(forces)  # fewer executor turns than samples
+    finally:
+        executor.shutdown()
+        peer.destroy_node()
+        monitor.destroy_node()
+
+
+def _topics(monitor: StackMonitor) -> set[str]:
+    return {sub.topic_name for sub in monitor.subscriptions}
+
+
+def test_the_command_stream_is_taken_only_in_real_time_and_only_until_its_first_message(
+    ros_context: Any,
+) -> None:
+    from std_msgs.msg import Float64MultiArray
+
+    lockstep = StackMonitor(lockstep=True, context=ros_context)
+    real_time = StackMonitor(lockstep=False, context=ros_context)
+    try:
+        assert "/finger/effort_command" not in _topics(lockstep)
+        assert "/finger/effort_command" in _topics(real_time)
+        real_time._on_command(Float64MultiArray())  # before any ground truth: not yet used
+        assert "/finger/effort_command" in _topics(real_time)
+        real_time._on_wrench(_wrench_at(1.0))
+        real_time._on_command(Float64MultiArray())
+        assert real_time.first_command == pytest.approx(1.0)
+        assert "/finger/effort_command" not in _topics(real_time)
+        assert "/sim/contact_wrench" in _topics(real_time)
+    finally:
+        lockstep.destroy_node()
+        real_time.destroy_node()
+
+
 def _wrench_at(t: float) -> WrenchStamped:
     msg = WrenchStamped()
     msg.header.stamp.sec = int(t)

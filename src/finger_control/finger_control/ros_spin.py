@@ -15,6 +15,7 @@ a normal shutdown, not an error:
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -24,7 +25,7 @@ from rclpy.executors import ExternalShutdownException
 
 
 def spin_until_shutdown(
-    executor: Any, done: Callable[[], bool] = lambda: False, timeout_sec: float = 0.05
+    executor: Any, done: Callable[[], bool] = lambda: False, timeout_sec: float = 0.05, pause_sec: float = 0.0
 ) -> None:
     """``spin_once`` until the executor's context shuts down or ``done()`` is true.
 
@@ -32,6 +33,9 @@ def spin_until_shutdown(
         executor: a SingleThreadedExecutor with the node(s) added.
         done: polled between spins; True ends the loop.
         timeout_sec: [s] longest wait of one ``spin_once``.
+        pause_sec: [s] sleep after each ``spin_once`` (0 = none): messages that arrive
+            meanwhile wait in their subscriptions' queues, for nodes whose callbacks take
+            every waiting message at once (the recorder).
 
     Raises:
         RuntimeError: an rclpy error while the context is still valid.
@@ -45,6 +49,8 @@ def spin_until_shutdown(
         while context.ok() and not done():
             try:
                 executor.spin_once(timeout_sec=timeout_sec)
+                if pause_sec > 0.0:
+                    time.sleep(pause_sec)
             except ExternalShutdownException:
                 return
             except RuntimeError:  # rclpy's RCLError derives from RuntimeError
@@ -63,8 +69,6 @@ the shutdown that caused it before the error counts as real."""
 
 def _shutting_down(context: Any, grace: float = SHUTDOWN_GRACE) -> bool:
     """Whether the context goes down within ``grace`` [s] (polled every 10 ms)."""
-    import time
-
     deadline = time.monotonic() + grace
     while context.ok():
         if time.monotonic() >= deadline:

@@ -96,6 +96,11 @@ JOINT_NAMES: tuple[str, ...] = ("joint1", "joint2", "joint3", "joint4", "joint5"
 """Joint names in joint order, as published on ``/joint_states``."""
 
 _NAN = math.nan
+# Status bits as plain ints for the per-frame tests: ``IntFlag & IntFlag`` makes a new
+# flag object (microseconds each, a dozen per cycle); ``int & int`` does not.
+_ENABLED_BIT = int(ActuatorStatus.ENABLED)
+_FAULT_BIT = int(ActuatorStatus.FAULT)
+_NO_RESPONSE_BIT = int(ActuatorStatus.NO_RESPONSE)
 
 
 class DriverConfigError(FingerDriverError, ValueError):
@@ -1149,7 +1154,7 @@ class ActuatorDriverCore:
         bridge stopped applying the commands."""
         confirmed = all(self._drive_seen_on)
         for slot, index in enumerate(frame.actuators):
-            on = bool(frame.status[slot] & ActuatorStatus.ENABLED)
+            on = bool(int(frame.status[slot]) & _ENABLED_BIT)
             if on:
                 self._drive_seen_on[index] = True
             elif confirmed:
@@ -1164,9 +1169,10 @@ class ActuatorDriverCore:
         actuator.pot_counts = counts
         actuator.status = status
         actuator.temperature_c = frame.temperature_c[slot]
-        if status & ActuatorStatus.FAULT:
+        bits = int(status)
+        if bits & _FAULT_BIT:
             self._actuator_fault(now, index, ActuatorFault.MOTOR_FAULT, "bridge reports a motor fault")
-        if status & ActuatorStatus.NO_RESPONSE:
+        if bits & _NO_RESPONSE_BIT:
             self._actuator_fault(now, index, ActuatorFault.NO_RESPONSE, "bridge lost the actuator link")
             actuator.have_previous = False
             return

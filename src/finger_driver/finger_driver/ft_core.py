@@ -67,6 +67,9 @@ FloatArray = npt.NDArray[np.float64]
 Six = tuple[float, float, float, float, float, float]
 
 _SEQ_MODULUS = COUNTER_MODULI[FT_FORCE_ID]
+# Status bits as plain ints for the per-sample tests (``IntFlag & IntFlag`` makes a flag object).
+_SATURATED_BIT = int(FtStatus.SATURATED)
+_FAULT_BIT = int(FtStatus.FAULT)
 
 
 class FtConfigError(FingerDriverError, ValueError):
@@ -356,21 +359,22 @@ class FtCore:
         self._last_time = now
         counts = (*force.counts, *torque.counts)
         status = force.status | torque.status
+        bits = int(status)
         raw = self.config.calibration.to_wrench(counts)
-        at_rail = any(c in (FT_COUNTS_MIN, FT_COUNTS_MAX) for c in counts)
+        at_rail = FT_COUNTS_MIN in counts or FT_COUNTS_MAX in counts
         beyond = self.config.calibration.beyond_rated(raw)
-        saturated = bool(status & FtStatus.SATURATED) or at_rail or beyond
+        saturated = bool(bits & _SATURATED_BIT) or at_rail or beyond
         self._current_status = status
         self._current_saturated = saturated
         if saturated:
             count["saturated"] += 1
             why = (
                 "status bit"
-                if status & FtStatus.SATURATED
+                if bits & _SATURATED_BIT
                 else ("gauge at its rail" if at_rail else "beyond rated")
             )
             self._latch(FtFault.SATURATED, f"saturated ({why}) at seq {seq}")
-        faulty = bool(status & FtStatus.FAULT)
+        faulty = bool(bits & _FAULT_BIT)
         if faulty:
             self._latch(FtFault.SENSOR_FAULT, f"sensor fault bit at seq {seq}")
         self._window.append(raw)

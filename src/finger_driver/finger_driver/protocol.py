@@ -182,6 +182,13 @@ class FtStatus(IntFlag):
     """Sensor electronics fault."""
 
 
+_ACTUATOR_STATUS_OF = tuple(ActuatorStatus(bits) for bits in range(16))
+"""Every 4-bit actuator status, made once: :func:`decode` indexes it (an ``IntFlag`` call
+costs microseconds, several per feedback cycle)."""
+_FT_STATUS_OF = tuple(FtStatus(bits) for bits in range(4))
+"""Every 2-bit F/T status, made once (as :data:`_ACTUATOR_STATUS_OF`)."""
+
+
 class BridgeState(IntEnum):
     """The bridge state carried by the :class:`Heartbeat` (byte 0)."""
 
@@ -533,7 +540,7 @@ def decode(can_id: int, data: bytes | bytearray | memoryview) -> Frame:
         return ActuatorFeedback(
             pair=FEEDBACK_IDS.index(can_id),
             pot_counts=(first & 0xFFF, second & 0xFFF),
-            status=(ActuatorStatus(first >> 12), ActuatorStatus(second >> 12)),
+            status=(_ACTUATOR_STATUS_OF[first >> 12], _ACTUATOR_STATUS_OF[second >> 12]),
             temperature_c=(
                 int.from_bytes(payload[4:5], "little", signed=True),
                 int.from_bytes(payload[5:6], "little", signed=True),
@@ -547,7 +554,7 @@ def decode(can_id: int, data: bytes | bytearray | memoryview) -> Frame:
             int.from_bytes(payload[4:6], "little", signed=True),
         )
         kind = FtForce if can_id == FT_FORCE_ID else FtTorque
-        return kind(counts, payload[6] & 0x3F, FtStatus(payload[6] >> 6))
+        return kind(counts, payload[6] & 0x3F, _FT_STATUS_OF[payload[6] >> 6])
     # HEARTBEAT_ID: check_frame accepted nothing else.
     try:
         state = BridgeState(payload[0])
@@ -802,6 +809,7 @@ class FtCalibration:
     counts_per_torque: float
     rated_force: float = math.inf
     rated_torque: float = math.inf
+    _scale: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         matrix = np.array(self.matrix, dtype=np.float64)
@@ -814,6 +822,9 @@ class FtCalibration:
                 raise CalibrationError(f"F/T {name} must be positive, got {getattr(self, name)!r}")
         matrix.setflags(write=False)
         object.__setattr__(self, "matrix", matrix)
+        scale = np.array([self.counts_per_force] * 3 + [self.counts_per_torque] * 3)
+        scale.setflags(write=False)
+        object.__setattr__(self, "_scale", scale)  # counts_per_unit, made once (per-sample path)
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> FtCalibration:
@@ -845,7 +856,7 @@ class FtCalibration:
     @property
     def counts_per_unit(self) -> FloatArray:
         """``[cpf, cpf, cpf, cpt, cpt, cpt]`` [counts/N, counts/(N*m)]."""
-        return np.array([self.counts_per_force] * 3 + [self.counts_per_torque] * 3)
+        return self._scale.copy()
 
     def to_wrench(self, counts: Sequence[int] | FloatArray) -> FloatArray:
         """Six gauge readings [counts] (force x, y, z, then torque x, y, z) to the
@@ -857,7 +868,7 @@ class FtCalibration:
         raw = np.asarray(counts, dtype=np.float64)
         if raw.shape != (6,):
             raise CalibrationError(f"F/T sample must hold 6 gauge readings, got shape {raw.shape}")
-        result: FloatArray = self.matrix @ (raw / self.counts_per_unit)
+        result: FloatArray = self.matrix @ (raw / self._scale)
         return result
 
     def to_counts(self, wrench: Sequence[float] | FloatArray) -> FloatArray:
@@ -871,8 +882,10 @@ class FtCalibration:
 
     def beyond_rated(self, wrench: Sequence[float] | FloatArray) -> bool:
         """Whether any axis of a wrench (N, N*m) exceeds the rated range."""
-        w = np.abs(np.asarray(wrench, dtype=np.float64))
-        return bool(np.any(w[:3] > self.rated_force) or np.any(w[3:] > self.rated_torque))
+        # Six float compares: numpy's abs/any on a 6-vector cost more (once per F/T sample).
+        fx, fy, fz, tx, ty, tz = (float(v) for v in wrench)
+        rf, rt = self.rated_force, self.rated_torque
+        return abs(fx) > rf or abs(fy) > rf or abs(fz) > rf or abs(tx) > rt or abs(ty) > rt or abs(tz) > rt
 
 
 def ft_sample_frames(

@@ -58,6 +58,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from finger_control.errors import FingerKinematicsError
+from finger_control.fivebar_scalar import ScalarFiveBar
 from finger_control.kinematics import FiveBar
 from finger_sim.errors import PlantSingularityError, SimConfigError
 
@@ -256,6 +257,9 @@ class FiveBarDynamics:
 
     def __init__(self, kinematics: FiveBar, params: RigidBodyParams) -> None:
         self.kinematics = kinematics
+        # The closure runs four times per RK4 substep: the float version of
+        # FiveBar.forward (same checks, the same angles to the last bit, no arrays).
+        self._scalar = ScalarFiveBar(kinematics.geometry)
         self.params = params
         g = kinematics.geometry
         self._l1, self._l2, self._l3, self._l4 = g.l1, g.l2, g.l3, g.l4
@@ -301,18 +305,18 @@ class FiveBarDynamics:
         return False
 
     def closure(self, theta1: float, theta3: float) -> tuple[float, float, float, float, float]:
-        """All five joint angles [rad] from the closed-form closure.
+        """All five joint angles [rad] from the closed-form closure (ScalarFiveBar.forward:
+        the working-mode and condition checks of FiveBar.forward, the same angles).
 
         Raises:
             PlantSingularityError: the loop cannot close there, or the pose is
                 singular or outside the working mode.
         """
         try:
-            q = self.kinematics.forward((theta1, theta3))
+            q, _ = self._scalar.forward(theta1, theta3)
         except FingerKinematicsError as err:
             raise PlantSingularityError(f"plant left the working region: {err}") from err
-        t = q.tolist()
-        return t[0], t[1], t[2], t[3], t[4]
+        return q
 
     def evaluate(self, theta1: float, theta3: float, w1: float, w3: float, out: FiveBarTerms) -> FiveBarTerms:
         """Fill ``out`` with the terms of eq 7 at (q2, q2').

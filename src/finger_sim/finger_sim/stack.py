@@ -282,7 +282,7 @@ def _environment(options: StackOptions) -> dict[str, str]:
 
 STALL_DUMP_SECONDS = 0.8
 """[s] ``FINGER_STALL_DUMP`` of the children unless ``finger-stack`` runs with it set: below
-the host's 1 s lock-step silence timeout, above the 0.5 s lock-step wait."""
+the host's 3 s lock-step silence timeout, above the 0.5 s lock-step wait."""
 RECORDER_NICE = -10
 """Nice value of the recorder when the loop runs real-time (``realtime_priority`` > 0)."""
 LOG_TAIL_LINES = 40
@@ -291,6 +291,9 @@ BY_HAND_OUTPUT = Path("runs") / "by_hand"
 """Run folder of ``--print-commands`` when ``--output`` is not given."""
 BY_HAND_PORT = 29536
 """Hub port of ``--print-commands`` when ``--hub-port`` is not given (config/driver.yaml's)."""
+WATCH_PERIOD = 0.02
+"""[s] period of ``finger-stack``'s watch loop: one executor turn for the monitor (progress,
+faults, probes), then a sleep for the rest of the period."""
 
 
 def by_hand_commands(options: StackOptions) -> list[str]:
@@ -429,7 +432,13 @@ def _watch(group: ProcessGroup, monitor: Any, options: StackOptions) -> list[str
             group.check_alive()
         except ProcessExitedError as err:
             return [str(err).splitlines()[0]]
-        executor.spin_once(timeout_sec=0.02 if options.probes else 0.05)
+        turn = time.monotonic()
+        executor.spin_once(timeout_sec=WATCH_PERIOD)
+        # Paced: the monitor's callbacks take every message waiting, so one turn per
+        # period serves the 200 Hz ground truth (a turn per message cost a tenth of a core).
+        rest = turn + WATCH_PERIOD - time.monotonic()
+        if rest > 0.0:
+            time.sleep(rest)
         node.update_probes()
         if options.end_time is not None and node.task_time() >= options.end_time:
             return []

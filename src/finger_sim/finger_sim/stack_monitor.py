@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -24,6 +24,8 @@ from std_msgs.msg import Float64MultiArray
 
 PROBE_DEPTH = 100
 """Keep-last depth of the probe publisher (a whole schedule)."""
+DRAIN_LIMIT = 200
+"""Most messages one callback takes from its subscription's queue (a bound, not a rate)."""
 ERROR_LEVEL = 2
 """``diagnostic_msgs/DiagnosticStatus`` ERROR; STALE (3) counts as a fault too."""
 
@@ -31,6 +33,19 @@ ERROR_LEVEL = 2
 def _level(status: Any) -> int:
     level = status.level
     return level[0] if isinstance(level, (bytes, bytearray)) else int(level)
+
+
+def _drain(subscription: Any, handle_message: Callable[[Any], None], limit: int = DRAIN_LIMIT) -> None:
+    """Hand ``handle_message`` the messages already waiting on ``subscription`` (at most
+    ``limit``), in order, without another executor turn: rclpy's executor rebuilds its
+    wait set for every callback it runs, which costs this process more than the messages."""
+    handle, msg_type = subscription.handle, subscription.msg_type
+    for _ in range(limit):
+        with handle:
+            taken = handle.take_message(msg_type, False)
+        if taken is None:
+            return
+        handle_message(taken[0])
 
 
 class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
@@ -87,15 +102,28 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
         self._probe_pub = self.create_publisher(WrenchStamped, "/sim/external_wrench", probe_qos)
-        self.create_subscription(Float64MultiArray, "/finger/effort_command", self._on_command, depth10)
-        self.create_subscription(
-            WrenchStamped, "/sim/contact_wrench", self._on_wrench, qos_profile_sensor_data
+        # Real time only, and only until the first command: a 1 kHz reliable stream costs
+        # this process a tenth of a core, and only its first message is used.
+        self._command_sub: Any = None
+        if not lockstep:
+            self._command_sub = self.create_subscription(
+                Float64MultiArray, "/finger/effort_command", self._on_command, depth10
+            )
+        # Each callback also takes what else is waiting on its subscription (see _drain):
+        # with finger-stack's paced spin, one executor turn per burst, not per message.
+        self._wrench_sub = self.create_subscription(
+            WrenchStamped, "/sim/contact_wrench", self._on_wrench_burst, qos_profile_sensor_data
         )
-        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, reliable)
+        self._diag_sub = self.create_subscription(
+            DiagnosticArray, "/diagnostics", self._on_diagnostics_burst, reliable
+        )
 
     def _on_command(self, msg: Float64MultiArray) -> None:
         if self.first_command is None and not math.isnan(self.sim_time):
             self.first_command = self.sim_time
+        if self.first_command is not None and self._command_sub is not None:
+            self.destroy_subscription(self._command_sub)  # rclpy defers it past this callback
+            self._command_sub = None
 
     def task_time(self) -> float:
         """[s] simulated time since the first torque command (-inf before it); in lock
@@ -139,6 +167,14 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
             msg.wrench.force.x, msg.wrench.force.y = fx, fy
             self._probe_pub.publish(msg)
         self._schedule_sent = True
+
+    def _on_wrench_burst(self, msg: WrenchStamped) -> None:
+        self._on_wrench(msg)
+        _drain(self._wrench_sub, self._on_wrench)
+
+    def _on_diagnostics_burst(self, msg: DiagnosticArray) -> None:
+        self._on_diagnostics(msg)
+        _drain(self._diag_sub, self._on_diagnostics)
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
         stamp = msg.header.stamp

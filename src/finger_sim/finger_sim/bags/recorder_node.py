@@ -21,6 +21,10 @@ Node name ``record``; parameters in ``config/recorder.yaml`` (section ``record``
   counted. ``subscription_depth`` [messages]: keep-last depth of the subscriptions.
 * ``drain_batch`` [messages]: a callback also takes up to this many messages already
   waiting on each recorded subscription (one executor dispatch per burst).
+* ``turn_pause`` [s]: pause after each executor turn, so that what arrives meanwhile
+  waits in the subscriptions' queues (``subscription_depth``) and comes in one burst:
+  at the stack's 1 kHz, 3 ms cut the recorder's CPU by about half with nothing lost
+  (README, *Bags*). 0 = a turn as soon as a message is there.
 * ``diagnostics_period`` [s]: period of the counts on ``/diagnostics``.
 * ``start_paused`` (bool).
 
@@ -63,6 +67,11 @@ from finger_sim.bags.writer import StorageId, TopicSpec, WriterSettings
 from finger_sim.errors import BagError
 
 NODE_NAME = "record"
+DEFAULT_TURN_PAUSE = 0.003
+"""[s] default ``turn_pause``: at 1 kHz a few messages of each topic per turn, far below
+``subscription_depth``."""
+MAX_TURN_PAUSE = 0.1
+"""[s] upper bound of ``turn_pause`` (a longer pause would delay the close on SIGINT)."""
 
 DEFAULT_TOPICS = [
     "/joint_states",
@@ -177,6 +186,11 @@ class RecorderNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
         self.declare_parameter("subscription_depth", 1000, _int("subscription keep-last depth", 1, 10**6))
         self.declare_parameter(
             "drain_batch", 256, _int("messages taken per callback besides the first", 0, 100_000)
+        )
+        self.declare_parameter(
+            "turn_pause",
+            DEFAULT_TURN_PAUSE,
+            _float("pause after each executor turn [s] (one burst per turn), 0 = none", 0.0, MAX_TURN_PAUSE),
         )
         self.declare_parameter(
             "diagnostics_period", 1.0, _float("counts on /diagnostics [s]", 0.05, 60.0, False)
@@ -361,7 +375,8 @@ def main(args: list[str] | None = None) -> int:
         node = RecorderNode()
         check_names([node])
         executor.add_node(node)
-        spin_until_shutdown(executor, timeout_sec=0.1)
+        pause = float(node.get_parameter("turn_pause").value)
+        spin_until_shutdown(executor, timeout_sec=0.1, pause_sec=pause)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BagError as err:
