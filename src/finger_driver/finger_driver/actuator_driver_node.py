@@ -258,6 +258,9 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         self.topic_commands_ignored = 0
         """``/finger/effort_command`` messages ignored because an in-cycle law commands."""
         self._joint_pub = self.create_publisher(JointState, "/joint_states", qos_profile_sensor_data)
+        # One message reused for every cycle (publish() copies it out): the names set once.
+        self._joint_msg = JointState()
+        self._joint_msg.name = list(JOINT_NAMES)
         self._diag_pub = self.create_publisher(
             DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         )
@@ -653,12 +656,11 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         return Time(nanoseconds=anchor + sample_ns)
 
     def _publish_joints(self, sample: JointSample) -> None:
-        msg = JointState()
+        msg = self._joint_msg
         msg.header.stamp = self.sample_stamp(sample).to_msg()
-        msg.name = list(JOINT_NAMES)
-        msg.position = list(sample.position)
-        msg.velocity = list(sample.velocity)
-        msg.effort = list(sample.effort)
+        msg.position = sample.position
+        msg.velocity = sample.velocity
+        msg.effort = sample.effort
         self._joint_pub.publish(msg)
 
     # ----------------------------------------------------------- executor side

@@ -146,6 +146,7 @@ class FtSensorNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
         self._latest: WrenchSample | None = None
         self._unpublished: list[tuple[WrenchSample, str]] = []
         self._pub = self.create_publisher(WrenchStamped, "/ft_sensor/wrench", qos_profile_sensor_data)
+        self._msg = WrenchStamped()  # reused for every sample (publish() copies it out)
         self._diag_pub = self.create_publisher(
             DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         )
@@ -298,7 +299,7 @@ class FtSensorNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
 
     def _publish(self, sample: WrenchSample, frame_id: str) -> None:
         self._latest = sample
-        msg = WrenchStamped()
+        msg = self._msg
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = frame_id
         fx, fy, fz, tx, ty, tz = sample.wrench

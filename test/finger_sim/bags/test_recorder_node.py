@@ -181,6 +181,29 @@ def test_bad_storage_parameter_is_rejected(tmp_path: Path, ros_context: Any) -> 
     assert not (tmp_path / "x").exists()
 
 
+def test_turn_pause_defaults_to_the_config_value_and_refuses_more_than_its_bound(
+    tmp_path: Path, ros_context: Any
+) -> None:
+    from rclpy.exceptions import InvalidParameterValueException
+    from rclpy.parameter import Parameter
+
+    from finger_sim.bags.recorder_node import DEFAULT_TURN_PAUSE, MAX_TURN_PAUSE
+
+    first = [Parameter("output", value=str(tmp_path / "a"))]
+    node = RecorderNode(context=ros_context, parameter_overrides=first)
+    try:
+        assert node.get_parameter("turn_pause").value == DEFAULT_TURN_PAUSE
+    finally:
+        node.destroy_node()
+    overrides = [
+        Parameter("output", value=str(tmp_path / "b")),
+        Parameter("turn_pause", value=2 * MAX_TURN_PAUSE),
+    ]
+    with pytest.raises(InvalidParameterValueException):
+        RecorderNode(context=ros_context, parameter_overrides=overrides)
+    assert not (tmp_path / "b").exists()
+
+
 def test_all_topics_with_exclusions(
     tmp_path: Path, ros_context: Any, spin_until: Callable[..., bool]
 ) -> None:
