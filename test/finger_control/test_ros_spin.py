@@ -4,6 +4,7 @@ twice (the signal handler first, then main's finally) is not an error."""
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 import pytest
@@ -56,7 +57,14 @@ def test_a_pause_after_each_turn_lets_messages_gather_for_one_burst(ros_context:
     thread = threading.Thread(target=publish, daemon=True)
     thread.start()
     try:
-        spin_until_shutdown(executor, lambda: sum(turns) >= 40, timeout_sec=0.01, pause_sec=0.02)
+        deadline = time.monotonic() + 20.0
+        spin_until_shutdown(
+            executor,
+            lambda: sum(turns) >= 40 or time.monotonic() > deadline,
+            timeout_sec=0.01,
+            pause_sec=0.02,
+        )
+        assert sum(turns) >= 40
         # With 20 ms pauses a message every millisecond gives many per turn; without the
         # pause (pause_sec=0) the subscription is served as each one comes, one a turn.
         assert max(turns) >= 3

@@ -58,11 +58,13 @@ pytestmark = pytest.mark.ros
 SIM_OVERRIDES = {"gravity": [0.0, 0.0, -9.81], "can.watchdog_timeout": 0.3}
 # On a loaded shared machine the simulator falls behind real time: the drives may show on
 # later than 0.2 s after enabling (a spurious DRIVE_OFF in bring_up), and its 10 Hz
-# heartbeat may come further apart than 0.5 s (reported as lost). A CI run once saw no
-# feedback for 0.71 s in mid-test (NO_FEEDBACK at the 0.5 s this was): tests that want
-# the timeout set their own.
+# heartbeat may come further apart than 0.5 s (reported as lost). CI runs saw no feedback
+# for 0.71 s and, later, for 1.25 s in mid-test (the simulator's loop thread logged receive
+# waits of under 1 ms that took 0.24-1.25 s, a dozen in one test: the stuck waits of the
+# README's *Lock step*, here on python-can's virtual bus): tests that want the timeout
+# set their own.
 DRIVER_OVERRIDES = {
-    "feedback_timeout": 1.0,  # above that 0.71 s; the ~/reset test needs it stale within 1 s
+    "feedback_timeout": 3.0,  # above those 1.25 s
     "diagnostics_period": 0.2,
     "configure_timeout": 3.0,
     "enable_timeout": 1.0,
@@ -755,7 +757,8 @@ def test_a_dead_hub_is_survived_and_reset_brings_the_driver_back(
 
     hub = CanHub(host="127.0.0.1", port=0).start()
     port = hub.port
-    rig = make_rig(hub=hub, reconnect_period=0.2)
+    # ~/reset must find the feedback stale within the wait below: not the rig's 3 s.
+    rig = make_rig(hub=hub, reconnect_period=0.2, feedback_timeout=1.0)
     ft_params = load_params([config_dir / "hardware.yaml", config_dir / "driver.yaml"], node_name="ft_sensor")
     ft_params.update(
         interface="socketcand",

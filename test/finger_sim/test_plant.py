@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -221,6 +222,9 @@ def test_set_state_and_singularity(plant: FingerPlant, config_dir: Path) -> None
     np.testing.assert_allclose(plant.joint_velocities()[[0, 2]], [0.1, -0.1])
     with pytest.raises(PlantSingularityError):
         plant.set_state((0.0, 0.0), (0.0, 0.0))
+    for bad in (math.inf, math.nan):
+        with pytest.raises(PlantSingularityError):
+            plant.dynamics.closure(bad, q[2])
 
 
 @pytest.mark.parametrize("droop", [0.0, None])

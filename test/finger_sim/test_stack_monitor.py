@@ -32,7 +32,9 @@ def test_lockstep_sends_the_whole_probe_schedule_once_stamped_on_simulated_time(
     peer = Node("monitor_peer", context=ros_context)
     got: list[WrenchStamped] = []
     peer.create_subscription(
-        WrenchStamped, "/sim/external_wrench", got.append,
+        WrenchStamped,
+        "/sim/external_wrench",
+        got.append,
         QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
     )
     truth = peer.create_publisher(
@@ -80,31 +82,49 @@ def test_real_time_task_time_starts_at_the_first_command_seen(ros_context: Any) 
         monitor.destroy_node()
 
 
-def test_one_callback_takes_every_ground_truth_sample_already_waiting(
+def test_one_executor_turn_takes_everything_waiting_on_all_three_subscriptions(
     ros_context: Any, spin_until: Any
 ) -> None:
-    monitor = StackMonitor(lockstep=True, context=ros_context)
-    peer = Node("monitor_truth", context=ros_context)
-    truth = peer.create_publisher(
-        WrenchStamped, "/sim/contact_wrench", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    )
-    calls: list[float] = []
-    burst = monitor._on_wrench_burst
-    monitor._on_wrench_burst = lambda msg: (calls.append(1.0), burst(msg))  # type: ignore[method-assign]
-    monitor._wrench_sub.callback = monitor._on_wrench_burst
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from std_msgs.msg import Float64MultiArray
+
+    monitor = StackMonitor(lockstep=False, context=ros_context)
+    peer = Node("monitor_peer_burst", context=ros_context)
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    truth = peer.create_publisher(WrenchStamped, "/sim/contact_wrench", reliable)
+    commands = peer.create_publisher(Float64MultiArray, "/finger/effort_command", reliable)
+    diagnostics = peer.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+    turns: list[str] = []
+    for sub in (monitor._wrench_sub, monitor._diag_sub, monitor._command_sub):
+        inner = sub.callback
+        sub.callback = lambda msg, inner=inner, name=sub.topic_name: (turns.append(name), inner(msg))
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(monitor)
     try:
-        assert spin_until(executor, lambda: monitor._wrench_sub.get_publisher_count() > 0, timeout=10.0)
-        forces = (1.0, 4.5, 2.0, 3.0)
-        for i, fy in enumerate(forces):
+        assert spin_until(
+            executor,
+            lambda: all(p.get_subscription_count() > 0 for p in (truth, commands, diagnostics)),
+            timeout=10.0,
+        )
+        for i, fy in enumerate((1.0, 4.5, 2.0, 3.0)):
             msg = _wrench_at(0.1 * (i + 1))
             msg.wrench.force.y = fy
             truth.publish(msg)
-        assert spin_until(executor, lambda: monitor.fy == 3.0, timeout=10.0)
-        assert monitor.fy_max == 4.5  # every sample seen, not only the newest
-        assert monitor.sim_time == pytest.approx(0.4)
-        assert len(calls) < len(forces)  # fewer executor turns than samples
+        fault = DiagnosticArray()
+        fault.status = [
+            DiagnosticStatus(level=DiagnosticStatus.ERROR, name="actuator_driver: driver", message="X")
+        ]
+        diagnostics.publish(fault)
+        for _ in range(3):
+            commands.publish(Float64MultiArray())
+        assert spin_until(
+            executor, lambda: monitor.faults and monitor.fy == 3.0 and monitor.first_command, timeout=10.0
+        )
+        assert monitor.fy_max == 4.5
+        assert monitor.first_command == pytest.approx(0.4)  # the newest simulated time before it
+        assert monitor.faults == ["actuator_driver: driver: X"]
+        assert "/finger/effort_command" not in _topics(monitor)
+        assert len(turns) < 8  # eight messages, fewer executor turns
     finally:
         executor.shutdown()
         peer.destroy_node()

@@ -258,7 +258,7 @@ class FiveBarDynamics:
     def __init__(self, kinematics: FiveBar, params: RigidBodyParams) -> None:
         self.kinematics = kinematics
         # The closure runs four times per RK4 substep: the float version of
-        # FiveBar.forward (same checks, the same angles to the last bit, no arrays).
+        # FiveBar.forward (its checks, the same angles to the last bit, no arrays).
         self._scalar = ScalarFiveBar(kinematics.geometry)
         self.params = params
         g = kinematics.geometry
@@ -306,12 +306,17 @@ class FiveBarDynamics:
 
     def closure(self, theta1: float, theta3: float) -> tuple[float, float, float, float, float]:
         """All five joint angles [rad] from the closed-form closure (ScalarFiveBar.forward:
-        the working-mode and condition checks of FiveBar.forward, the same angles).
+        the reach, working-mode and condition checks of FiveBar.forward, the same angles; the
+        closure rates it also returns are not used).
 
         Raises:
-            PlantSingularityError: the loop cannot close there, or the pose is
-                singular or outside the working mode.
+            PlantSingularityError: an angle is not finite, the loop cannot close there, or
+                the pose is singular or outside the working mode.
         """
+        if not (math.isfinite(theta1) and math.isfinite(theta3)):
+            raise PlantSingularityError(
+                f"plant left the working region: theta1={theta1!r}, theta3={theta3!r} rad"
+            )
         try:
             q, _ = self._scalar.forward(theta1, theta3)
         except FingerKinematicsError as err:

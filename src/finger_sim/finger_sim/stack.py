@@ -434,8 +434,9 @@ def _watch(group: ProcessGroup, monitor: Any, options: StackOptions) -> list[str
             return [str(err).splitlines()[0]]
         turn = time.monotonic()
         executor.spin_once(timeout_sec=WATCH_PERIOD)
-        # Paced: the monitor's callbacks take every message waiting, so one turn per
-        # period serves the 200 Hz ground truth (a turn per message cost a tenth of a core).
+        # Paced: any of the monitor's callbacks takes every message waiting on all its
+        # subscriptions, so one turn per period serves them all (a turn per message cost
+        # this process a tenth of a core).
         rest = turn + WATCH_PERIOD - time.monotonic()
         if rest > 0.0:
             time.sleep(rest)

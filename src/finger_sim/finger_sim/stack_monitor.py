@@ -18,12 +18,15 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time as RosTime
 from std_msgs.msg import Float64MultiArray
 
 PROBE_DEPTH = 100
 """Keep-last depth of the probe publisher (a whole schedule)."""
+TRUTH_DEPTH = 50
+"""Keep-last depth of the ground-truth subscription: 0.25 s of the 200 Hz truth, against
+the 4 samples of one 20 ms paced turn."""
 DRAIN_LIMIT = 200
 """Most messages one callback takes from its subscription's queue (a bound, not a rate)."""
 ERROR_LEVEL = 2
@@ -107,22 +110,38 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
         self._command_sub: Any = None
         if not lockstep:
             self._command_sub = self.create_subscription(
-                Float64MultiArray, "/finger/effort_command", self._on_command, depth10
+                Float64MultiArray, "/finger/effort_command", self._on_command_burst, depth10
             )
-        # Each callback also takes what else is waiting on its subscription (see _drain):
-        # with finger-stack's paced spin, one executor turn per burst, not per message.
+        # Every callback takes what is waiting on all three subscriptions (drain_all): with
+        # finger-stack's paced spin, one executor turn per burst, whichever is ready first.
+        # Best effort like sensor-data QoS, but deep enough for a paced turn gone late.
+        truth = QoSProfile(depth=TRUTH_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT)
         self._wrench_sub = self.create_subscription(
-            WrenchStamped, "/sim/contact_wrench", self._on_wrench_burst, qos_profile_sensor_data
+            WrenchStamped, "/sim/contact_wrench", self._on_wrench_burst, truth
         )
         self._diag_sub = self.create_subscription(
             DiagnosticArray, "/diagnostics", self._on_diagnostics_burst, reliable
         )
 
+    def drain_all(self) -> None:
+        """Handle every message already waiting on the monitor's subscriptions, ground
+        truth first (so a command is dated with the newest simulated time)."""
+        _drain(self._wrench_sub, self._on_wrench)
+        _drain(self._diag_sub, self._on_diagnostics)
+        if self._command_sub is not None:
+            _drain(self._command_sub, self._on_command, limit=1)
+
+    def _on_command_burst(self, msg: Float64MultiArray) -> None:
+        _drain(self._wrench_sub, self._on_wrench)  # the newest simulated time before dating it
+        self._on_command(msg)
+        self.drain_all()
+
     def _on_command(self, msg: Float64MultiArray) -> None:
         if self.first_command is None and not math.isnan(self.sim_time):
             self.first_command = self.sim_time
         if self.first_command is not None and self._command_sub is not None:
-            self.destroy_subscription(self._command_sub)  # rclpy defers it past this callback
+            # Safe inside its own callback: nothing uses the subscription after this.
+            self.destroy_subscription(self._command_sub)
             self._command_sub = None
 
     def task_time(self) -> float:
@@ -170,11 +189,11 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
 
     def _on_wrench_burst(self, msg: WrenchStamped) -> None:
         self._on_wrench(msg)
-        _drain(self._wrench_sub, self._on_wrench)
+        self.drain_all()
 
     def _on_diagnostics_burst(self, msg: DiagnosticArray) -> None:
         self._on_diagnostics(msg)
-        _drain(self._diag_sub, self._on_diagnostics)
+        self.drain_all()
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
         stamp = msg.header.stamp

@@ -182,12 +182,16 @@ def test_bad_storage_parameter_is_rejected(tmp_path: Path, ros_context: Any) -> 
 
 
 def test_turn_pause_defaults_to_the_config_value_and_refuses_more_than_its_bound(
-    tmp_path: Path, ros_context: Any
+    tmp_path: Path, ros_context: Any, config_dir: Path
 ) -> None:
+    import yaml
     from rclpy.exceptions import InvalidParameterValueException
     from rclpy.parameter import Parameter
 
     from finger_sim.bags.recorder_node import DEFAULT_TURN_PAUSE, MAX_TURN_PAUSE
+
+    config = yaml.safe_load((config_dir / "recorder.yaml").read_text())
+    assert config["record"]["ros__parameters"]["turn_pause"] == DEFAULT_TURN_PAUSE
 
     first = [Parameter("output", value=str(tmp_path / "a"))]
     node = RecorderNode(context=ros_context, parameter_overrides=first)
@@ -202,6 +206,26 @@ def test_turn_pause_defaults_to_the_config_value_and_refuses_more_than_its_bound
     with pytest.raises(InvalidParameterValueException):
         RecorderNode(context=ros_context, parameter_overrides=overrides)
     assert not (tmp_path / "b").exists()
+
+
+def test_a_pause_with_too_small_a_drain_batch_is_refused_and_without_a_pause_it_is_not(
+    tmp_path: Path, ros_context: Any
+) -> None:
+    from rclpy.exceptions import InvalidParameterValueException
+    from rclpy.parameter import Parameter
+
+    small = [Parameter("output", value=str(tmp_path / "a")), Parameter("drain_batch", value=0)]
+    with pytest.raises(InvalidParameterValueException, match="drain_batch >= 30"):
+        RecorderNode(context=ros_context, parameter_overrides=small)  # the default 3 ms pause
+    unpaused = RecorderNode(
+        context=ros_context,
+        parameter_overrides=[
+            *small[:1],
+            Parameter("drain_batch", value=0),
+            Parameter("turn_pause", value=0.0),
+        ],
+    )
+    unpaused.destroy_node()
 
 
 def test_all_topics_with_exclusions(

@@ -24,7 +24,9 @@ Node name ``record``; parameters in ``config/recorder.yaml`` (section ``record``
 * ``turn_pause`` [s]: pause after each executor turn, so that what arrives meanwhile
   waits in the subscriptions' queues (``subscription_depth``) and comes in one burst:
   at the stack's 1 kHz, 3 ms cut the recorder's CPU by about half with nothing lost
-  (README, *Bags*). 0 = a turn as soon as a message is there.
+  (README, *Bags*). 0 = a turn as soon as a message is there. A pause needs
+  ``drain_batch >= turn_pause * 10 kHz`` (refused otherwise): a message a keep-last
+  subscription queue overwrites is not counted as dropped.
 * ``diagnostics_period`` [s]: period of the counts on ``/diagnostics``.
 * ``start_paused`` (bool).
 
@@ -36,6 +38,7 @@ the per-topic counts are logged and printed at close.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -72,6 +75,10 @@ DEFAULT_TURN_PAUSE = 0.003
 ``subscription_depth``."""
 MAX_TURN_PAUSE = 0.1
 """[s] upper bound of ``turn_pause`` (a longer pause would delay the close on SIGINT)."""
+PAUSED_TOPIC_RATE = 10_000.0
+"""[messages/s] the topic rate a pausing recorder must keep up with: ``turn_pause`` > 0 needs
+``drain_batch >= turn_pause * PAUSED_TOPIC_RATE`` (30 for the default 3 ms), or messages
+would pile up in the subscriptions' queues, where a keep-last queue overwrites them uncounted."""
 
 DEFAULT_TOPICS = [
     "/joint_states",
@@ -238,6 +245,19 @@ class RecorderNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
                     parse(str(param.value))
                 except BagError as err:
                     return SetParametersResult(successful=False, reason=str(err))
+            if param.name == "turn_pause" and self.has_parameter("drain_batch"):
+                batch = int(self.get_parameter("drain_batch").value)
+                pause = float(param.value)
+                need = math.ceil(pause * PAUSED_TOPIC_RATE)
+                if pause > 0.0 and batch < need:
+                    return SetParametersResult(
+                        successful=False,
+                        reason=(
+                            f"turn_pause {pause:g} s needs drain_batch >= {need} "
+                            f"(got {batch}): each turn must take what {PAUSED_TOPIC_RATE:g} messages/s of a "
+                            "topic bring during the pause"
+                        ),
+                    )
             if param.name in {"topics", "exclude"} and any(
                 t and not str(t).startswith("/") for t in (param.value or [])
             ):
