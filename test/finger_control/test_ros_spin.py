@@ -13,7 +13,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
-from finger_control.ros_spin import shutdown, spin_until_shutdown  # noqa: E402
+from finger_control.ros_spin import shutdown, spin_until_shutdown, take_waiting  # noqa: E402
 
 
 def test_spin_ends_when_done_and_runs_callbacks(ros_context: Any) -> None:
@@ -38,14 +38,7 @@ def test_a_pause_after_each_turn_lets_messages_gather_for_one_burst(ros_context:
     subscription: Any = None
 
     def burst(msg: Int32) -> None:
-        taken = 1
-        while True:
-            with subscription.handle:
-                more = subscription.handle.take_message(subscription.msg_type, False)
-            if more is None:
-                break
-            taken += 1
-        turns.append(taken)
+        turns.append(1 + take_waiting(subscription, lambda _: None, 1000))
 
     subscription = node.create_subscription(Int32, "/spin_pause_probe", burst, 100)
     stop = threading.Event()

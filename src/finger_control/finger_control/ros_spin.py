@@ -15,6 +15,8 @@ a normal shutdown, not an error:
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -60,6 +62,27 @@ def spin_until_shutdown(
     finally:
         if sigint is not None:
             sigint.spinning = False
+
+
+def take_waiting(
+    subscription: Any, handle_message: Callable[[Any], object], limit: int, raw: bool = False
+) -> int:
+    """Hand ``handle_message`` the messages already waiting on ``subscription`` (at most
+    ``limit``), in order, without another executor turn: rclpy's executor rebuilds its wait
+    set for every callback it runs, which costs more than the message (about 400 us here,
+    ``bench/bench_message_cost.py``). ``raw``: serialized bytes instead of messages.
+
+    Returns:
+        How many were taken.
+    """
+    handle, msg_type = subscription.handle, subscription.msg_type
+    for taken_count in range(limit):
+        with handle:
+            taken = handle.take_message(msg_type, raw)
+        if taken is None:
+            return taken_count
+        handle_message(taken[0])
+    return limit
 
 
 SHUTDOWN_GRACE = 0.5
@@ -126,9 +149,6 @@ class SigintDuringSpin:
 
 def _sigint_handler() -> SigintDuringSpin | None:
     """The installed :class:`SigintDuringSpin`, if this is the main thread and it is."""
-    import signal
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         return None
     handler = signal.getsignal(signal.SIGINT)
@@ -140,9 +160,6 @@ def _install_sigint_handler() -> None:
     Python's default handler is in place and rclpy's is not (else nothing: an embedding
     program's own handler stays, and ``signal.signal`` would displace rclpy's C handler
     without rclpy knowing, so that its next ``init`` would not put it back)."""
-    import signal
-    import threading
-
     from rclpy.signals import SignalHandlerOptions, get_current_signal_handlers_options
 
     if threading.current_thread() is not threading.main_thread():
@@ -158,8 +175,6 @@ def restore_sigint_handler() -> None:
     (called by :func:`shutdown`): rclpy's handlers are uninstalled first (they put the
     one they chain to back), so that a later ``rclpy.init`` in this process installs them
     again and :func:`start_ros` can put its own in front."""
-    import signal
-
     from rclpy.signals import uninstall_signal_handlers
 
     if _sigint_handler() is not None:

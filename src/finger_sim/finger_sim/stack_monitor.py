@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -21,6 +21,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time as RosTime
 from std_msgs.msg import Float64MultiArray
+
+from finger_control.ros_spin import take_waiting
 
 PROBE_DEPTH = 100
 """Keep-last depth of the probe publisher (a whole schedule)."""
@@ -36,19 +38,6 @@ ERROR_LEVEL = 2
 def _level(status: Any) -> int:
     level = status.level
     return level[0] if isinstance(level, (bytes, bytearray)) else int(level)
-
-
-def _drain(subscription: Any, handle_message: Callable[[Any], None], limit: int = DRAIN_LIMIT) -> None:
-    """Hand ``handle_message`` the messages already waiting on ``subscription`` (at most
-    ``limit``), in order, without another executor turn: rclpy's executor rebuilds its
-    wait set for every callback it runs, which costs this process more than the messages."""
-    handle, msg_type = subscription.handle, subscription.msg_type
-    for _ in range(limit):
-        with handle:
-            taken = handle.take_message(msg_type, False)
-        if taken is None:
-            return
-        handle_message(taken[0])
 
 
 class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
@@ -126,13 +115,14 @@ class StackMonitor(Node):  # type: ignore[misc]  # rclpy has no type stubs
     def drain_all(self) -> None:
         """Handle every message already waiting on the monitor's subscriptions, ground
         truth first (so a command is dated with the newest simulated time)."""
-        _drain(self._wrench_sub, self._on_wrench)
-        _drain(self._diag_sub, self._on_diagnostics)
+        take_waiting(self._wrench_sub, self._on_wrench, DRAIN_LIMIT)
+        take_waiting(self._diag_sub, self._on_diagnostics, DRAIN_LIMIT)
         if self._command_sub is not None:
-            _drain(self._command_sub, self._on_command, limit=1)
+            take_waiting(self._command_sub, self._on_command, 1)
 
     def _on_command_burst(self, msg: Float64MultiArray) -> None:
-        _drain(self._wrench_sub, self._on_wrench)  # the newest simulated time before dating it
+        # The newest simulated time before dating it.
+        take_waiting(self._wrench_sub, self._on_wrench, DRAIN_LIMIT)
         self._on_command(msg)
         self.drain_all()
 

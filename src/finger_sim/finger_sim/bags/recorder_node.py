@@ -38,6 +38,7 @@ the per-topic counts are logged and printed at close.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
@@ -61,7 +62,14 @@ from std_srvs.srv import Trigger
 
 from finger_control.errors import FingerControlError
 from finger_control.node_config import CheckedParameters, check_names
-from finger_control.ros_spin import CONFIG_ERROR, config_error_line, shutdown, spin_until_shutdown, start_ros
+from finger_control.ros_spin import (
+    CONFIG_ERROR,
+    config_error_line,
+    shutdown,
+    spin_until_shutdown,
+    start_ros,
+    take_waiting,
+)
 from finger_sim.bags.mcap_file import McapCompression
 from finger_sim.bags.msgtypes import BagTypeError, TypeResolver, subscription_qos
 from finger_sim.bags.recorder import RecorderCore, TopicCounts
@@ -131,28 +139,18 @@ class _Drain:
     the whole stack's topics, not once per message. Order within a topic is kept."""
 
     def __init__(self, core: RecorderCore, topic_id: int, batch: int, group: list[_Drain]) -> None:
-        self.offer = core.offer
-        self.topic_id = topic_id
+        self.offer_raw = functools.partial(core.offer, topic_id)
         self.batch = batch
         self.group = group
         self.subscription: Any = None
 
     def take_waiting(self) -> None:
         """Take up to ``batch`` messages already waiting on this subscription."""
-        sub = self.subscription
-        if sub is None:
-            return
-        offer, tid = self.offer, self.topic_id
-        handle, msg_type = sub.handle, sub.msg_type
-        for _ in range(self.batch):
-            with handle:
-                taken = handle.take_message(msg_type, True)
-            if taken is None:
-                return
-            offer(tid, taken[0])
+        if self.subscription is not None:
+            take_waiting(self.subscription, self.offer_raw, self.batch, raw=True)
 
     def __call__(self, data: bytes) -> None:
-        self.offer(self.topic_id, data)
+        self.offer_raw(data)
         for drain in self.group:
             drain.take_waiting()
 
