@@ -8,6 +8,7 @@ simulator's CAN hub (real sockets) (``lockstep_loop.run_lockstep``).
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -128,3 +129,78 @@ def test_a_scheduled_force_must_be_finite(config_dir: Path) -> None:
             with pytest.raises(SimConfigError, match="not finite"):
                 runner.schedule_external_force(*bad)
         assert runner.scheduled_forces == 0
+
+
+def test_a_frozen_finger_settles_before_it_takes_a_command_as_the_answer(config_dir: Path) -> None:
+    """A host that comes out of its start-up backlog sends a second command after the
+    first one (the answer to a newer feedback it had waiting). The frozen finger must not
+    take the first as the answer and send the next feedback at once: the second would
+    then count as that feedback's answer, and the host would stay one cycle behind (a
+    lock step armed so runs its commands one cycle late). With ``settle`` it waits until
+    the host is quiet; with ``settle=0`` a feedback goes out between the two commands
+    (checked by hand: this test then fails)."""
+    import uuid
+
+    import can
+
+    from finger_control.params_file import load_params
+    from finger_driver.protocol import TorqueCommand, encode
+    from finger_sim.sim_runner import CONFIG_FILES, Lockstep, SimBridgeRunner
+
+    channel = f"settle-{uuid.uuid4().hex}"
+    params = load_params([config_dir / name for name in CONFIG_FILES], node_name="sim")
+    gap = 0.02  # [s] between the host's two commands
+    with can.Bus(interface="virtual", channel=channel) as host:
+        runner = SimBridgeRunner.from_params(
+            params,
+            can.Bus(interface="virtual", channel=channel),
+            seed=0,
+            own_bus=True,
+            lockstep=Lockstep(timeout=1.0, max_rtf=0.0, settle=0.5),
+        )
+
+        def command(counter: int) -> None:
+            can_id, data = encode(TorqueCommand((0.0,) * 4, (False,) * 4, counter))
+            host.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+        def wait_feedback(timeout: float) -> bool:
+            end = time.monotonic() + timeout
+            while (left := end - time.monotonic()) > 0.0:
+                message = host.recv(left)
+                if message is not None and message.arbitration_id == 0x181:
+                    return True
+            return False
+
+        with runner:
+            runner.start()
+            assert wait_feedback(5.0)  # past the boot, the frozen finger's feedback
+            while host.recv(0.0) is not None:
+                pass
+            command(1)
+            sent_first = time.monotonic()
+            between = wait_feedback(gap)
+            command(2)
+            if not between:
+                late = time.monotonic() - sent_first
+                assert late < 0.4, f"the host's two commands were {late:.3f} s apart: no proof"
+            # The next feedback comes once the host has been quiet for `settle`.
+            assert wait_feedback(5.0)
+            stats = runner.stats()
+    assert not between, "a feedback went out between the two commands"
+    assert stats.lockstep_settles >= 1 and stats.lockstep_timeouts == 0
+
+
+def test_lockstep_settings_out_of_range_are_refused() -> None:
+    from finger_sim.errors import SimConfigError
+    from finger_sim.sim_runner import Lockstep
+
+    for bad in (
+        {"timeout": 0.0},
+        {"max_rtf": -1.0},
+        {"settle": -0.01},
+        {"timeout": 0.1, "settle": 0.2},
+        {"settle": float("nan")},
+    ):
+        with pytest.raises(SimConfigError, match="lockstep"):
+            Lockstep(**bad)
+    assert Lockstep(timeout=0.1, settle=0.1).settle == 0.1

@@ -222,6 +222,18 @@ NODE_PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
             read_only=True,
         ),
     ),
+    "lockstep.settle": (
+        0.1,
+        _descriptor(
+            "lockstep.settle",
+            Parameter.Type.DOUBLE,
+            "[s] while the finger is frozen, the host's quiet time after which a doubtful pairing"
+            " of feedback and answer counts as settled (capped at lockstep.timeout; 0 = never)",
+            low=0.0,
+            high=10.0,
+            read_only=True,
+        ),
+    ),
     "lockstep.max_rtf": (
         1.0,
         _descriptor(
@@ -308,9 +320,11 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
         priority = raise_priority(int(self.get_parameter("realtime_priority").value))
         lockstep = None
         if self.get_parameter("lockstep.enabled").value:
+            timeout = float(self.get_parameter("lockstep.timeout").value)
             lockstep = Lockstep(
-                float(self.get_parameter("lockstep.timeout").value),
+                timeout,
                 float(self.get_parameter("lockstep.max_rtf").value),
+                min(float(self.get_parameter("lockstep.settle").value), timeout),
             )
         self._transport = open_transport(
             str(self.get_parameter("transport").value),
@@ -390,7 +404,8 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
             f"simulated finger on {self._transport.description}, bridge at "
             f"{self.runner.bridge.config.cycle_rate:g} Hz"
             + (
-                f", lock step (timeout {lockstep.timeout:g} s, max RTF {lockstep.max_rtf:g})"
+                f", lock step (timeout {lockstep.timeout:g} s, max RTF {lockstep.max_rtf:g},"
+                f" settle {lockstep.settle:g} s)"
                 if lockstep is not None
                 else ""
             )

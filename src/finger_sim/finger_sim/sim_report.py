@@ -109,6 +109,7 @@ def diagnostic_reports(
             ("external_force [N]", f"{external_force[0]:.3f}, {external_force[1]:.3f}"),
             ("lockstep", "armed" if stats.lockstep_armed else ("waiting" if stats.lockstep else "off")),
             ("lockstep_timeouts", str(stats.lockstep_timeouts)),
+            ("lockstep_settles", str(stats.lockstep_settles)),
             ("overslept_receives", str(stats.overslept_receives)),
             ("max_oversleep [ms]", _fmt(stats.max_oversleep * 1e3)),
             ("woken_waits", str(stats.woken_waits)),

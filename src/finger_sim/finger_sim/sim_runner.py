@@ -29,7 +29,16 @@ or after ``timeout`` [s] of wall time (it then runs on, as real hardware would, 
 counts it), and never faster than ``max_rtf`` times real time (before that first
 command it runs in real time, so that a host can connect and configure; a host that
 answers only the newest of the feedback frames waiting for it, as the driver does,
-then catches up to one frame in flight). Before the host enables the drives the
+then catches up). Because "a command since the feedback" cannot tell which feedback a
+command answers, a host still answering the cycle before would stay one cycle behind,
+and a lock step armed in that state runs its commands one cycle later than one armed
+in step (seen as a run whose first torque reached the plant one cycle late, about 1 in
+40 pairs with a busy core). So while the finger is frozen the loop *settles* before a
+feedback whenever the pairing is in doubt: at the host's first command, and whenever a
+second command arrives for one feedback (or one waits when the next feedback is due),
+it sends nothing until no frame has come for ``settle`` [s] of wall time; the host then
+has answered everything it has seen, and the next feedback is answered by the command
+that follows it. Before the host enables the drives the
 simulated finger waits, frozen: the plant does not move and every feedback sample
 reads the same (the sensor noise restarts from the seed at each one), so the host
 configures at its own pace; the first command with a drive enabled *arms* the
@@ -99,16 +108,24 @@ class Lockstep:
         timeout: [s] wall time a cycle waits for the host's answer before running on.
         max_rtf: highest real-time factor (1.0: never faster than real time; 0: as
             fast as the host answers).
+        settle: [s] wall time without a frame from the host after which a frozen
+            finger's pairing of feedback and answer is taken as settled (see the module
+            docstring); 0: never settle.
     """
 
     timeout: float = 0.1
     max_rtf: float = 1.0
+    settle: float = 0.1
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.timeout) and self.timeout > 0.0):
             raise SimConfigError(f"lockstep timeout must be positive [s], got {self.timeout!r}")
         if not (math.isfinite(self.max_rtf) and self.max_rtf >= 0.0):
             raise SimConfigError(f"lockstep max_rtf must be >= 0 (0 = unpaced), got {self.max_rtf!r}")
+        if not (math.isfinite(self.settle) and 0.0 <= self.settle <= self.timeout):
+            raise SimConfigError(
+                f"lockstep settle must be within 0 .. timeout ({self.timeout}) [s], got {self.settle!r}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,6 +172,8 @@ class RunnerStats:
         lockstep_armed: whether it started (the host enabled the drives).
         lockstep_timeouts: cycles that ran on without the host's answer.
         lockstep_start: [s] simulated time at which the lock step started (NaN before).
+        lockstep_settles: times the frozen finger settled the pairing of feedback and
+            answer (:attr:`Lockstep.settle`).
         overslept_receives: receive waits that returned more than
             :data:`OVERSLEEP_MARGIN` after the timeout they were given (each is logged).
         max_oversleep: [s] the longest such overrun.
@@ -179,6 +198,7 @@ class RunnerStats:
     lockstep_armed: bool = False
     lockstep_timeouts: int = 0
     lockstep_start: float = math.nan
+    lockstep_settles: int = 0
     overslept_receives: int = 0
     max_oversleep: float = 0.0
     woken_waits: int = 0
@@ -235,6 +255,9 @@ class SimBridgeRunner:
         self._lockstep_timeouts = 0
         self._lockstep_start = math.nan
         self._accepted_at_feedback = 0
+        self._accepted_seen = 0  # commands counted by _handle so far
+        self._settle_due = False  # lock step, frozen: which feedback the host answers is in doubt
+        self._settles = 0
         self._feedback_sent_at: float | None = None
         self._answer_latency: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self._late_answers = 0
@@ -371,11 +394,20 @@ class SimBridgeRunner:
             is_error=bool(message.is_error_frame),
             is_extended=bool(message.is_extended_id or message.is_remote_frame),
         )
-        if not self._answered and bridge.accepted_commands != self._accepted_at_feedback:
+        accepted = bridge.accepted_commands
+        if accepted == self._accepted_seen:
+            return
+        new = accepted - self._accepted_seen
+        self._accepted_seen = accepted
+        if not self._answered and accepted != self._accepted_at_feedback:
             self._answered = True
+            new -= 1
             if self._feedback_sent_at is not None:
                 self._answer_latency.append(time.monotonic() - self._feedback_sent_at)
         if self._lockstep is not None and self._answered:
+            if not self._gating or (new > 0 and not self._armed):
+                # The first command, or a second one for one feedback: settle before the next.
+                self._settle_due = True
             self._gating = True
             if not self._armed and any(bridge.drives[1]):
                 self._arm()
@@ -478,7 +510,10 @@ class SimBridgeRunner:
         self._step_plant()
         start = time.thread_time()
         with self.lock:
+            seen = self._accepted_seen
             self._drain()
+            if self._accepted_seen != seen and self._answered and self.frozen:
+                self._settle_due = True  # a command waited when the next feedback was due
             if self._feedback_sent_at is not None and not self._answered and self._gating_any():
                 self._late_answers += 1  # this step runs on the command of an older cycle
             frozen = self.frozen
@@ -619,6 +654,8 @@ class SimBridgeRunner:
                 if late > self._max_lag:
                     self._slips += 1
                     deadline = now
+                if self._settle_due and lockstep is not None and lockstep.settle > 0.0:
+                    self._settle(lockstep.settle)
                 self._send_feedback()  # after the last cycle's step, if no answer triggered it
                 self._sample(clock())
                 if lockstep is not None and self._gating:
@@ -684,6 +721,22 @@ class SimBridgeRunner:
             "with a frame" if framed else "without one",
             self._overslept,
         )
+
+    def _settle(self, quiet: float) -> None:
+        """Lock step, finger frozen: take the host's frames until none has come for
+        ``quiet`` [s] (at most the lock-step timeout), so that every command answering an
+        earlier feedback is in before the next feedback goes out (module docstring)."""
+        assert self._lockstep is not None
+        clock = time.monotonic
+        give_up = clock() + self._lockstep.timeout
+        self._settles += 1
+        while not self._stop.is_set():
+            self._settle_due = False
+            before = self._rx
+            self._receive_until(min(clock() + quiet, give_up))
+            if self._rx == before or clock() >= give_up or self._armed:
+                break
+        self._settle_due = False
 
     def _await_answer(self, timeout: float) -> None:
         """Lock step: wait until a valid command arrived since the last feedback, or
@@ -763,6 +816,7 @@ class SimBridgeRunner:
             lockstep_armed=self._armed,
             lockstep_timeouts=self._lockstep_timeouts,
             lockstep_start=self._lockstep_start,
+            lockstep_settles=self._settles,
             overslept_receives=self._overslept,
             max_oversleep=self._max_oversleep,
             woken_waits=self._woken,
