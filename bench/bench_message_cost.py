@@ -13,7 +13,9 @@ far below a whole core a Python stack can go here. Two measurements:
    10, as the command): p50 and p99 of the call [us] and the publishing process's CPU per
    message [us] (``time.process_time``; one message every 1 ms, the sleep between them
    included: the first row, a message made but not published, is that loop's own cost),
-   with no subscriber and with one subscriber in another process (raw, as the recorder's).
+   with no subscriber and with one subscriber in another process (raw, as the recorder's);
+   the ``serialized`` rows publish what the driver does, the bytes of a
+   ``finger_control.cdr_wire`` template (filling it counted in the CPU, not in the call).
 2. **Subscriber.** The subscribing process's CPU per message [us] (``/proc/PID/stat``
    over the run) with rclpy's ``SingleThreadedExecutor`` turn per message (``spin_once``),
    and with the recorder's way: the callback also takes what else is waiting, and the
@@ -123,6 +125,8 @@ def main() -> int:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
+    from finger_control.cdr_wire import JointStateWire, stamp_parts
+
     print(f"machine: {describe_machine()}; load average before: {os.getloadavg()[0]:.2f}")
     print(f"command: {' '.join(sys.argv)}")
     rclpy.init()
@@ -142,6 +146,13 @@ def main() -> int:
         msg.effort = [0.3] * 5
         return msg
 
+    wire = JointStateWire(names)
+
+    def state_serialized() -> bytes:
+        # What the driver publishes: the message serialized into a fixed template.
+        sec, nanosec = stamp_parts(node.get_clock().now().nanoseconds)
+        return wire.encode(sec, nanosec, [0.1] * 5, [0.2] * 5, [0.3] * 5)
+
     def command() -> Float64MultiArray:
         msg = Float64MultiArray()
         msg.data = [0.1] * 30
@@ -158,10 +169,11 @@ def main() -> int:
     for label, pub, make in (
         ("JointState made, not published", _Nothing(), state),
         ("JointState, no subscriber", state_pub, state),
+        ("JointState serialized, no subscriber", state_pub, state_serialized),
         ("Float64MultiArray, no subscriber", command_pub, command),
     ):
         p50, p99, cpu = _publish_run(pub, make, args.count, period)
-        print(f"  {label:34s} {p50:7.1f} / {p99:7.1f}           {cpu:7.1f}")
+        print(f"  {label:38s} {p50:7.1f} / {p99:7.1f}           {cpu:7.1f}")
     results = {}
     for pause in (0.0, args.pause):
         sub = subprocess.Popen(
@@ -181,6 +193,7 @@ def main() -> int:
         rows = []
         for label, pub, make in (
             ("JointState, 1 subscriber", state_pub, state),
+            ("JointState serialized, 1 subscriber", state_pub, state_serialized),
             ("Float64MultiArray, 1 subscriber", command_pub, command),
         ):
             rows.append((label, *_publish_run(pub, make, args.count, period)))
@@ -192,7 +205,7 @@ def main() -> int:
         results[pause] = (rows, sub_cpu, received)
         if pause == 0.0:
             for label, p50, p99, cpu in rows:
-                print(f"  {label:34s} {p50:7.1f} / {p99:7.1f}           {cpu:7.1f}")
+                print(f"  {label:38s} {p50:7.1f} / {p99:7.1f}           {cpu:7.1f}")
     print("subscriber (another process, raw):")
     for pause, (_, sub_cpu, received) in results.items():
         how = (
@@ -201,7 +214,7 @@ def main() -> int:
             else (f"drain + {pause * 1e3:.0f} ms pause after each turn")
         )
         per = sub_cpu / max(received, 1) * 1e6
-        print(f"  {how:44s} received {received:5d} of {2 * args.count}, CPU {per:6.1f} us per message")
+        print(f"  {how:44s} received {received:5d} of {3 * args.count}, CPU {per:6.1f} us per message")
     node.destroy_node()
     rclpy.shutdown()
     return 0

@@ -81,6 +81,7 @@ from rclpy.time import Time as RosTime
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from finger_control.cdr_wire import Float64ArrayWire
 from finger_control.controller import ComplianceController, ControllerStatus
 from finger_control.controller_settings import (
     PARAMETERS,
@@ -111,6 +112,8 @@ from finger_control.stiffness_guard import StiffnessGuard
 NODE_NAME = "compliance_controller"
 #: Joint names of the actuated joints in /joint_states, actuator order.
 JOINT_NAMES = ("joint1", "joint3", "joint4", "joint5")
+COMMAND_LABEL = "joint1,joint3,joint4,joint5 [N*m]"
+"""The dimension label of ``/finger/effort_command`` (actuator order)."""
 #: Entries of ``~/stiffness``, in order.
 STIFFNESS_LABELS = (
     "K_realised_xx",
@@ -471,9 +474,9 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         self.create_timer(IDLE_STATE_PERIOD, self._publish_idle_stiffness)
 
         self._cmd_msg = Float64MultiArray()
-        self._cmd_msg.layout.dim = [
-            MultiArrayDimension(label="joint1,joint3,joint4,joint5 [N*m]", size=4, stride=4)
-        ]
+        self._cmd_msg.layout.dim = [MultiArrayDimension(label=COMMAND_LABEL, size=4, stride=4)]
+        # The per-cycle command goes out serialized (cdr_wire): no conversion into C each cycle.
+        self._cmd_wire = Float64ArrayWire(4, COMMAND_LABEL)
         self._k_msg = Float64MultiArray()
         self._k_msg.layout.dim = [
             MultiArrayDimension(
@@ -837,8 +840,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             self._record.publish()  # an update that did not command: its record still goes out
             return
         torques, sample = pending
-        self._cmd_msg.data = list(torques)
-        self._cmd_pub.publish(self._cmd_msg)
+        self._cmd_pub.publish(self._cmd_wire.encode(torques))
         self._record.publish()
         self._published += 1
         self.last_latency = time.monotonic() - sample.received

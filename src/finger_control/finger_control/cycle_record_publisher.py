@@ -21,8 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Float64MultiArray, String
 
+from finger_control.cdr_wire import Float64ArrayWire
 from finger_control.controller_settings import ControllerSettings
 from finger_control.cycle_record import (
     CYCLE_HISTORY,
@@ -74,12 +75,10 @@ class CycleRecordPublisher:
         self._cycle_pub = node.create_publisher(Float64MultiArray, CYCLE_TOPIC, history)
         self._settings_pub = node.create_publisher(String, SETTINGS_TOPIC, latched)
         self._geometry = {k: v for k, v in geometry.items() if k.startswith("geometry.")}
-        self._msg = Float64MultiArray()
-        self._msg.layout.dim = [
-            MultiArrayDimension(label=",".join(CYCLE_LABELS), size=RECORD_SIZE, stride=RECORD_SIZE)
-        ]
-        self._msg.data = array("d", [0.0] * RECORD_SIZE)
-        self._buf = self._msg.data  # the message's own array (the setter copies): filled in place
+        # Published serialized (cdr_wire): the record's layout never changes, and a message
+        # object would cost a conversion into C every cycle.
+        self._wire = Float64ArrayWire(RECORD_SIZE, ",".join(CYCLE_LABELS))
+        self._buf = array("d", [0.0] * RECORD_SIZE)  # this cycle's record, filled in place
         self._updates = 0
         self._resets = 0
         self._changes = 0
@@ -99,7 +98,7 @@ class CycleRecordPublisher:
         """Fill the record of the update just run (lock held). A record still
         unpublished (an update whose command never went out) is published first."""
         if self._unpublished:
-            self._cycle_pub.publish(self._msg)
+            self._cycle_pub.publish(self._wire.encode(self._buf))
         self._updates += 1
         b = self._buf
         b[0] = self._updates
@@ -147,4 +146,4 @@ class CycleRecordPublisher:
         """Publish the last update's record (after its command went out)."""
         if self._unpublished:
             self._unpublished = False
-            self._cycle_pub.publish(self._msg)
+            self._cycle_pub.publish(self._wire.encode(self._buf))

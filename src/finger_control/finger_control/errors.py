@@ -75,3 +75,8 @@ class ExperimentConfigError(FingerControlError, ValueError):
 
 class FixedPointError(FingerControlError, ArithmeticError):
     """The joint-stiffness / equilibrium-torque iteration did not converge."""
+
+
+class WireLayoutError(FingerControlError, ValueError):
+    """A fixed-layout serialized message (``finger_control.cdr_wire``) was given values that
+    do not fit its layout (another array length, a string holding a NUL)."""

@@ -61,6 +61,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from finger_control.cdr_wire import JointStateWire, stamp_parts
 from finger_control.node_config import CheckedParameters, check_names
 from finger_control.realtime import GC_PAUSES
 from finger_control.ros_spin import run_node
@@ -258,9 +259,9 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         self.topic_commands_ignored = 0
         """``/finger/effort_command`` messages ignored because an in-cycle law commands."""
         self._joint_pub = self.create_publisher(JointState, "/joint_states", qos_profile_sensor_data)
-        # One message reused for every cycle (publish() copies it out): the names set once.
-        self._joint_msg = JointState()
-        self._joint_msg.name = list(JOINT_NAMES)
+        # Published serialized (finger_control.cdr_wire): the names and lengths never change,
+        # and a message object would cost a conversion into C every cycle.
+        self._joint_wire = JointStateWire(JOINT_NAMES)
         self._diag_pub = self.create_publisher(
             DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         )
@@ -643,9 +644,14 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             listener("")
 
     def sample_stamp(self, sample: JointSample) -> Time:
-        """The ROS time of a sample: the bridge's sample time on an anchor taken from the
-        node's clock at the first cycle (re-taken, and counted, when the two clocks drift
-        apart by more than ``STAMP_MAX_DRIFT``: a bridge reboot, a simulator that slipped)."""
+        """The ROS time of a sample (:meth:`sample_stamp_ns`)."""
+        return Time(nanoseconds=self.sample_stamp_ns(sample))
+
+    def sample_stamp_ns(self, sample: JointSample) -> int:
+        """The ROS time [ns] of a sample: the bridge's sample time on an anchor taken from
+        the node's clock at the first cycle (re-taken, and counted, when the two clocks
+        drift apart by more than ``STAMP_MAX_DRIFT``: a bridge reboot, a simulator that
+        slipped)."""
         now_ns = self.get_clock().now().nanoseconds
         sample_ns = round(sample.time * 1e9)
         anchor = self._stamp_anchor_ns
@@ -653,15 +659,13 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             if anchor is not None:
                 self.stamp_reanchors += 1
             anchor = self._stamp_anchor_ns = now_ns - sample_ns
-        return Time(nanoseconds=anchor + sample_ns)
+        return anchor + sample_ns
 
     def _publish_joints(self, sample: JointSample) -> None:
-        msg = self._joint_msg
-        msg.header.stamp = self.sample_stamp(sample).to_msg()
-        msg.position = sample.position
-        msg.velocity = sample.velocity
-        msg.effort = sample.effort
-        self._joint_pub.publish(msg)
+        sec, nanosec = stamp_parts(self.sample_stamp_ns(sample))
+        self._joint_pub.publish(
+            self._joint_wire.encode(sec, nanosec, sample.position, sample.velocity, sample.effort)
+        )
 
     # ----------------------------------------------------------- executor side
     def _on_command(self, msg: Float64MultiArray) -> None:

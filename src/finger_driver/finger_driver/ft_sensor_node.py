@@ -30,6 +30,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
+from finger_control.cdr_wire import WrenchStampedWire, stamp_parts
 from finger_control.node_config import CheckedParameters, check_names
 from finger_control.ros_spin import run_node
 from finger_driver.can_bus import check_bus_params, describe_error, open_bus, stream_ended
@@ -146,7 +147,9 @@ class FtSensorNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
         self._latest: WrenchSample | None = None
         self._unpublished: list[tuple[WrenchSample, str]] = []
         self._pub = self.create_publisher(WrenchStamped, "/ft_sensor/wrench", qos_profile_sensor_data)
-        self._msg = WrenchStamped()  # reused for every sample (publish() copies it out)
+        # Published serialized (finger_control.cdr_wire), one layout per frame id in use.
+        self._wire_frame = self._frame_id
+        self._wire = WrenchStampedWire(self._wire_frame)
         self._diag_pub = self.create_publisher(
             DiagnosticArray, "/diagnostics", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         )
@@ -299,13 +302,10 @@ class FtSensorNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is u
 
     def _publish(self, sample: WrenchSample, frame_id: str) -> None:
         self._latest = sample
-        msg = self._msg
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = frame_id
-        fx, fy, fz, tx, ty, tz = sample.wrench
-        msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = fx, fy, fz
-        msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = tx, ty, tz
-        self._pub.publish(msg)
+        if frame_id != self._wire_frame:  # the frame_id parameter changed
+            self._wire, self._wire_frame = WrenchStampedWire(frame_id), frame_id
+        sec, nanosec = stamp_parts(self.get_clock().now().nanoseconds)
+        self._pub.publish(self._wire.encode(sec, nanosec, sample.wrench))
 
     # ------------------------------------------------------------- services
     def _on_tare(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
