@@ -185,9 +185,19 @@ def test_a_frozen_finger_settles_before_it_takes_a_command_as_the_answer(config_
                 assert late < 0.4, f"the host's two commands were {late:.3f} s apart: no proof"
             # The next feedback comes once the host has been quiet for `settle`.
             assert wait_feedback(5.0)
+            # In step now; a second command for one feedback puts the pairing in doubt again.
+            command(3)
+            command(4)
+            sent_second = time.monotonic()
+            again = wait_feedback(gap)
+            if not again:
+                late = time.monotonic() - sent_second
+                assert late < 0.4, f"the wait for a feedback took {late:.3f} s: no proof"
+            assert wait_feedback(5.0)
             stats = runner.stats()
     assert not between, "a feedback went out between the two commands"
-    assert stats.lockstep_settles >= 1 and stats.lockstep_timeouts == 0
+    assert not again, "a feedback went out right after a second command for one feedback"
+    assert stats.lockstep_settles >= 2 and stats.lockstep_timeouts == 0
 
 
 def test_lockstep_settings_out_of_range_are_refused() -> None:

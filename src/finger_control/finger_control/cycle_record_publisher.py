@@ -1,8 +1,8 @@
 """The controller node's replay record: ``~/cycle_input`` and ``~/settings``
 (format: :mod:`finger_control.cycle_record`).
 
-Per update the cost is a few stores into one reused ``array('d')`` that the one
-reused message holds (no allocation, no string formatting); the message goes out in
+Per update the cost is a few stores into one reused ``array('d')`` (no allocation, no
+string formatting); the record goes out serialized (:mod:`finger_control.cdr_wire`) in
 :meth:`CycleRecordPublisher.publish`, which the node calls after the command. A
 settings document is formatted only on a parameter change.
 

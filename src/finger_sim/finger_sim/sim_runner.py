@@ -415,6 +415,7 @@ class SimBridgeRunner:
     def _arm(self) -> None:
         """Start the lock step: the first command with a drive enabled arrived."""
         self._armed = True
+        self._settle_due = False  # the pairing matters only until now
         self._lockstep_start = self.plant.time
         self.plant.restore_noise(self._noise_start)
         self.bridge.restart_schedule(self._time, self._seed)
@@ -654,8 +655,15 @@ class SimBridgeRunner:
                 if late > self._max_lag:
                     self._slips += 1
                     deadline = now
-                if self._settle_due and lockstep is not None and lockstep.settle > 0.0:
-                    self._settle(lockstep.settle)
+                if lockstep is not None and lockstep.settle > 0.0 and self.frozen:
+                    # What waits is taken first, so that a command already in counts now.
+                    self._step_plant()
+                    with self.lock:
+                        self._drain()
+                    if self._settle_due and self.frozen:
+                        self._settle(lockstep.settle)
+                        deadline = clock()  # a settle is no lateness of the bridge
+                        stall.arm()  # nor a hang
                 self._send_feedback()  # after the last cycle's step, if no answer triggered it
                 self._sample(clock())
                 if lockstep is not None and self._gating:
