@@ -91,6 +91,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from finger_control.cdr_wire import JointStateWire, WrenchStampedWire
 from finger_control.errors import FingerControlError
 from finger_control.node_config import CheckedParameters, check_names
 from finger_control.params_file import default_config_dir, load_params
@@ -395,8 +396,10 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
         self.rejected_wrenches = 0
         self.late_wrenches = 0
         """Lock step: stamped external wrenches that arrived after their time."""
-        self._joint_msg = JointState()
-        self._joint_msg.name = list(JOINT_NAMES)
+        # The ground truth's JointState and WrenchStamped go out serialized (cdr_wire): their
+        # layouts never change, and a message object costs a conversion into C each time.
+        self._joint_wire = JointStateWire(JOINT_NAMES)
+        self._wrench_wire = WrenchStampedWire(self._ft_frame)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
         self.runner.start()
@@ -565,25 +568,18 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
     def _publish_truth(self, sim_stamp: Any = None) -> None:
         truth = self.runner.ground_truth()
         stamp = sim_stamp if sim_stamp is not None else self.get_clock().now().to_msg()
-        joints = self._joint_msg
-        joints.header.stamp = stamp
-        joints.position = list(truth.joint_angles)
-        joints.velocity = list(truth.joint_velocities)
         t1, t3, t4, t5 = truth.joint_torques
-        joints.effort = [t1, 0.0, t3, t4, t5]
-        self._joint_pub.publish(joints)
+        self._joint_pub.publish(
+            self._joint_wire.encode(
+                stamp.sec, stamp.nanosec, truth.joint_angles, truth.joint_velocities, (t1, 0.0, t3, t4, t5)
+            )
+        )
         tip = PointStamped()
         tip.header.stamp = stamp
         tip.header.frame_id = self._base_frame
         tip.point.x, tip.point.y = truth.tip
         self._tip_pub.publish(tip)
-        wrench = WrenchStamped()
-        wrench.header.stamp = stamp
-        wrench.header.frame_id = self._ft_frame
-        w = truth.contact_wrench
-        wrench.wrench.force.x, wrench.wrench.force.y, wrench.wrench.force.z = w[0], w[1], w[2]
-        wrench.wrench.torque.x, wrench.wrench.torque.y, wrench.wrench.torque.z = w[3], w[4], w[5]
-        self._wrench_pub.publish(wrench)
+        self._wrench_pub.publish(self._wrench_wire.encode(stamp.sec, stamp.nanosec, truth.contact_wrench))
 
     def _publish_diagnostics(self) -> None:
         hub = self._transport.hub
