@@ -3,7 +3,7 @@
 Pure (no rclpy). ``rclpy``'s ``Publisher.publish`` takes ``bytes`` as an already serialized
 message and hands them to the middleware as they are; a message object is first converted
 field by field into C and then serialized, which costs this machine 30-60 us of CPU per
-``/joint_states`` message (``bench/bench_message_cost.py``, rows ``raw``). The layouts here
+``/joint_states`` message (``bench/bench_message_cost.py``, the ``serialized`` rows). The layouts here
 never change between cycles (the joint names, the frame id and the array lengths are fixed
 when the node starts), so each message is a byte template made once, in which only the
 stamp and the numbers are overwritten each cycle.

@@ -254,6 +254,9 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         self._link_listeners: list[Callable[[str], None]] = []
         self._unpublished: list[JointSample] = []
         self._stamp_anchor_ns: int | None = None
+        # The last sample stamped and its stamp [ns]: the in-cycle law and /joint_states
+        # stamp the same sample object in one cycle, and the clock is read once for both.
+        self._stamped: tuple[JointSample | None, int] = (None, 0)
         self.stamp_reanchors = 0
         """Times the sample-time anchor of the ``/joint_states`` stamps was re-taken."""
         self.topic_commands_ignored = 0
@@ -652,6 +655,9 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         the node's clock at the first cycle (re-taken, and counted, when the two clocks
         drift apart by more than ``STAMP_MAX_DRIFT``: a bridge reboot, a simulator that
         slipped)."""
+        last, stamp_ns = self._stamped
+        if sample is last:
+            return stamp_ns
         now_ns = self.get_clock().now().nanoseconds
         sample_ns = round(sample.time * 1e9)
         anchor = self._stamp_anchor_ns
@@ -659,6 +665,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             if anchor is not None:
                 self.stamp_reanchors += 1
             anchor = self._stamp_anchor_ns = now_ns - sample_ns
+        self._stamped = (sample, anchor + sample_ns)
         return anchor + sample_ns
 
     def _publish_joints(self, sample: JointSample) -> None:

@@ -35,10 +35,10 @@ and a lock step armed in that state runs its commands one cycle later than one a
 in step (seen as a run whose first torque reached the plant one cycle late, about 1 in
 40 pairs with a busy core). So while the finger is frozen the loop *settles* before a
 feedback whenever the pairing is in doubt: at the host's first command, and whenever a
-second command arrives for one feedback (or one waits when the next feedback is due),
-it sends nothing until no frame has come for ``settle`` [s] of wall time; the host then
-has answered everything it has seen, and the next feedback is answered by the command
-that follows it. Before the host enables the drives the
+second command arrives for one feedback (what waits is taken just before each feedback,
+so one still in flight then counts too), it sends nothing until no frame has come for
+``settle`` [s] of wall time; the host then has answered everything it has seen, and the
+next feedback is answered by the command that follows it. Before the host enables the drives the
 simulated finger waits, frozen: the plant does not move and every feedback sample
 reads the same (the sensor noise restarts from the seed at each one), so the host
 configures at its own pace; the first command with a drive enabled *arms* the
@@ -511,10 +511,7 @@ class SimBridgeRunner:
         self._step_plant()
         start = time.thread_time()
         with self.lock:
-            seen = self._accepted_seen
             self._drain()
-            if self._accepted_seen != seen and self._answered and self.frozen:
-                self._settle_due = True  # a command waited when the next feedback was due
             if self._feedback_sent_at is not None and not self._answered and self._gating_any():
                 self._late_answers += 1  # this step runs on the command of an older cycle
             frozen = self.frozen
@@ -739,7 +736,6 @@ class SimBridgeRunner:
         give_up = clock() + self._lockstep.timeout
         self._settles += 1
         while not self._stop.is_set():
-            self._settle_due = False
             before = self._rx
             self._receive_until(min(clock() + quiet, give_up))
             if self._rx == before or clock() >= give_up or self._armed:
