@@ -192,6 +192,22 @@ def analyse(wire: Wire, soft_start: float, rate: float) -> dict[str, float]:
     }
 
 
+def late_answers(bag: Path) -> float | None:
+    """The simulator's count of plant steps that ran on an older command than the one
+    answering their feedback (``late_answers`` of its last ``/diagnostics``), or ``None``."""
+    try:
+        from finger_sim.bags.series import iter_decoded
+        last = None
+        for item in iter_decoded(bag, ["/diagnostics"]):
+            for status in item.msg.status:
+                for kv in status.values:
+                    if kv.key == "late_answers":
+                        last = float(kv.value)
+        return last
+    except Exception:  # an unreadable bag: the column says nan
+        return None
+
+
 def cpu_seconds(pid: int) -> float | None:
     """utime + stime of a process [s] (None when it is gone)."""
     try:
@@ -295,6 +311,9 @@ def run_case(layout: str, rate: float, load: str, duration: float, keep: Path, *
     figures["fmax"] = float(check.group(1)) if check else float("nan")
     figures["frms"] = float(rms.group(1)) if rms else float("nan")
     figures["faults"] = len(set(re.findall(r"driver fault: ([^;\n]+)", printed)))
+    late = late_answers(out / "bag")
+    cycles = float(figures.get("cycles", 0.0))  # type: ignore[arg-type]
+    figures["plant_late"] = 100.0 * late / cycles if late is not None and cycles else float("nan")
     figures["exit"] = stack.returncode
     return figures
 
@@ -323,7 +342,8 @@ def main() -> int:
     header = (f"{'layout':12s} {'rate':>5s} {'load':5s} {'cycles':>7s} {'missed':>7s} {'in time':>8s} "
               f"{'short':>6s} {'slow':>6s} "
               f"{'p50 ms':>7s} {'p99 ms':>7s} {'max ms':>7s} {'zeroT':>5s} {'faults':>6s} {'bus %':>6s} "
-              f"{'Fmax N':>6s} {'Frms N':>6s} {'exit':>4s}  cpu (% of a core)")
+              f"{'Fmax N':>6s} {'Frms N':>6s} {'exit':>4s} {'late %':>6s}  "
+              "cpu (% of a core)")
     print(header)
     for layout in args.layouts.split(","):
         for rate in (float(r) for r in args.rates.split(",")):
@@ -337,12 +357,15 @@ def main() -> int:
                       f"{f.get('p50', float('nan')):7.3f} {f.get('p99', float('nan')):7.3f} "
                       f"{f.get('max', float('nan')):7.2f} {f.get('zero', float('nan')):5.0f} "
                       f"{f['faults']!s:>6s} {f.get('load', float('nan')):6.1f} {f['fmax']:6.2f} "
-                      f"{f['frms']:6.3f} {f['exit']!s:>4s}  {f['cpu']}", flush=True)
+                      f"{f['frms']:6.3f} {f['exit']!s:>4s} {f.get('plant_late', float('nan')):6.2f}  "
+                      f"{f['cpu']}", flush=True)
     print("missed: command reached the hub after the next cycle's feedback; in time = 1 - missed / cycles;")
     print("short: missed cycles whose next feedback came < 0.9 period later (the bridge caught up); "
           "slow: missed cycles answered a period or more late (the host)")
     print("latency: hub time from a cycle's 0x181 to its command, answered cycles only; "
           "Fmax/Frms: ground-truth |Fy - 3 N| while pressing")
+    print("late %: the simulator's plant steps that ran on an older command than the answer to their "
+          "feedback (it came after the next feedback's drain), per cycle on the wire")
     return 0
 
 

@@ -45,7 +45,7 @@ from finger_driver.protocol import (
     pot_calibrations,
 )
 from finger_sim.bridge import CAN_ERR_BUSOFF, CAN_ERR_CRTL, BridgeConfig
-from finger_sim.can_hub import CanHub, HubBus
+from finger_sim.can_hub import CanHub, CanHubError, HubBus
 from finger_sim.faults import Fault, FaultKind, FaultSpecError, parse_faults
 from finger_sim.sim_runner import SimBridgeRunner
 
@@ -554,6 +554,13 @@ def test_real_time_thread_through_the_hub(config_dir: Path, hub: CanHub) -> None
         assert runner.error is None
         assert runner.stats().cycles > 10
         assert any(runner.bridge.drives[1])
+        with pytest.raises(CanHubError):
+            hub.serve(0.0)  # the loop thread serves the hub's sockets while it runs
+        runner.stop()
+        with hub.local_bus(channel) as listener:  # the hub thread serves them again
+            client_bus.send(can.Message(arbitration_id=0x123, data=b"\x05", is_extended_id=False))
+            message = listener.recv(timeout=WAIT)
+            assert message is not None and bytes(message.data) == b"\x05"
     finally:
         runner.shutdown()
         client_bus.shutdown()
@@ -697,7 +704,8 @@ def test_the_watchdog_state_takes_any_counter_for_the_all_clear(client: Client) 
 
 def _feedback_gaps(config_dir: Path, hub: CanHub, min_gap: float, cycles: int) -> np.ndarray:
     """[s] gaps between the bridge's closing feedback frames (0x181) in real time, with
-    every fifth cycle's step made 0.6 ms slow (a cycle hook): a late cycle."""
+    every fifth cycle's step made 1.2 ms slow (a cycle hook): the step comes right after
+    the feedback, so a step longer than a period makes the next cycle late."""
     channel = f"gap-{time.monotonic_ns()}"
     listener = hub.local_bus(channel)
     overrides = {"can.cycle_rate": 1000.0}
@@ -709,7 +717,7 @@ def _feedback_gaps(config_dir: Path, hub: CanHub, min_gap: float, cycles: int) -
     def slow_step(_: SimBridgeRunner) -> None:
         turns[0] += 1
         if turns[0] % 5 == 0:
-            end = time.perf_counter() + 0.0006
+            end = time.perf_counter() + 0.0012
             while time.perf_counter() < end:
                 pass
 
@@ -733,9 +741,62 @@ def test_min_gap_gives_the_host_its_cycle_after_a_late_one(config_dir: Path, hub
     """Without ``min_gap`` the cycle after a late one comes early (the schedule catches up
     in one go); with it no feedback follows the last sooner than ``min_gap``."""
     plain = _feedback_gaps(config_dir, hub, 0.0, 300)
-    assert plain.min() < 0.0006  # the late cycles' 0.6 ms came out of the next ones
+    assert plain.min() < 0.0006  # the late cycles' lateness came out of the next ones
     gapped = _feedback_gaps(config_dir, hub, 0.0009, 300)
     assert gapped.min() >= 0.0009 * 0.95, np.sort(gapped)[:5]
+
+
+class _CountingBus:
+    """A virtual bus that logs, in order, each frame the bridge sends (its id) and
+    each ``recv`` that returned a frame."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.events: list[tuple[str, int]] = []
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        message = self.bus.recv(timeout=timeout)
+        if message is not None:
+            self.events.append(("recv", message.arbitration_id))
+        return message
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.events.append(("send", msg.arbitration_id))
+        self.bus.send(msg, timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+def test_in_real_time_the_plant_steps_right_after_the_feedback_not_on_the_answer(config_dir: Path) -> None:
+    """A host answers every feedback at once; each step of the plant (a cycle hook) still
+    comes between the feedback it follows and the answer: the answer never delays it."""
+    channel = f"early-{time.monotonic_ns()}"
+    bus = _CountingBus(channel)
+    host = can.Bus(interface="virtual", channel=channel)
+    runner = SimBridgeRunner.from_config_dir(config_dir, bus, {"can.cycle_rate": 500.0}, own_bus=True)  # type: ignore[arg-type]
+    runner.add_cycle_hook(lambda _: bus.events.append(("step", 0)))
+    answers = 0
+    try:
+        runner.start()
+        deadline = time.monotonic() + WAIT
+        while answers < 100 and time.monotonic() < deadline:
+            message = host.recv(timeout=0.1)
+            if message is not None and message.arbitration_id == FEEDBACK_IDS[-1]:
+                host.send(can.Message(arbitration_id=0x7F0, data=b"\x00", is_extended_id=False))
+                answers += 1
+    finally:
+        runner.shutdown()
+        host.shutdown()
+    assert answers == 100
+    events = list(bus.events)
+    feedbacks = [k for k, e in enumerate(events) if e == ("send", FEEDBACK_IDS[-1])]
+    received = [k for k, e in enumerate(events) if e[0] == "recv"]
+    assert len(received) >= 50  # the answers came in
+    for k in feedbacks[:-1]:
+        after = events[k + 1 :]
+        first_step = after.index(("step", 0))
+        assert all(e[0] == "send" for e in after[:first_step]), after[: first_step + 1]
 
 
 class _OversleepingBus:

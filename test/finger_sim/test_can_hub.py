@@ -655,3 +655,89 @@ def test_frames_sent_just_before_closing_are_delivered(hub: CanHub) -> None:
         finally:
             busy.close()
             local.shutdown()
+
+
+# ---------------------------------------------------------------------------- served by its user
+
+
+def _serve_until(hub: CanHub, bus: can.BusABC, timeout: float = WAIT) -> can.Message | None:
+    """Serve the hub from this thread until ``bus`` has a frame (or ``timeout`` [s])."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        hub.serve(0.05)
+        message = bus.recv(timeout=0.0)
+        if message is not None:
+            return message
+    return None
+
+
+def test_a_hub_served_from_the_callers_thread_delivers_only_when_served(hub: CanHub) -> None:
+    """After ``serve_here`` no hub thread reads the sockets: a client's frame waits until
+    the serving thread calls ``serve``; another thread may not serve; ``serve_in_thread``
+    gives the sockets back to a hub thread."""
+    local = hub.local_bus("can0")
+    client = _client(hub)
+    try:
+        assert hub.wait_for_clients(1, WAIT)
+        hub.serve_here()
+        send_frame(client, 0x100, b"\x01")
+        time.sleep(0.2)  # long enough for a hub thread to have delivered it, were there one
+        assert local.recv(timeout=0.0) is None
+        served = _serve_until(hub, local)
+        assert served is not None and bytes(served.data) == b"\x01"
+
+        errors: list[BaseException] = []
+
+        def other() -> None:
+            try:
+                hub.serve(0.0)
+            except CanHubError as err:
+                errors.append(err)
+
+        thread = threading.Thread(target=other)
+        thread.start()
+        thread.join(WAIT)
+        assert len(errors) == 1
+
+        hub.serve_in_thread()
+        send_frame(client, 0x100, b"\x02")
+        assert [bytes(m.data) for m in _recv_all(local, 1)] == [b"\x02"]
+        with pytest.raises(CanHubError):
+            hub.serve(0.0)  # the hub thread serves again
+    finally:
+        client.shutdown()
+        local.shutdown()
+
+
+def test_the_hub_waits_in_select_and_moves_off_it_for_a_high_descriptor(
+    hub: CanHub, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``select`` takes a microsecond timeout (``epoll`` rounds up to milliseconds): the
+    hub uses it while every descriptor fits, and moves every registration to the default
+    selector, losing no client, when one does not."""
+    import selectors
+
+    from finger_sim import can_hub
+
+    local = hub.local_bus("can0")
+    first = _client(hub)
+    try:
+        assert hub.wait_for_clients(1, WAIT)
+        hub.serve_here()  # this thread owns the selector now
+        assert isinstance(hub._selector, selectors.SelectSelector)
+        monkeypatch.setattr(can_hub, "_SELECT_FD_LIMIT", 0)  # every new descriptor is "high"
+        sock = socket.create_connection(("127.0.0.1", hub.port), timeout=WAIT)
+        try:
+            deadline = time.monotonic() + WAIT
+            while isinstance(hub._selector, selectors.SelectSelector) and time.monotonic() < deadline:
+                hub.serve(0.05)
+            assert not isinstance(hub._selector, selectors.SelectSelector)
+            send_frame(first, 0x100, b"\x07")  # the client from before the move still reaches the bus
+            served = _serve_until(hub, local)
+            assert served is not None and bytes(served.data) == b"\x07"
+        finally:
+            sock.close()
+        hub.serve_in_thread()
+    finally:
+        first.shutdown()
+        local.shutdown()

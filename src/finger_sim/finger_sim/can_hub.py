@@ -91,6 +91,12 @@ _TURN_MESSAGES = 64
 """[messages] handled per client per turn of the hub thread (fairness between clients)."""
 _WRITE_CHUNK = 65536
 """[bytes] joined into one ``send`` at most."""
+_SELECT_FD_LIMIT = 1024
+"""``select()`` watches descriptors below this only (FD_SETSIZE). The hub waits in
+``select()`` while it can: it takes a timeout in microseconds, where ``epoll`` rounds
+every timeout up to whole milliseconds (a 0.3 ms wait of the simulator's loop thread,
+served by :meth:`CanHub.serve`, became 1 ms). A descriptor at or above the limit
+moves the hub to the system's default selector."""
 
 
 def _is_loopback(host: str) -> bool:
@@ -306,11 +312,18 @@ class HubBus(can.BusABC):  # type: ignore[misc]  # python-can is untyped here
     def _deliver(self, message: can.Message) -> None:
         self._queue.put(message)
 
+    @property
+    def hub(self) -> CanHub:
+        """The hub this bus is attached to."""
+        return self._hub
+
     def wake(self) -> None:
         """End a ``recv`` waiting now (it returns ``None`` if its timeout is past, else
-        waits on); without one waiting, the next ``recv`` looks once more. For a
-        watchdog of the thread that waits (``finger_sim.sim_runner``)."""
+        waits on); without one waiting, the next ``recv`` looks once more. Also ends a
+        :meth:`CanHub.serve` waiting now. For a watchdog of the thread that waits
+        (``finger_sim.sim_runner``)."""
         self._queue.put(_WAKE)
+        self._hub._wake()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
@@ -430,6 +443,10 @@ class CanHub:
         self._wake_r: socket.socket | None = None
         self._wake_w: socket.socket | None = None
         self._thread: threading.Thread | None = None
+        #: The thread that serves the sockets: the hub thread, or the one that called
+        #: :meth:`serve_here` (it then calls :meth:`serve`).
+        self._serving: threading.Thread | None = None
+        self._handed_over = False
         self._stop = threading.Event()
         self._started = False
         self._closed = False
@@ -473,12 +490,15 @@ class CanHub:
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
-        self._selector = selectors.DefaultSelector()
+        self._selector = (
+            selectors.SelectSelector()
+            if max(server.fileno(), self._wake_r.fileno()) < _SELECT_FD_LIMIT
+            else selectors.DefaultSelector()
+        )
         self._selector.register(server, selectors.EVENT_READ, None)
         self._selector.register(self._wake_r, selectors.EVENT_READ, None)
-        self._thread = threading.Thread(target=self._run, name=f"can-hub:{self._port}", daemon=True)
         self._started = True
-        self._thread.start()
+        self._start_thread()
         LOG.info("CAN hub listening on %s:%d (socketcand)", self._host, self._port)
         return self
 
@@ -490,7 +510,7 @@ class CanHub:
         self._closed = True
         self._stop.set()
         self._wake()
-        if self._thread is not None:
+        if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
         with self._lock:
             clients = list(self._clients.values())
@@ -511,6 +531,64 @@ class CanHub:
     def __enter__(self) -> CanHub:
         return self.start()
 
+    def _start_thread(self) -> None:
+        self._thread = threading.Thread(target=self._run, name=f"can-hub:{self._port}", daemon=True)
+        self._serving = self._thread
+        self._thread.start()
+
+    def serve_here(self) -> None:
+        """Serve the sockets from the calling thread from now on: the hub thread ends,
+        and the caller must call :meth:`serve` (what it waits in) until
+        :meth:`serve_in_thread` or :meth:`shutdown`.
+
+        For the simulator's loop thread: a host's command is then parsed and handed to
+        the bridge by the thread that waits for it, with no second thread to wake and
+        no other thread of the hub holding the interpreter when a cycle is due.
+
+        Raises:
+            CanHubError: the hub is not running.
+        """
+        if not self.running:
+            raise CanHubError("the CAN hub is not running")
+        if self._handed_over and self._serving is threading.current_thread():
+            return
+        self._handed_over = True
+        self._wake()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+            if self._thread.is_alive():
+                raise CanHubError("the CAN hub thread did not stop")
+        self._thread = None
+        self._serving = threading.current_thread()
+
+    def serve_in_thread(self) -> None:
+        """Undo :meth:`serve_here`: the hub thread serves again (no-op when it does, or
+        after :meth:`shutdown`)."""
+        if not self._handed_over or self._closed:
+            return
+        self._handed_over = False
+        self._start_thread()
+
+    def serve(self, timeout: float) -> None:
+        """One turn of the hub in the calling thread (after :meth:`serve_here`): wait at
+        most ``timeout`` [s] (0: only look) for the sockets, then handle what they hold;
+        frames for in-process buses are in their queues when it returns.
+
+        Raises:
+            CanHubError: called from a thread other than the one that called
+                :meth:`serve_here`.
+        """
+        if self._serving is not threading.current_thread():
+            raise CanHubError("CanHub.serve() is for the thread that called serve_here()")
+        if self._closed:
+            return
+        try:
+            self._turn_once(max(0.0, timeout))
+        except (OSError, ValueError):
+            if not self._closed:
+                raise
+            # shut down from another thread meanwhile: its sockets are closed
+
     def __exit__(self, *exc: object) -> None:
         self.shutdown()
 
@@ -528,7 +606,7 @@ class CanHub:
 
     @property
     def running(self) -> bool:
-        """Whether the hub thread is serving."""
+        """Whether the hub is serving (started, not shut down)."""
         return self._started and not self._closed
 
     def local_bus(self, channel: str = "can0", receive_own_messages: bool = False) -> HubBus:
@@ -620,7 +698,7 @@ class CanHub:
                     text = b"".join(frame_text(message, stamp) for message in messages)
                 need_wake |= self._enqueue(client, text, now, urgent=urgent, hold=True)
                 self._deliveries += count
-        if need_wake and threading.current_thread() is not self._thread:
+        if need_wake and threading.current_thread() is not self._serving:
             self._wake()
 
     def _enqueue(self, client: _TcpClient, text: bytes, now: float, urgent: bool, hold: bool) -> bool:
@@ -685,23 +763,31 @@ class CanHub:
         assert self._selector is not None
         boost_current_thread()  # it carries the host's commands to the bridge: loop thread
         try:
-            while not self._stop.is_set():
-                timeout = self._housekeeping()
-                for key, events in self._selector.select(timeout):
-                    if key.fileobj is self._server:
-                        self._accept()
-                    elif key.fileobj is self._wake_r:
-                        self._drain_wake()
-                    else:
-                        client: _TcpClient = key.data
-                        if events & selectors.EVENT_READ:
-                            client.readable = True
-                        if events & selectors.EVENT_WRITE:
-                            self._flush(client)
-                self._serve()
+            while not self._stop.is_set() and not self._handed_over:
+                self._turn_once(None)
         except Exception:  # pragma: no cover - a bug in the hub must be loud
             LOG.exception("CAN hub thread failed")
             raise
+
+    def _turn_once(self, limit: float | None) -> None:
+        """Wait for the sockets (at most ``limit`` [s]; ``None``: as long as nothing is
+        due), then serve them."""
+        assert self._selector is not None
+        timeout = self._housekeeping()
+        if limit is not None:
+            timeout = limit if timeout is None else min(timeout, limit)
+        for key, events in self._selector.select(timeout):
+            if key.fileobj is self._server:
+                self._accept()
+            elif key.fileobj is self._wake_r:
+                self._drain_wake()
+            else:
+                client: _TcpClient = key.data
+                if events & selectors.EVENT_READ:
+                    client.readable = True
+                if events & selectors.EVENT_WRITE:
+                    self._flush(client)
+        self._serve()
 
     def _refill(self, client: _TcpClient, now: float) -> float:
         """The client's rate bucket [messages] at ``now``, refilled."""
@@ -753,6 +839,8 @@ class CanHub:
         assert self._selector is not None
         if events == client.events:
             return
+        if isinstance(self._selector, selectors.SelectSelector) and client.sock.fileno() >= _SELECT_FD_LIMIT:
+            self._leave_select()
         with contextlib.suppress(KeyError, ValueError, OSError):
             if not events:
                 self._selector.unregister(client.sock)
@@ -761,6 +849,21 @@ class CanHub:
             else:
                 self._selector.modify(client.sock, events, client)
         client.events = events
+
+    def _leave_select(self) -> None:
+        """Move every registration to the default selector (a descriptor beyond
+        :data:`_SELECT_FD_LIMIT`; serving thread only)."""
+        assert self._selector is not None
+        old, new = self._selector, selectors.DefaultSelector()
+        for key in list(old.get_map().values()):
+            new.register(key.fileobj, key.events, key.data)
+        old.close()
+        self._selector = new
+        LOG.info(
+            "CAN hub: descriptors beyond %d; waiting with %s from now on",
+            _SELECT_FD_LIMIT,
+            type(new).__name__,
+        )
 
     @staticmethod
     def _close_socket(client: _TcpClient) -> None:

@@ -48,10 +48,10 @@ Fault injection:
 * ``~/reset_plant`` (std_srvs/Trigger): the links back to the start pose at rest,
   every fault cleared, a jam (the plant reached a singular pose) released.
 
-Threads: the simulation thread (plant + bridge, one cycle per tick), the CAN
-hub's thread (socket I/O and parsing) and the executor's thread share the GIL.
-The simulation thread waits for its next deadline inside ``bus.recv`` (GIL
-released) and holds the runner's lock only while stepping; the ROS callbacks
+Threads: the simulation thread (plant + bridge, one cycle per tick, and while it
+runs the CAN hub's socket I/O and parsing: ``CanHub.serve_here``) and the
+executor's thread share the GIL. The simulation thread waits for its next deadline
+inside the hub's ``select`` (GIL released) and holds the runner's lock only while stepping; the ROS callbacks
 take that lock briefly to read the ground truth or change a fault. ``main()``
 lowers Python's switch interval to 0.2 ms so that the simulation thread, when
 it wakes, gets the GIL back within a fraction of its period (the default 5 ms

@@ -15,7 +15,9 @@ exchanged between cycles).
 
 The real-time loop steps one bridge cycle (``1 / can.cycle_rate``) per tick on a
 monotonic schedule and waits for the next deadline *in* ``bus.recv``, so a
-command is applied when it arrives. A tick that starts more than one period late
+command is applied when it arrives. On the CAN hub's bus the loop's thread serves
+the hub's sockets itself while it runs (``serve_hub``): it waits in the hub's
+``select`` and parses the host's frames itself. A tick that starts more than one period late
 is an overrun; once it falls ``max_lag`` (default: one period) behind, the loop
 drops the backlog instead of catching up: after a stall of the host the plant
 goes on at its physical pace (the simulated time then lags the wall clock, which
@@ -229,6 +231,11 @@ class SimBridgeRunner:
             handing the host a short cycle); 0: none (the next cycle starts on schedule).
         stats_window: [s] window of :attr:`RunnerStats.window_rtf`.
         lockstep: the lock-step mode, or ``None`` (real time).
+        serve_hub: on a :class:`~finger_sim.can_hub.HubBus`, the real-time loop's thread
+            serves the hub's sockets itself while it runs (:meth:`CanHub.serve_here
+            <finger_sim.can_hub.CanHub.serve_here>`): it waits for the host's frames in
+            the hub's ``select`` and parses them itself, so no second thread has to wake
+            or hold the interpreter when a cycle is due; ``False``: the hub thread serves.
     """
 
     def __init__(
@@ -243,6 +250,7 @@ class SimBridgeRunner:
         min_gap: float = 0.0,
         stats_window: float = 1.0,
         lockstep: Lockstep | None = None,
+        serve_hub: bool = True,
     ) -> None:
         self.plant = plant
         self.bus = bus
@@ -273,6 +281,9 @@ class SimBridgeRunner:
         self.lock = threading.RLock()
         """Held while the loop steps; hold it to read or change the plant from another thread."""
         self._own_bus = own_bus
+        self._serve_hub = serve_hub and isinstance(bus, HubBus)
+        # CanHub.serve while the loop thread serves the hub's sockets (serve_hub), else None.
+        self._serve: Callable[[float], None] | None = None
         self._period = 1.0 / config.cycle_rate
         self._max_lag = self._period if max_lag is None else max_lag
         self._min_gap = min_gap
@@ -449,6 +460,8 @@ class SimBridgeRunner:
         return self._lockstep is not None and not self._armed
 
     def _drain(self) -> None:
+        if self._serve is not None:
+            self._serve(0.0)  # what the sockets hold, parsed into the bus's queue
         while True:
             message = self.bus.recv(timeout=0.0)
             if message is None:
@@ -493,10 +506,14 @@ class SimBridgeRunner:
         over ``[t + T, t + 2 T]``: one cycle of delay, as a digital loop with a
         zero-order hold has (and the same in real time and in lock step).
 
-        The real-time loop runs the two halves apart (:meth:`_send_feedback`, then
-        :meth:`_step_plant` when the host's answer arrives, before that answer is
-        applied, or at the next deadline): the same physics, but the thread does not
-        hold the interpreter while the feedback and its answer cross the CAN hub.
+        The loop runs the two halves apart (:meth:`_send_feedback`, then
+        :meth:`_step_plant`). In real time the step comes right after the feedback went
+        out, while the host computes its answer: where it came before, when the answer
+        arrived (0.4-0.9 ms into a 1 ms cycle), its 0.15-0.2 ms often ran past the next
+        deadline and made that feedback late (the README's *The simulator* has the
+        figures). In lock step it comes when the answer arrives (before the answer is
+        applied) or at the next deadline. Either way it uses only the commands applied
+        before the feedback: the same physics.
 
         If the plant reaches a singular pose (:class:`PlantSingularityError`) it stays
         there (:attr:`plant_error` set) and the bridge reports ``FAULT`` with every
@@ -641,6 +658,10 @@ class SimBridgeRunner:
         lockstep = self._lockstep
         min_gap = self._min_gap
         stall = StallDump()
+        hub = self.bus.hub if self._serve_hub and isinstance(self.bus, HubBus) else None
+        if hub is not None and hub.running:
+            hub.serve_here()
+            self._serve = hub.serve
         try:
             while not self._stop.is_set():
                 stall.arm()
@@ -662,7 +683,10 @@ class SimBridgeRunner:
                         deadline = clock()  # a settle is no lateness of the bridge
                         stall.arm()  # nor a hang
                 self._send_feedback()  # after the last cycle's step, if no answer triggered it
-                self._sample(clock())
+                sent = clock()
+                self._sample(sent)
+                if lockstep is None:
+                    self._step_plant()  # now, while the host answers (step_cycle)
                 if lockstep is not None and self._gating:
                     self._await_answer(lockstep.timeout)
                     if lockstep.max_rtf <= 0.0:
@@ -673,13 +697,17 @@ class SimBridgeRunner:
                     deadline += period
                     if min_gap:
                         # Caught up over the next cycles, not by one short cycle for the host.
-                        deadline = max(deadline, clock() + min_gap)
+                        deadline = max(deadline, sent + min_gap)
                 self._receive_until(deadline)
         except Exception as err:  # the loop must not die silently
             self.error = err
             LOG.exception("simulation loop stopped")
         finally:
             stall.disarm()
+            if self._serve is not None:
+                self._serve = None
+                assert hub is not None
+                hub.serve_in_thread()
 
     def _receive_until(self, deadline: float, until_answered: bool = False) -> bool:
         """Take frames until ``deadline`` (monotonic [s]), or until the host answered.
@@ -698,7 +726,13 @@ class SimBridgeRunner:
             number = self._wait[0] + 1
             self._wait = (number, asked + remaining)
             try:
-                message = self.bus.recv(timeout=remaining)
+                if self._serve is None:
+                    message = self.bus.recv(timeout=remaining)
+                else:
+                    message = self.bus.recv(timeout=0.0)
+                    if message is None:
+                        self._serve(remaining)
+                        message = self.bus.recv(timeout=0.0)
             finally:
                 self._wait = (number, math.inf)
             took = clock() - asked
