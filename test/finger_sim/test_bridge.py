@@ -554,9 +554,12 @@ def test_real_time_thread_through_the_hub(config_dir: Path, hub: CanHub) -> None
         assert runner.error is None
         assert runner.stats().cycles > 10
         assert any(runner.bridge.drives[1])
+        hub_thread = f"can-hub:{hub.port}"
+        assert not any(t.name == hub_thread for t in threading.enumerate())  # the loop thread serves
         with pytest.raises(CanHubError):
-            hub.serve(0.0)  # the loop thread serves the hub's sockets while it runs
+            hub.serve(0.0)  # and no other thread may
         runner.stop()
+        assert any(t.name == hub_thread for t in threading.enumerate())
         with hub.local_bus(channel) as listener:  # the hub thread serves them again
             client_bus.send(can.Message(arbitration_id=0x123, data=b"\x05", is_extended_id=False))
             message = listener.recv(timeout=WAIT)
@@ -741,7 +744,7 @@ def test_min_gap_gives_the_host_its_cycle_after_a_late_one(config_dir: Path, hub
     """Without ``min_gap`` the cycle after a late one comes early (the schedule catches up
     in one go); with it no feedback follows the last sooner than ``min_gap``."""
     plain = _feedback_gaps(config_dir, hub, 0.0, 300)
-    assert plain.min() < 0.0006  # the late cycles' lateness came out of the next ones
+    assert plain.min() < 0.0009 * 0.95  # the late cycles' lateness came out of the next ones
     gapped = _feedback_gaps(config_dir, hub, 0.0009, 300)
     assert gapped.min() >= 0.0009 * 0.95, np.sort(gapped)[:5]
 

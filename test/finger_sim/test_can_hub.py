@@ -741,3 +741,39 @@ def test_the_hub_waits_in_select_and_moves_off_it_for_a_high_descriptor(
     finally:
         first.shutdown()
         local.shutdown()
+
+
+def test_a_served_hub_wakes_for_local_frames_and_has_one_serving_thread(hub: CanHub) -> None:
+    """A frame another thread sends on a local bus ends the serving thread's wait at once
+    (it waits in ``select``, not on its queue); a second thread cannot take the hub over
+    from a live one, nor hand it back."""
+    waiting, other = hub.local_bus("w"), hub.local_bus("w")
+    try:
+        hub.serve_here()
+        frame = can.Message(arbitration_id=0x42, data=b"\x01", is_extended_id=False)
+        threading.Timer(0.05, other.send, (frame,)).start()
+        start = time.monotonic()
+        hub.serve(WAIT)
+        assert time.monotonic() - start < WAIT / 2
+        message = waiting.recv(timeout=0.0)
+        assert message is not None and message.arbitration_id == 0x42
+
+        outcome: list[object] = []
+
+        def take_over() -> None:
+            try:
+                hub.serve_here()
+                outcome.append("took it")
+            except CanHubError as err:
+                outcome.append(err)
+            hub.serve_in_thread()  # not the serving thread: no effect
+
+        thread = threading.Thread(target=take_over)
+        thread.start()
+        thread.join(WAIT)
+        assert len(outcome) == 1 and isinstance(outcome[0], CanHubError)
+        hub.serve(0.0)  # still this thread's
+        hub.serve_in_thread()
+    finally:
+        waiting.shutdown()
+        other.shutdown()

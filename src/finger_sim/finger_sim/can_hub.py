@@ -237,7 +237,8 @@ class _Outbox:
 
 class _TcpClient:
     """One socketcand connection. Its input (``inbox``, ``readable``, ``work``, the rate
-    bucket) belongs to the hub thread; its output and flags are guarded by the hub lock."""
+    bucket) belongs to the serving thread (the hub thread, or the one that called
+    :meth:`CanHub.serve_here`); its output and flags are guarded by the hub lock."""
 
     HELLO, OPEN, RAW = range(3)
 
@@ -546,25 +547,32 @@ class CanHub:
         no other thread of the hub holding the interpreter when a cycle is due.
 
         Raises:
-            CanHubError: the hub is not running.
+            CanHubError: the hub is not running, another thread serves it already (two
+                runners on one hub: the second waits on its bus's queue instead), or the
+                hub thread did not stop within 5 s (the hub thread then serves on).
         """
         if not self.running:
             raise CanHubError("the CAN hub is not running")
-        if self._handed_over and self._serving is threading.current_thread():
-            return
+        me = threading.current_thread()
+        if self._handed_over:
+            if self._serving is me:
+                return
+            if self._serving is not None and self._serving.is_alive():
+                raise CanHubError(f"the CAN hub is served by thread {self._serving.name} already")
         self._handed_over = True
         self._wake()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
             if self._thread.is_alive():
+                self._handed_over = False  # it serves on
                 raise CanHubError("the CAN hub thread did not stop")
         self._thread = None
-        self._serving = threading.current_thread()
+        self._serving = me
 
     def serve_in_thread(self) -> None:
-        """Undo :meth:`serve_here`: the hub thread serves again (no-op when it does, or
-        after :meth:`shutdown`)."""
-        if not self._handed_over or self._closed:
+        """Undo :meth:`serve_here`: the hub thread serves again (no-op when it does,
+        after :meth:`shutdown`, or from a thread that is not the one serving)."""
+        if not self._handed_over or self._closed or self._serving is not threading.current_thread():
             return
         self._handed_over = False
         self._start_thread()
@@ -581,6 +589,7 @@ class CanHub:
         if self._serving is not threading.current_thread():
             raise CanHubError("CanHub.serve() is for the thread that called serve_here()")
         if self._closed:
+            time.sleep(max(0.0, timeout))  # as a wait on a bus with nothing to come
             return
         try:
             self._turn_once(max(0.0, timeout))
@@ -685,6 +694,8 @@ class CanHub:
                     for message in messages:
                         bus._deliver(_received(message, stamp, channel))
                     self._deliveries += count
+                    # A thread serving the hub (serve_here) waits in select, not on the queue.
+                    need_wake |= self._handed_over
             now = time.monotonic()
             for client in self._clients.values():
                 if (
@@ -704,7 +715,7 @@ class CanHub:
     def _enqueue(self, client: _TcpClient, text: bytes, now: float, urgent: bool, hold: bool) -> bool:
         """Under the lock: send now if the client is idle, else buffer (counted in its
         backlog). ``hold``: frames, held during the rawmode grace. Returns whether the
-        hub thread must start watching the client's socket for writing."""
+        serving thread must start watching the client's socket for writing."""
         if client.out_dead or client.drop_reason is not None:
             return False
         if not client.outbox and not (hold and now < client.ready_at):

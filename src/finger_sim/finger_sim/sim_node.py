@@ -51,7 +51,8 @@ Fault injection:
 Threads: the simulation thread (plant + bridge, one cycle per tick, and while it
 runs the CAN hub's socket I/O and parsing: ``CanHub.serve_here``) and the
 executor's thread share the GIL. The simulation thread waits for its next deadline
-inside the hub's ``select`` (GIL released) and holds the runner's lock only while stepping; the ROS callbacks
+inside the hub's ``select`` (transport ``hub``; on other transports in ``bus.recv``; the
+GIL released either way) and holds the runner's lock only while stepping; the ROS callbacks
 take that lock briefly to read the ground truth or change a fault. ``main()``
 lowers Python's switch interval to 0.2 ms so that the simulation thread, when
 it wakes, gets the GIL back within a fraction of its period (the default 5 ms

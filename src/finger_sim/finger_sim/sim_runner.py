@@ -73,7 +73,7 @@ from finger_control.realtime import StallDump, boost_current_thread
 from finger_driver.can_bus import open_bus
 from finger_driver.protocol import FEEDBACK_IDS
 from finger_sim.bridge import Bridge, BridgeConfig, BridgeStats, WireFrame
-from finger_sim.can_hub import CanHub, HubBus
+from finger_sim.can_hub import CanHub, CanHubError, HubBus
 from finger_sim.errors import FingerSimError, PlantSingularityError, SimConfigError
 from finger_sim.faults import Fault, FaultKind
 
@@ -459,9 +459,13 @@ class SimBridgeRunner:
         """Lock step before the host enabled the drives: the plant waits, unmoved."""
         return self._lockstep is not None and not self._armed
 
-    def _drain(self) -> None:
+    def _take_in(self) -> None:
+        """Serving the hub: parse what its sockets hold into the bus's queue (outside
+        the runner's lock: a flood of frames is parsed without holding it)."""
         if self._serve is not None:
-            self._serve(0.0)  # what the sockets hold, parsed into the bus's queue
+            self._serve(0.0)
+
+    def _drain(self) -> None:
         while True:
             message = self.bus.recv(timeout=0.0)
             if message is None:
@@ -526,6 +530,7 @@ class SimBridgeRunner:
         """The first half of a cycle: the waiting frames applied, the feedback sent (the
         step of the cycle before first, if it is still due)."""
         self._step_plant()
+        self._take_in()
         start = time.thread_time()
         with self.lock:
             self._drain()
@@ -659,10 +664,13 @@ class SimBridgeRunner:
         min_gap = self._min_gap
         stall = StallDump()
         hub = self.bus.hub if self._serve_hub and isinstance(self.bus, HubBus) else None
-        if hub is not None and hub.running:
-            hub.serve_here()
-            self._serve = hub.serve
         try:
+            if hub is not None and hub.running:
+                try:
+                    hub.serve_here()
+                    self._serve = hub.serve
+                except CanHubError as err:  # served elsewhere: wait on the bus's queue
+                    LOG.warning("the loop thread does not serve the CAN hub: %s", err)
             while not self._stop.is_set():
                 stall.arm()
                 now = clock()
@@ -676,6 +684,7 @@ class SimBridgeRunner:
                 if lockstep is not None and lockstep.settle > 0.0 and self.frozen:
                     # What waits is taken first, so that a command already in counts now.
                     self._step_plant()
+                    self._take_in()
                     with self.lock:
                         self._drain()
                     if self._settle_due and self.frozen:
