@@ -48,6 +48,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from finger_control.params_file import load_params  # noqa: E402
 from finger_driver.actuator_core import ActuatorFault, DriverMode, SystemFault  # noqa: E402
 from finger_driver.actuator_driver_node import ActuatorDriverNode  # noqa: E402
+from finger_driver.control_stack import FAULT_POLL, make_executor  # noqa: E402
 from finger_driver.driver_reports import Level  # noqa: E402
 from finger_sim.can_hub import CanHub  # noqa: E402
 from finger_sim.faults import Fault  # noqa: E402
@@ -83,6 +84,8 @@ class Rig:
         driver_overrides: dict[str, Any],
         hub: CanHub | None,
         start_sim: bool,
+        *,
+        events_executor: bool = False,
     ) -> None:
         self._spin_until = spin_until
         self.closed = False
@@ -109,9 +112,17 @@ class Rig:
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context)
         overrides = [Parameter(k, value=v) for k, v in params.items() if v is not None]
-        self.driver = ActuatorDriverNode(context=self.context, parameter_overrides=overrides)
+        # The one-process stack's executor has no guard conditions: the driver polls then.
+        fault_poll = FAULT_POLL if events_executor else 0.0
+        self.driver = ActuatorDriverNode(
+            context=self.context, parameter_overrides=overrides, fault_poll=fault_poll
+        )
         self.client = rclpy.create_node(f"driver_test_{self.channel.replace('-', '_')}", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor: Any = (
+            make_executor(context=self.context)[0]
+            if events_executor
+            else SingleThreadedExecutor(context=self.context)
+        )
         self.executor.add_node(self.driver)
         self.executor.add_node(self.client)
         self.joints: list[JointState] = []
@@ -223,8 +234,13 @@ class Rig:
 def make_rig(config_dir: Path, spin_until: Callable[..., bool]) -> Iterator[Callable[..., Rig]]:
     rigs: list[Rig] = []
 
-    def make(start_sim: bool = True, hub: CanHub | None = None, **driver_overrides: Any) -> Rig:
-        rig = Rig(config_dir, spin_until, driver_overrides, hub, start_sim)
+    def make(
+        start_sim: bool = True,
+        hub: CanHub | None = None,
+        events_executor: bool = False,
+        **driver_overrides: Any,
+    ) -> Rig:
+        rig = Rig(config_dir, spin_until, driver_overrides, hub, start_sim, events_executor=events_executor)
         rigs.append(rig)
         return rig
 
@@ -510,6 +526,21 @@ def test_locked_actuator_reported_as_motor_fault(rig: Rig) -> None:
     rig.assert_safe()
     assert rig.snapshot().actuators[0].faults & ActuatorFault.MOTOR_FAULT
     assert math.isfinite(rig.joints[-1].position[0])  # the pot still reads
+
+
+def test_on_the_events_executor_a_latched_fault_still_deactivates_the_lifecycle(
+    make_rig: Callable[..., Rig],
+) -> None:
+    """The one-process stack's executor (rclpy's EventsExecutor) has no guard conditions:
+    the driver's fault timer hands the fault to the lifecycle instead."""
+    rig = make_rig(events_executor=True)
+    assert type(rig.executor).__name__ == "EventsExecutor"  # this rclpy has it
+    assert rig.driver._fault_guard is None and rig.driver._fault_timer is not None
+    rig.bring_up()
+    rig.sim.inject(Fault.parse("locked_actuator actuator=0"))
+    assert rig.spin_until(lambda: rig.mode() is DriverMode.FAULT)
+    assert rig.spin_until(lambda: rig.driver.lifecycle_label == "inactive")
+    assert rig.state() == "inactive"
 
 
 def test_actuator_no_response(rig: Rig) -> None:

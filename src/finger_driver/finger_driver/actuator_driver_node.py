@@ -21,7 +21,8 @@ does not go through the executor). Any fault latches the safe state at once (tor
 off; the ultrasonic motors hold by friction), from the receive thread. A fault that
 latches while ``active`` then also takes the lifecycle to ``inactive`` (the receive
 thread wakes the executor through a guard condition, which calls
-``trigger_deactivate``), so ``ros2 lifecycle get`` shows it; ``~/reset`` clears the fault
+``trigger_deactivate``; on an executor without guard conditions a ``fault_poll`` timer
+finds it instead), so ``ros2 lifecycle get`` shows it; ``~/reset`` clears the fault
 when nothing is wrong any more and, when the fault had deactivated the node, activates
 it again. Every change of the drive mode, of the lifecycle by a fault, and of the bus
 connection is logged once, in one line.
@@ -217,10 +218,16 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
     """The lifecycle node; see the module docstring.
 
     Args:
+        fault_poll: [s] how the receive thread hands a latched fault to the executor for the
+            lifecycle's deactivation: 0 (default) a guard condition, triggered at once; > 0 a
+            timer of that period that looks for one (for an executor without guard
+            conditions: rclpy's ``EventsExecutor``, which the one-process stack uses). The
+            drives go off in the receive thread either way; only the lifecycle state
+            follows up to ``fault_poll`` later.
         **kwargs: passed to ``LifecycleNode`` (``context``, ``parameter_overrides``, ...).
     """
 
-    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+    def __init__(self, node_name: str = NODE_NAME, *, fault_poll: float = 0.0, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         declare(self, ALL_PARAMS)
         install_callbacks(self, ALL_PARAMS, validate_params, self._apply_params)
@@ -246,7 +253,8 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         """Why the bus connection is lost ("" while connected)."""
         self._deactivate_pending = False
         self._deactivated_by_fault = False
-        self._fault_guard = self.create_guard_condition(self._on_fault_guard)
+        self._fault_guard = None if fault_poll > 0.0 else self.create_guard_condition(self._on_fault_guard)
+        self._fault_timer = self.create_timer(fault_poll, self._on_fault_guard) if fault_poll > 0.0 else None
         self._cycle_controller: CycleController | None = None
         self._listeners: list[
             tuple[Callable[[Any, float], None], Callable[[float], None], Callable[[], None]]
@@ -423,8 +431,9 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         return TransitionCallbackReturn.SUCCESS
 
     def _on_fault_guard(self) -> None:
-        """Executor thread: a fault latched while active (the receive thread asked):
-        deactivate through the lifecycle, so that the lifecycle state shows it."""
+        """Executor thread: a fault latched while active (the receive thread asked, by the
+        guard condition or for the fault timer to find): deactivate through the lifecycle,
+        so that the lifecycle state shows it."""
         if not self._deactivate_pending:
             return
         self._deactivate_pending = False
@@ -508,7 +517,8 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             logger.error(f"FAULT latched, drives off (was {before.value}): {core.fault_reason}")
             if self._lifecycle == "active":
                 self._deactivate_pending = True
-                self._fault_guard.trigger()
+                if self._fault_guard is not None:
+                    self._fault_guard.trigger()  # else the fault timer finds it
         elif self._ready.is_set():
             logger.info(f"drives {before.value} -> {mode.value}")
 

@@ -15,8 +15,10 @@ the controllers:
 * **one bus connection**: the F/T reader takes its frames from the driver's receive
   thread (:meth:`ActuatorDriverNode.add_frame_listener`), in wire order, so the wrench
   the law sees in a cycle is a function of the bus traffic alone;
-* **one executor** (single-threaded) for parameters, services, diagnostics and the
-  autostart of the driver;
+* **one executor** for parameters, services, diagnostics and the autostart of the
+  driver: rclpy's ``EventsExecutor`` (:func:`make_executor`), whose wake-ups cost a
+  tenth of the single-threaded executor's here, so they hold the interpreter the
+  receive thread needs for less (the README's *The inner loop in one process*);
 * **real-time priority** (``--realtime-priority``, default 50; 0 = off), asked for
   before any thread starts so that every thread of the process inherits it (see
   :mod:`finger_control.realtime`); refused without privileges, then logged.
@@ -54,15 +56,42 @@ from finger_driver.ft_sensor_node import FtSensorNode
 NODE_NAMES = ("actuator_driver", "ft_sensor", "compliance_controller")
 """The nodes of this process."""
 
+FAULT_POLL = 0.02
+"""[s] the driver's fault timer on an executor without guard conditions (``fault_poll``
+of :class:`ActuatorDriverNode`)."""
+
 SWITCH_INTERVAL = 0.0002
 """[s] Python's GIL switch interval in this process: a thread that wakes for the cycle gets
 the interpreter within a fraction of a 1 ms period (the default, 5 ms, is five periods)."""
 
 
-def build_nodes(**node_kwargs: Any) -> tuple[ActuatorDriverNode, FtSensorNode, ComplianceControllerNode]:
+def make_executor(**kwargs: Any) -> tuple[Any, bool]:
+    """The process's executor and whether it is rclpy's ``EventsExecutor``.
+
+    The ``EventsExecutor`` waits and dispatches in C++: a timer or service wake-up of the
+    three nodes took 0.12 ms of CPU (median) against 1.3 ms on the
+    ``SingleThreadedExecutor``, which rebuilds its wait set in Python every turn; those
+    turns, ten a second, held the interpreter while the receive thread needed it, and the
+    missed cycles at 1 kHz came in a 100 ms rhythm. It has no guard conditions (the driver
+    then polls for a fault to deactivate on, :data:`FAULT_POLL`) and is driven with
+    ``spin_once`` (:func:`~finger_control.ros_spin.spin_until_shutdown`): its ``spin()``
+    ran no callback in this build. Falls back to the ``SingleThreadedExecutor`` where
+    rclpy has no ``EventsExecutor``. ``kwargs`` go to the executor (``context``).
+    """
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:  # pragma: no cover - every Jazzy rclpy has it
+        return rclpy.executors.SingleThreadedExecutor(**kwargs), False
+    return EventsExecutor(**kwargs), True
+
+
+def build_nodes(
+    *, fault_poll: float = 0.0, **node_kwargs: Any
+) -> tuple[ActuatorDriverNode, FtSensorNode, ComplianceControllerNode]:
     """The three nodes, wired as one inner loop (driver -> law -> driver, F/T on the
-    driver's bus). ``node_kwargs`` go to every node (``context``, ``parameter_overrides``)."""
-    driver = ActuatorDriverNode(**node_kwargs)
+    driver's bus). ``fault_poll`` [s] goes to the driver (> 0 for an executor without
+    guard conditions), ``node_kwargs`` to every node (``context``, ``parameter_overrides``)."""
+    driver = ActuatorDriverNode(fault_poll=fault_poll, **node_kwargs)
     ft = FtSensorNode(frame_source=driver, **node_kwargs)
     controller = ComplianceControllerNode(**node_kwargs)
 
@@ -121,11 +150,13 @@ def main(args: list[str] | None = None) -> int:
         return CONFIG_ERROR
     nodes: list[Any] = []
     try:
-        executor = rclpy.executors.SingleThreadedExecutor()  # before the nodes (see run_node)
-        driver, ft, controller = build_nodes()
+        executor, events = make_executor()  # before the nodes (see run_node)
+        driver, ft, controller = build_nodes(fault_poll=FAULT_POLL if events else 0.0)
         nodes = [driver, ft, controller]
         check_names(nodes)
-        driver.get_logger().info(f"one-process inner loop: {priority.message}")
+        driver.get_logger().info(
+            f"one-process inner loop: {priority.message}, {type(executor).__name__}"
+        )
         for node in nodes:
             executor.add_node(node)
         quiet_gc()  # what exists now is never walked again by a full collection
