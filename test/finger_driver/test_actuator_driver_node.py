@@ -48,7 +48,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from finger_control.params_file import load_params  # noqa: E402
 from finger_driver.actuator_core import ActuatorFault, DriverMode, SystemFault  # noqa: E402
 from finger_driver.actuator_driver_node import ActuatorDriverNode  # noqa: E402
-from finger_driver.control_stack import FAULT_POLL, make_executor  # noqa: E402
+from finger_driver.control_stack import make_executor  # noqa: E402
 from finger_driver.driver_reports import Level  # noqa: E402
 from finger_sim.can_hub import CanHub  # noqa: E402
 from finger_sim.faults import Fault  # noqa: E402
@@ -112,11 +112,7 @@ class Rig:
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context)
         overrides = [Parameter(k, value=v) for k, v in params.items() if v is not None]
-        # The one-process stack's executor has no guard conditions: the driver polls then.
-        fault_poll = FAULT_POLL if events_executor else 0.0
-        self.driver = ActuatorDriverNode(
-            context=self.context, parameter_overrides=overrides, fault_poll=fault_poll
-        )
+        self.driver = ActuatorDriverNode(context=self.context, parameter_overrides=overrides)
         self.client = rclpy.create_node(f"driver_test_{self.channel.replace('-', '_')}", context=self.context)
         self.executor: Any = (
             make_executor(context=self.context)[0]
@@ -532,15 +528,18 @@ def test_on_the_events_executor_a_latched_fault_still_deactivates_the_lifecycle(
     make_rig: Callable[..., Rig],
 ) -> None:
     """The one-process stack's executor (rclpy's EventsExecutor) has no guard conditions:
-    the driver's fault timer hands the fault to the lifecycle instead."""
+    the receive thread's restart of the driver's one-shot fault timer hands the fault to
+    the lifecycle; ``~/reset`` then activates it again."""
     rig = make_rig(events_executor=True)
     assert type(rig.executor).__name__ == "EventsExecutor"  # this rclpy has it
-    assert rig.driver._fault_guard is None and rig.driver._fault_timer is not None
     rig.bring_up()
     rig.sim.inject(Fault.parse("locked_actuator actuator=0"))
     assert rig.spin_until(lambda: rig.mode() is DriverMode.FAULT)
     assert rig.spin_until(lambda: rig.driver.lifecycle_label == "inactive")
     assert rig.state() == "inactive"
+    rig.sim.clear_faults()
+    assert rig.spin_until(lambda: rig.call(rig.reset_client, Trigger.Request()).success, 8.0)
+    assert rig.state() == "active"
 
 
 def test_actuator_no_response(rig: Rig) -> None:

@@ -145,6 +145,16 @@ CASES = [
     ),
     ("control_stack", ["-p", "actuator_driver:ramp_time:=slow"], ["ramp_time = 'slow'", "a number"]),
     ("control_stack", ["-p", "comand_timeout:=0.1"], ["comand_timeout", "did you mean command_timeout?"]),
+    (
+        "control_stack",
+        lambda t: [
+            "-p",
+            "actuator_driver:autostart:=true",
+            "-p",
+            f"actuator_driver:bus_kwargs:=host=127.0.0.1,port={free_port()}",
+        ],
+        ["cannot be opened", "127.0.0.1"],
+    ),
 ]
 
 
@@ -156,6 +166,7 @@ def test_a_bad_configuration_gives_one_line_and_exit_2(
     code, output = _run(label, args, tmp_path)
     assert code == 2, output
     assert "Traceback" not in output, output
+    assert "FATAL" not in output, output  # rclpy's EventsExecutor logs a callback's exception so
     ours = [line for line in output.splitlines() if line.startswith(f"{label}: ")]
     assert len(ours) == 1, output
     for word in words:

@@ -20,9 +20,9 @@ is published once per complete cycle, both from the receive thread (the 1 kHz pa
 does not go through the executor). Any fault latches the safe state at once (torque
 off; the ultrasonic motors hold by friction), from the receive thread. A fault that
 latches while ``active`` then also takes the lifecycle to ``inactive`` (the receive
-thread wakes the executor through a guard condition, which calls
-``trigger_deactivate``; on an executor without guard conditions a ``fault_poll`` timer
-finds it instead), so ``ros2 lifecycle get`` shows it; ``~/reset`` clears the fault
+thread restarts a stopped one-shot timer on the steady clock, whose callback on the
+executor calls ``trigger_deactivate``: any executor, rclpy's ``EventsExecutor`` included,
+which has no guard conditions), so ``ros2 lifecycle get`` shows it; ``~/reset`` clears the fault
 when nothing is wrong any more and, when the fault had deactivated the node, activates
 it again. Every change of the drive mode, of the lifecycle by a fault, and of the bus
 connection is logged once, in one line.
@@ -55,6 +55,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.time import Time
@@ -85,6 +86,8 @@ from finger_driver.node_params import BUS_PARAMS, ParamSpec, declare, install_ca
 from finger_driver.protocol import TorqueCommand, encode
 
 NODE_NAME = "actuator_driver"
+FAULT_WAKE_DELAY = 0.001
+"""[s] from a fault latched in the receive thread to the executor's lifecycle deactivation."""
 
 STAMP_MAX_DRIFT_NS = 500_000_000
 """[ns] drift between the bridge's sample clock and the node's clock that re-anchors the stamps."""
@@ -218,16 +221,15 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
     """The lifecycle node; see the module docstring.
 
     Args:
-        fault_poll: [s] how the receive thread hands a latched fault to the executor for the
-            lifecycle's deactivation: 0 (default) a guard condition, triggered at once; > 0 a
-            timer of that period that looks for one (for an executor without guard
-            conditions: rclpy's ``EventsExecutor``, which the one-process stack uses). The
-            drives go off in the receive thread either way; only the lifecycle state
-            follows up to ``fault_poll`` later.
+        raise_fatal: a bus that cannot be opened at autostart raises from the autostart
+            timer's callback (the default: ``spin_once`` raises it); ``False``: it is kept
+            in :attr:`fatal_error` for the caller's spin loop to end on (rclpy's
+            ``EventsExecutor`` logs a callback's exception as FATAL, with its stack, before
+            it raises it: too loud for a configuration error).
         **kwargs: passed to ``LifecycleNode`` (``context``, ``parameter_overrides``, ...).
     """
 
-    def __init__(self, node_name: str = NODE_NAME, *, fault_poll: float = 0.0, **kwargs: Any) -> None:
+    def __init__(self, node_name: str = NODE_NAME, *, raise_fatal: bool = True, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         declare(self, ALL_PARAMS)
         install_callbacks(self, ALL_PARAMS, validate_params, self._apply_params)
@@ -253,8 +255,18 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         """Why the bus connection is lost ("" while connected)."""
         self._deactivate_pending = False
         self._deactivated_by_fault = False
-        self._fault_guard = None if fault_poll > 0.0 else self.create_guard_condition(self._on_fault_guard)
-        self._fault_timer = self.create_timer(fault_poll, self._on_fault_guard) if fault_poll > 0.0 else None
+        # A one-shot, stopped until the receive thread restarts it (Timer.reset is safe from
+        # any thread and wakes any executor; guard conditions are not in the EventsExecutor);
+        # the steady clock, so that it fires under simulated time too (lock step).
+        self._fault_wake = self.create_timer(
+            FAULT_WAKE_DELAY,
+            self._on_fault_wake,
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+            autostart=False,
+        )
+        self._raise_fatal = raise_fatal
+        self.fatal_error: CanBusError | None = None
+        """Set instead of raised when ``raise_fatal`` is ``False`` (see Args)."""
         self._cycle_controller: CycleController | None = None
         self._listeners: list[
             tuple[Callable[[Any, float], None], Callable[[float], None], Callable[[], None]]
@@ -330,7 +342,12 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             self._autostart_timer = None
         if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
             if self._bus_error is not None:  # a bus that cannot open: exit, do not idle unconfigured
-                raise CanBusError(f"the CAN bus cannot be opened: {self._bus_error}") from self._bus_error
+                error = CanBusError(f"the CAN bus cannot be opened: {self._bus_error}")
+                error.__cause__ = self._bus_error
+                if self._raise_fatal:
+                    raise error
+                self.fatal_error = error
+                return
             self.get_logger().error("autostart: configure failed")
             return
         if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
@@ -430,10 +447,13 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         self._close()
         return TransitionCallbackReturn.SUCCESS
 
+    def _on_fault_wake(self) -> None:
+        self._fault_wake.cancel()  # one shot
+        self._on_fault_guard()
+
     def _on_fault_guard(self) -> None:
-        """Executor thread: a fault latched while active (the receive thread asked, by the
-        guard condition or for the fault timer to find): deactivate through the lifecycle,
-        so that the lifecycle state shows it."""
+        """Executor thread: a fault latched while active (the receive thread asked):
+        deactivate through the lifecycle, so that the lifecycle state shows it."""
         if not self._deactivate_pending:
             return
         self._deactivate_pending = False
@@ -517,8 +537,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             logger.error(f"FAULT latched, drives off (was {before.value}): {core.fault_reason}")
             if self._lifecycle == "active":
                 self._deactivate_pending = True
-                if self._fault_guard is not None:
-                    self._fault_guard.trigger()  # else the fault timer finds it
+                self._fault_wake.reset()
         elif self._ready.is_set():
             logger.info(f"drives {before.value} -> {mode.value}")
 

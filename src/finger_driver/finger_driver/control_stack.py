@@ -56,10 +56,6 @@ from finger_driver.ft_sensor_node import FtSensorNode
 NODE_NAMES = ("actuator_driver", "ft_sensor", "compliance_controller")
 """The nodes of this process."""
 
-FAULT_POLL = 0.02
-"""[s] the driver's fault timer on an executor without guard conditions (``fault_poll``
-of :class:`ActuatorDriverNode`)."""
-
 SWITCH_INTERVAL = 0.0002
 """[s] Python's GIL switch interval in this process: a thread that wakes for the cycle gets
 the interpreter within a fraction of a 1 ms period (the default, 5 ms, is five periods)."""
@@ -72,8 +68,8 @@ def make_executor(**kwargs: Any) -> tuple[Any, bool]:
     three nodes took 0.12 ms of CPU (median) against 1.3 ms on the
     ``SingleThreadedExecutor``, which rebuilds its wait set in Python every turn; those
     turns, ten a second, held the interpreter while the receive thread needed it, and the
-    missed cycles at 1 kHz came in a 100 ms rhythm. It has no guard conditions (the driver
-    then polls for a fault to deactivate on, :data:`FAULT_POLL`) and is driven with
+    missed cycles at 1 kHz came in a 100 ms rhythm. It has no guard conditions (none of the
+    three nodes uses one) and is driven with
     ``spin_once`` (:func:`~finger_control.ros_spin.spin_until_shutdown`): its ``spin()``
     ran no callback in this build. Falls back to the ``SingleThreadedExecutor`` where
     rclpy has no ``EventsExecutor``. ``kwargs`` go to the executor (``context``).
@@ -86,12 +82,12 @@ def make_executor(**kwargs: Any) -> tuple[Any, bool]:
 
 
 def build_nodes(
-    *, fault_poll: float = 0.0, **node_kwargs: Any
+    *, raise_fatal: bool = True, **node_kwargs: Any
 ) -> tuple[ActuatorDriverNode, FtSensorNode, ComplianceControllerNode]:
     """The three nodes, wired as one inner loop (driver -> law -> driver, F/T on the
-    driver's bus). ``fault_poll`` [s] goes to the driver (> 0 for an executor without
-    guard conditions), ``node_kwargs`` to every node (``context``, ``parameter_overrides``)."""
-    driver = ActuatorDriverNode(fault_poll=fault_poll, **node_kwargs)
+    driver's bus). ``raise_fatal`` goes to the driver, ``node_kwargs`` to every node
+    (``context``, ``parameter_overrides``)."""
+    driver = ActuatorDriverNode(raise_fatal=raise_fatal, **node_kwargs)
     ft = FtSensorNode(frame_source=driver, **node_kwargs)
     controller = ComplianceControllerNode(**node_kwargs)
 
@@ -149,9 +145,10 @@ def main(args: list[str] | None = None) -> int:
         print(refused, file=sys.stderr)
         return CONFIG_ERROR
     nodes: list[Any] = []
+    executor: Any = None
     try:
-        executor, events = make_executor()  # before the nodes (see run_node)
-        driver, ft, controller = build_nodes(fault_poll=FAULT_POLL if events else 0.0)
+        executor, _ = make_executor()  # before the nodes (see run_node)
+        driver, ft, controller = build_nodes(raise_fatal=False)
         nodes = [driver, ft, controller]
         check_names(nodes)
         driver.get_logger().info(
@@ -161,13 +158,17 @@ def main(args: list[str] | None = None) -> int:
             executor.add_node(node)
         quiet_gc()  # what exists now is never walked again by a full collection
         # Wake-ups hold the interpreter the loop thread needs: only for events, not to poll.
-        spin_until_shutdown(executor, timeout_sec=1.0)
+        spin_until_shutdown(executor, done=lambda: driver.fatal_error is not None, timeout_sec=1.0)
+        if driver.fatal_error is not None:
+            raise driver.fatal_error
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (FingerDriverError, FingerControlError, ParameterException) as err:
         print(config_error_line(err, "control_stack", NODE_NAMES), file=sys.stderr)
         return CONFIG_ERROR
     finally:
+        if executor is not None:
+            executor.shutdown()  # before the nodes: the EventsExecutor holds their handles
         for node in reversed(nodes):
             node.destroy_node()
         shutdown()
