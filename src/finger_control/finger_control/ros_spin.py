@@ -32,7 +32,8 @@ def spin_until_shutdown(
     """``spin_once`` until the executor's context shuts down or ``done()`` is true.
 
     Args:
-        executor: a SingleThreadedExecutor with the node(s) added.
+        executor: a SingleThreadedExecutor (or the one-process stack's EventsExecutor)
+            with the node(s) added.
         done: polled between spins; True ends the loop.
         timeout_sec: [s] longest wait of one ``spin_once``.
         pause_sec: [s] sleep after each ``spin_once`` (0 = none): messages that arrive
