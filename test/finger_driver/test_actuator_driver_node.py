@@ -115,7 +115,7 @@ class Rig:
         self.driver = ActuatorDriverNode(context=self.context, parameter_overrides=overrides)
         self.client = rclpy.create_node(f"driver_test_{self.channel.replace('-', '_')}", context=self.context)
         self.executor: Any = (
-            make_executor(context=self.context)[0]
+            make_executor(context=self.context)
             if events_executor
             else SingleThreadedExecutor(context=self.context)
         )

@@ -681,7 +681,7 @@ def test_a_hub_served_from_the_callers_thread_delivers_only_when_served(hub: Can
         assert hub.wait_for_clients(1, WAIT)
         hub.serve_here()
         send_frame(client, 0x100, b"\x01")
-        time.sleep(0.2)  # long enough for a hub thread to have delivered it, were there one
+        assert not any(t.name == f"can-hub:{hub.port}" for t in threading.enumerate())  # no hub thread
         assert local.recv(timeout=0.0) is None
         served = _serve_until(hub, local)
         assert served is not None and bytes(served.data) == b"\x01"

@@ -473,9 +473,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
         self.create_timer(1.0, self._publish_diagnostics)
         self.create_timer(IDLE_STATE_PERIOD, self._publish_idle_stiffness)
 
-        self._cmd_msg = Float64MultiArray()
-        self._cmd_msg.layout.dim = [MultiArrayDimension(label=COMMAND_LABEL, size=4, stride=4)]
-        # The per-cycle command goes out serialized (cdr_wire): no conversion into C each cycle.
+        # The command goes out serialized (cdr_wire): no conversion into C each cycle.
         self._cmd_wire = Float64ArrayWire(4, COMMAND_LABEL)
         self._k_msg = Float64MultiArray()
         self._k_msg.layout.dim = [
@@ -750,8 +748,7 @@ class ComplianceControllerNode(CheckedParameters, Node):  # type: ignore[misc]  
             if self._published:
                 # One zero command, so the driver does not hold the last torque on a
                 # state nobody trusts until its command_timeout ramps it down.
-                self._cmd_msg.data = [0.0, 0.0, 0.0, 0.0]
-                self._cmd_pub.publish(self._cmd_msg)
+                self._cmd_pub.publish(self._cmd_wire.encode((0.0, 0.0, 0.0, 0.0)))
         self._stopped = reason
 
     def stop_commanding(self, reason: str) -> None:

@@ -448,12 +448,9 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         return TransitionCallbackReturn.SUCCESS
 
     def _on_fault_wake(self) -> None:
+        """Executor thread: a fault latched while active (the receive thread restarted this
+        one-shot timer): deactivate through the lifecycle, so that the lifecycle state shows it."""
         self._fault_wake.cancel()  # one shot
-        self._on_fault_guard()
-
-    def _on_fault_guard(self) -> None:
-        """Executor thread: a fault latched while active (the receive thread asked):
-        deactivate through the lifecycle, so that the lifecycle state shows it."""
         if not self._deactivate_pending:
             return
         self._deactivate_pending = False

@@ -61,24 +61,24 @@ SWITCH_INTERVAL = 0.0002
 the interpreter within a fraction of a 1 ms period (the default, 5 ms, is five periods)."""
 
 
-def make_executor(**kwargs: Any) -> tuple[Any, bool]:
-    """The process's executor and whether it is rclpy's ``EventsExecutor``.
+def make_executor(**kwargs: Any) -> Any:
+    """The process's executor: rclpy's ``EventsExecutor``.
 
     The ``EventsExecutor`` waits and dispatches in C++: a timer or service wake-up of the
-    three nodes took 0.12 ms of CPU (median) against 1.3 ms on the
-    ``SingleThreadedExecutor``, which rebuilds its wait set in Python every turn; those
-    turns, ten a second, held the interpreter while the receive thread needed it, and the
-    missed cycles at 1 kHz came in a 100 ms rhythm. It has no guard conditions (none of the
-    three nodes uses one) and is driven with
-    ``spin_once`` (:func:`~finger_control.ros_spin.spin_until_shutdown`): its ``spin()``
-    ran no callback in this build. Falls back to the ``SingleThreadedExecutor`` where
+    three nodes took 0.40 ms of CPU (median, ``bench/bench_executor_wake.py``) against
+    1.57 ms on the ``SingleThreadedExecutor``, which rebuilds its wait set in Python every
+    turn; those turns, about sixteen a second, held the interpreter while the receive
+    thread needed it, and the missed cycles at 1 kHz came in a 100 ms rhythm. It has no
+    guard conditions (none of the three nodes uses one) and is driven with ``spin_once``
+    (:func:`~finger_control.ros_spin.spin_until_shutdown`): its ``spin()`` ran no callback
+    in this build. Falls back to the ``SingleThreadedExecutor`` where
     rclpy has no ``EventsExecutor``. ``kwargs`` go to the executor (``context``).
     """
     try:
         from rclpy.experimental import EventsExecutor
     except ImportError:  # pragma: no cover - every Jazzy rclpy has it
-        return rclpy.executors.SingleThreadedExecutor(**kwargs), False
-    return EventsExecutor(**kwargs), True
+        return rclpy.executors.SingleThreadedExecutor(**kwargs)
+    return EventsExecutor(**kwargs)
 
 
 def build_nodes(
@@ -147,7 +147,7 @@ def main(args: list[str] | None = None) -> int:
     nodes: list[Any] = []
     executor: Any = None
     try:
-        executor, _ = make_executor()  # before the nodes (see run_node)
+        executor = make_executor()  # before the nodes (see run_node)
         driver, ft, controller = build_nodes(raise_fatal=False)
         nodes = [driver, ft, controller]
         check_names(nodes)

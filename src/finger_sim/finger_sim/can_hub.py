@@ -561,7 +561,7 @@ class CanHub:
                 raise CanHubError(f"the CAN hub is served by thread {self._serving.name} already")
         self._handed_over = True
         self._wake()
-        if self._thread is not None and self._thread is not threading.current_thread():
+        if self._thread is not None and self._thread is not me:
             self._thread.join(timeout=5.0)
             if self._thread.is_alive():
                 self._handed_over = False  # it serves on

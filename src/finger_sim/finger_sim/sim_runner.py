@@ -281,8 +281,8 @@ class SimBridgeRunner:
         self.lock = threading.RLock()
         """Held while the loop steps; hold it to read or change the plant from another thread."""
         self._own_bus = own_bus
-        self._serve_hub = serve_hub and isinstance(bus, HubBus)
-        # CanHub.serve while the loop thread serves the hub's sockets (serve_hub), else None.
+        # The hub the loop thread serves while it runs (serve_hub), and CanHub.serve meanwhile.
+        self._hub: CanHub | None = bus.hub if serve_hub and isinstance(bus, HubBus) else None
         self._serve: Callable[[float], None] | None = None
         self._period = 1.0 / config.cycle_rate
         self._max_lag = self._period if max_lag is None else max_lag
@@ -663,7 +663,7 @@ class SimBridgeRunner:
         lockstep = self._lockstep
         min_gap = self._min_gap
         stall = StallDump()
-        hub = self.bus.hub if self._serve_hub and isinstance(self.bus, HubBus) else None
+        hub = self._hub
         try:
             if hub is not None and hub.running:
                 try:
