@@ -26,6 +26,9 @@ actuator_driver:
     missed_cycle_limit: 3        # consecutive cycles without an actuator's feedback: actuator fault
     feedback_timeout: 0.05       # [s] total feedback silence: fault. One pair missing for 3 cycles is caught
                                  # frame by frame; this covers silence, sized above the simulator's stalls
+    host_stall_threshold: 0.02   # [s] a longer gap between two turns of the receive thread (normally 1 ms) is
+                                 # the host frozen or starved, not the bridge silent: left out of that silence
+                                 # (counted as host_stalls; the bridge's own 20 ms watchdog still acts)
     heartbeat_timeout: 0.5       # [s] heartbeat age reported as lost (warning)
     enable_timeout: 0.2          # [s] after enabling, the feedback must show all four drives on this soon;
                                  # once it has, a drive reported off is a fault (the bridge stopped obeying)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Sequence
@@ -138,7 +139,13 @@ def test_config_from_hardware_yaml(config: ActuatorDriverConfig) -> None:
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("command_timeout", 0.0), ("velocity_cutoff", -1.0), ("bad_frame_limit", 0), ("cycle_rate", math.nan)],
+    [
+        ("command_timeout", 0.0),
+        ("velocity_cutoff", -1.0),
+        ("bad_frame_limit", 0),
+        ("cycle_rate", math.nan),
+        ("host_stall_threshold", 0.0),
+    ],
 )
 def test_config_rejects_bad_values(config: ActuatorDriverConfig, field: str, value: float) -> None:
     kwargs = {f: getattr(config, f) for f in config.__dataclass_fields__}
@@ -582,15 +589,87 @@ def test_counter_gap_of_one_is_counted_only(bridge: Bridge) -> None:
     assert snap.counter_gaps == 2 and bridge.core.mode is DriverMode.ENABLED
 
 
+def ticks(bridge: Bridge, until: float, step: float = DT) -> None:
+    """Tick the core every ``step`` [s] (the receive thread's idle period) up to ``until``."""
+    while bridge.now + step <= until + 1e-12:
+        bridge.now += step
+        bridge.core.on_tick(bridge.now)
+
+
 def test_silence_times_out_into_fault(bridge: Bridge, config: ActuatorDriverConfig) -> None:
     enabled_bridge(bridge)
-    bridge.core.on_tick(bridge.now + 0.5 * config.feedback_timeout)
+    start = bridge.now
+    ticks(bridge, start + 0.5 * config.feedback_timeout)
     assert bridge.core.mode is DriverMode.ENABLED  # late, not yet silent
-    bridge.core.on_tick(bridge.now + 1.1 * config.feedback_timeout)
+    ticks(bridge, start + 1.1 * config.feedback_timeout)
     assert bridge.core.mode is DriverMode.FAULT
     command = bridge.core.safe_command()  # what the node sends at once on the fault
     assert not any(command.enabled) and command.torques == (0.0,) * 4
     assert all(a.faults & ActuatorFault.NO_FEEDBACK for a in bridge.core.snapshot(bridge.now).actuators)
+    assert bridge.core.snapshot(bridge.now).host_stalls == 0  # ticked all along: no stall
+
+
+def test_a_host_stall_is_not_the_bridges_silence(bridge: Bridge, config: ActuatorDriverConfig) -> None:
+    """The whole machine froze for twice ``feedback_timeout``: the driver did not run, so
+    it cannot blame the bridge; the feedback that comes right after keeps it enabled."""
+    enabled_bridge(bridge)
+    stall = 2.0 * config.feedback_timeout
+    bridge.now += stall
+    bridge.core.on_tick(bridge.now)
+    assert bridge.core.mode is DriverMode.ENABLED
+    bridge.run(3)
+    snap = bridge.core.snapshot(bridge.now)
+    assert bridge.core.mode is DriverMode.ENABLED
+    assert snap.host_stalls == 1 and snap.longest_host_stall == pytest.approx(stall)
+
+
+def test_after_a_host_stall_the_silence_while_awake_still_faults(
+    bridge: Bridge, config: ActuatorDriverConfig
+) -> None:
+    """Silence before and after the stall adds up: the fault comes once the driver has
+    listened for ``feedback_timeout`` in all, not earlier and not never."""
+    enabled_bridge(bridge)
+    timeout = config.feedback_timeout
+    start = bridge.now
+    ticks(bridge, start + 0.4 * timeout)  # awake, silent
+    bridge.now += 3.0 * timeout  # frozen
+    bridge.core.on_tick(bridge.now)
+    resumed = bridge.now
+    ticks(bridge, resumed + 0.5 * timeout)  # 0.9 of the timeout awake and silent
+    assert bridge.core.mode is DriverMode.ENABLED, bridge.core.fault_reason
+    ticks(bridge, resumed + 0.7 * timeout)  # 1.1 of it
+    assert bridge.core.mode is DriverMode.FAULT
+    assert "NO_FEEDBACK" in bridge.core.fault_reason
+
+
+def test_without_a_bus_the_slow_turns_are_no_stall(bridge: Bridge, config: ActuatorDriverConfig) -> None:
+    """While the bus is lost the receive thread turns every 10 ms or more on purpose:
+    that silence is real and counts in full, and the first turn back is no stall."""
+    enabled_bridge(bridge)
+    start = bridge.now
+    while bridge.now < start + 1.1 * config.feedback_timeout:
+        bridge.now += 2.0 * config.host_stall_threshold
+        bridge.core.on_tick(bridge.now, listening=False)
+    assert bridge.core.mode is DriverMode.FAULT and "NO_FEEDBACK" in bridge.core.fault_reason
+    bridge.now += 2.0 * config.host_stall_threshold
+    bridge.core.on_tick(bridge.now)  # the bus is back
+    assert bridge.core.snapshot(bridge.now).host_stalls == 0
+
+
+def test_a_gap_up_to_the_stall_threshold_counts_as_silence(
+    config: ActuatorDriverConfig,
+) -> None:
+    """Ticks ``host_stall_threshold`` apart are a slow driver, not a stall: the whole
+    silence counts."""
+    core = ActuatorDriverCore(dataclasses.replace(config, host_stall_threshold=0.02))
+    bridge = Bridge(core)
+    bridge.heartbeat(BridgeState.READY)
+    bridge.run(3)
+    enabled_bridge(bridge)
+    start = bridge.now
+    ticks(bridge, start + 3 * 0.02, step=0.0199)  # 60 ms > feedback_timeout, in gaps under 20 ms
+    assert core.mode is DriverMode.FAULT
+    assert core.snapshot(bridge.now).host_stalls == 0
 
 
 # ---------------------------------------------------------------- pot faults

@@ -224,9 +224,17 @@ class ActuatorDriverConfig:
         jump_tolerance: [rad] allowance on top of ``max_joint_speed * dt`` (pot noise).
         bad_frame_limit: consecutive bad frames of one feedback identifier that fault its actuators.
         missed_cycle_limit: consecutive cycles without a pair's feedback that fault its actuators.
-        feedback_timeout: [s] no feedback of a pair for this long faults its actuators.
+        feedback_timeout: [s] no feedback of a pair for this long faults its actuators,
+            counted only while the driver runs (see ``host_stall_threshold``).
+        host_stall_threshold: [s] a gap this long between two turns of the driver (frames
+            or ticks, normally 1 ms apart) is the host's stall, not the bridge's silence:
+            the driver could not listen, so the gap is not counted against
+            ``feedback_timeout`` (counted in ``host_stalls`` instead). A frozen host cannot
+            fault the bridge for it; the bridge's own command watchdog still turns the
+            drives off when the commands stopped for real, and the driver latches that.
         heartbeat_timeout: [s] no heartbeat for this long is reported (warning, not a fault).
-        enable_timeout: [s] the feedback must show all four drives on this soon after enabling.
+        enable_timeout: [s] the feedback must show all four drives on this soon after enabling
+            (host stalls left out, as for ``feedback_timeout``).
         torque_slew_limit: [N*m per cycle] largest change of an actuator's applied torque
             from one command frame to the next while enabled.
 
@@ -245,6 +253,7 @@ class ActuatorDriverConfig:
     bad_frame_limit: int = 3
     missed_cycle_limit: int = 3
     feedback_timeout: float = 0.05
+    host_stall_threshold: float = 0.02
     heartbeat_timeout: float = 0.5
     enable_timeout: float = 0.2
     torque_slew_limit: float = 0.5
@@ -263,6 +272,7 @@ class ActuatorDriverConfig:
             "command_timeout",
             "max_joint_speed",
             "feedback_timeout",
+            "host_stall_threshold",
             "heartbeat_timeout",
             "enable_timeout",
             "torque_slew_limit",
@@ -302,6 +312,7 @@ class ActuatorDriverConfig:
                     "bad_frame_limit",
                     "missed_cycle_limit",
                     "feedback_timeout",
+                    "host_stall_threshold",
                     "heartbeat_timeout",
                     "enable_timeout",
                     "torque_slew_limit",
@@ -453,6 +464,9 @@ class DriverSnapshot:
             driver was in step and the only sender (commands of another node).
         slew_limited: command frames in which ``torque_slew_limit`` held a torque back.
         commands_over_limit: effort commands beyond ``torque_limit`` (rejected-and-clamped).
+        host_stalls: gaps between two turns of the driver longer than
+            ``host_stall_threshold`` (the host did not run it), not counted as feedback silence.
+        longest_host_stall: [s] the longest such gap since the start.
     """
 
     mode: DriverMode
@@ -490,6 +504,8 @@ class DriverSnapshot:
     foreign_counter_errors: int = 0
     slew_limited: int = 0
     commands_over_limit: int = 0
+    host_stalls: int = 0
+    longest_host_stall: float = 0.0
 
 
 class CycleController(Protocol):
@@ -573,6 +589,8 @@ class _Counters:
     foreign_counter_errors: int = 0
     slew_limited: int = 0
     commands_over_limit: int = 0
+    host_stalls: int = 0
+    longest_host_stall: float = 0.0
 
 
 class ActuatorDriverCore:
@@ -635,6 +653,8 @@ class ActuatorDriverCore:
         """Command frames made (:meth:`next_command`, :meth:`safe_command`), for the sync."""
         self._sync_until_sent = COUNTER_SYNC_COMMANDS
         self._foreign_time: float | None = None
+        self._last_turn: float | None = None
+        """[s] monotonic time of the last frame or tick handed to the core."""
 
     # ------------------------------------------------------------------ mode
     @property
@@ -946,6 +966,7 @@ class ActuatorDriverCore:
         """
         counters = self._counters
         counters.frames_received += 1
+        self._turn(now)
         if can_id == TORQUE_COMMAND_ID:
             self._on_foreign_command(data, now)
             return None
@@ -1236,7 +1257,28 @@ class ActuatorDriverCore:
         )
 
     # ----------------------------------------------------------------- ticks
-    def on_tick(self, now: float) -> None:
+    def _turn(self, now: float) -> None:
+        """One turn of the driver at ``now`` [s, monotonic]: a gap since the previous
+        turn beyond ``host_stall_threshold`` is a host stall, taken out of every pair's
+        silence and of the wait for the drives after enabling (those start times move on
+        by the gap, never past ``now``)."""
+        last = self._last_turn
+        self._last_turn = now
+        if last is None:
+            return
+        gap = now - last
+        if gap <= self.config.host_stall_threshold:
+            return
+        counters = self._counters
+        counters.host_stalls += 1
+        counters.longest_host_stall = max(counters.longest_host_stall, gap)
+        for pair in self._pairs:
+            if pair.last_rx is not None:
+                pair.last_rx = min(now, pair.last_rx + gap)
+        if self._enabled_since is not None:
+            self._enabled_since = min(now, self._enabled_since + gap)
+
+    def on_tick(self, now: float, listening: bool = True) -> None:
         """Time-based checks, called between frames (when none is waiting).
 
         A pair silent for longer than ``feedback_timeout`` faults its actuators; drives
@@ -1247,9 +1289,19 @@ class ActuatorDriverCore:
         the last command (a zero-order hold, as between two cycles); the command timeout
         and the feedback faults bound how long.
 
+        The silence is counted only while the driver ran: a gap between two of its
+        turns longer than ``host_stall_threshold`` (a frozen or starved host) is left out.
+
         Args:
             now: [s] monotonic time.
+            listening: the driver has a bus to listen on. ``False`` (the bus is lost, the
+                turns slow down on purpose): the silence counts in full, and the first turn
+                after the bus is back is no stall.
         """
+        if listening:
+            self._turn(now)
+        else:
+            self._last_turn = None
         for pair_index, pair in enumerate(self._pairs):
             if pair.last_rx is not None and now - pair.last_rx > self.config.feedback_timeout:
                 for index in (2 * pair_index, 2 * pair_index + 1):
@@ -1339,6 +1391,8 @@ class ActuatorDriverCore:
             foreign_counter_errors=counters.foreign_counter_errors,
             slew_limited=counters.slew_limited,
             commands_over_limit=counters.commands_over_limit,
+            host_stalls=counters.host_stalls,
+            longest_host_stall=counters.longest_host_stall,
             command_stale=self._command_time is None
             or now - self._command_time > self.config.command_timeout,
             applied=self._applied,

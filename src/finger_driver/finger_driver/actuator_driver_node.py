@@ -163,6 +163,15 @@ DRIVER_PARAMS: tuple[ParamSpec, ...] = (
         10.0,
     ),
     ParamSpec(
+        "host_stall_threshold",
+        "double",
+        0.02,
+        "[s] a longer gap between two turns of the receive thread is the host's stall, left out of"
+        " the feedback silence",
+        0.002,
+        1.0,
+    ),
+    ParamSpec(
         "enable_timeout", "double", 0.2, "[s] all drives must show on this soon after enabling", 0.001, 10.0
     ),
     ParamSpec("heartbeat_timeout", "double", 0.5, "[s] heartbeat age reported as lost (warning)", 0.01, 10.0),
@@ -616,7 +625,8 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             if core is None:
                 return
             before = core.mode
-            core.on_tick(now)
+            pump = self._pump
+            core.on_tick(now, listening=pump is not None and pump.connected)
             self._after(before, now)
         for _, idle, _ in self._listeners:
             idle(now)

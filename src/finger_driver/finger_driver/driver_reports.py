@@ -217,6 +217,8 @@ def actuator_reports(
                 ("cycles", str(snap.cycles)),
                 ("incomplete_cycles", str(snap.incomplete_cycles)),
                 ("superseded_cycles", str(snap.superseded_cycles)),
+                ("host_stalls", str(snap.host_stalls)),
+                ("longest_host_stall_ms", _ms(snap.longest_host_stall)),
                 ("period_mean_ms", _ms(snap.cycle_period_mean)),
                 ("period_max_ms", _ms(snap.cycle_period_max)),
                 ("frame_time_mean_ms", _ms(timing.frame_mean)),
