@@ -1,7 +1,6 @@
 """Workspace-wide test set-up.
 
-* Every ROS process a test starts keeps DDS discovery on localhost, talks over
-  loopback UDP only (``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``), and uses
+* Every ROS process a test starts keeps DDS discovery on localhost and uses
   this test session's own ROS domain (``FINGER_TEST_DOMAIN_ID``, else one claimed
   for the session with :func:`finger_control.domain_claim.claim_domain`, which
   ``finger-stack`` uses too), so parallel runs and other users never see each other.
@@ -25,11 +24,6 @@ REPO = Path(__file__).resolve().parent.parent
 SRC_PATHS = [str(REPO / "src" / pkg) for pkg in ("finger_control", "finger_driver", "finger_sim")]
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-# Fast DDS over loopback UDP only, not its shared-memory transport: with it, a test's own
-# service client now and then never matched its server in the same process for 20 s
-# (2 of 5 full runs, the tests of the actuator driver node), and every participant left
-# files in /dev/shm. The stack itself keeps Fast DDS's default transports.
-os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
 if os.environ.get("FINGER_TEST_DOMAIN_ID"):
     os.environ["ROS_DOMAIN_ID"] = os.environ["FINGER_TEST_DOMAIN_ID"]
 else:

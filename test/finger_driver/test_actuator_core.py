@@ -626,20 +626,79 @@ def test_a_host_stall_is_not_the_bridges_silence(bridge: Bridge, config: Actuato
 def test_after_a_host_stall_the_silence_while_awake_still_faults(
     bridge: Bridge, config: ActuatorDriverConfig
 ) -> None:
-    """Silence before and after the stall adds up: the fault comes once the driver has
-    listened for ``feedback_timeout`` in all, not earlier and not never."""
+    """Silence before the stall, the stall's first ``host_stall_threshold`` and the
+    silence after it add up: the fault comes once they reach ``feedback_timeout``, not
+    earlier and not never."""
     enabled_bridge(bridge)
-    timeout = config.feedback_timeout
+    timeout, threshold = config.feedback_timeout, config.host_stall_threshold
     start = bridge.now
-    ticks(bridge, start + 0.4 * timeout)  # awake, silent
-    bridge.now += 3.0 * timeout  # frozen
+    before = 0.2 * timeout
+    ticks(bridge, start + before)  # awake, silent
+    bridge.now += 3.0 * timeout  # frozen: counts as the threshold only
     bridge.core.on_tick(bridge.now)
     resumed = bridge.now
-    ticks(bridge, resumed + 0.5 * timeout)  # 0.9 of the timeout awake and silent
+    left = timeout - before - threshold
+    assert left > 0.01
+    ticks(bridge, resumed + left - 0.005)
     assert bridge.core.mode is DriverMode.ENABLED, bridge.core.fault_reason
-    ticks(bridge, resumed + 0.7 * timeout)  # 1.1 of it
+    ticks(bridge, resumed + left + 0.005)
     assert bridge.core.mode is DriverMode.FAULT
     assert "NO_FEEDBACK" in bridge.core.fault_reason
+
+
+def test_turns_regularly_beyond_the_threshold_still_fault(config: ActuatorDriverConfig) -> None:
+    """A thread that turns only every 20 ms (threshold 5 ms) takes each gap for a stall,
+    but every gap still adds the threshold: the silent bridge faults, later."""
+    core = ActuatorDriverCore(dataclasses.replace(config, host_stall_threshold=0.005))
+    bridge = enabled_bridge(_ready_bridge(core))
+    start = bridge.now
+    ticks(bridge, start + 0.5 * config.feedback_timeout / 0.005 * 0.02, step=0.02)
+    assert core.snapshot(bridge.now).host_stalls > 0
+    assert core.mode is DriverMode.ENABLED  # half the budget: 5 ms of each 20 ms gap
+    ticks(bridge, start + 1.2 * config.feedback_timeout / 0.005 * 0.02, step=0.02)
+    assert core.mode is DriverMode.FAULT and "NO_FEEDBACK" in core.fault_reason
+
+
+def test_a_host_stall_is_left_out_of_the_wait_for_the_drives(
+    bridge: Bridge, config: ActuatorDriverConfig
+) -> None:
+    """The drives must show on ``enable_timeout`` after enabling, counted while the
+    driver runs (this test bridge never reports them on)."""
+    enabled = bridge.now
+    enabled_bridge(bridge)
+    while bridge.now < enabled + 0.5 * config.enable_timeout:
+        bridge.cycle()
+    awake = bridge.now - enabled  # counted so far (to within a cycle)
+    bridge.now += 2.0 * config.enable_timeout  # frozen: counts as the threshold only
+    bridge.cycle()
+    assert bridge.core.snapshot(bridge.now).host_stalls == 1
+    left = config.enable_timeout - awake - config.host_stall_threshold
+    resumed = bridge.now
+    while bridge.now < resumed + left - 0.01:
+        bridge.cycle()
+        bridge.core.on_tick(bridge.now)
+    assert bridge.core.mode is DriverMode.ENABLED, bridge.core.fault_reason
+    while bridge.now < resumed + left + 0.01:
+        bridge.cycle()
+        bridge.core.on_tick(bridge.now)
+    assert bridge.core.mode is DriverMode.FAULT and "DRIVE_OFF" in bridge.core.fault_reason
+
+
+def test_an_older_time_is_no_turn(bridge: Bridge) -> None:
+    """A call with a time before the last turn's (another thread's clock reading) neither
+    moves the turn clock back nor makes the next gap look like a stall."""
+    enabled_bridge(bridge)
+    bridge.core.on_tick(bridge.now)
+    bridge.core.on_tick(bridge.now - 0.05)
+    bridge.core.on_tick(bridge.now + 0.001)
+    assert bridge.core.snapshot(bridge.now).host_stalls == 0
+
+
+def _ready_bridge(core: ActuatorDriverCore) -> Bridge:
+    bridge = Bridge(core)
+    bridge.heartbeat(BridgeState.READY)
+    bridge.run(3)
+    return bridge
 
 
 def test_without_a_bus_the_slow_turns_are_no_stall(bridge: Bridge, config: ActuatorDriverConfig) -> None:
@@ -659,15 +718,12 @@ def test_without_a_bus_the_slow_turns_are_no_stall(bridge: Bridge, config: Actua
 def test_a_gap_up_to_the_stall_threshold_counts_as_silence(
     config: ActuatorDriverConfig,
 ) -> None:
-    """Ticks ``host_stall_threshold`` apart are a slow driver, not a stall: the whole
-    silence counts."""
-    core = ActuatorDriverCore(dataclasses.replace(config, host_stall_threshold=0.02))
-    bridge = Bridge(core)
-    bridge.heartbeat(BridgeState.READY)
-    bridge.run(3)
-    enabled_bridge(bridge)
+    """Ticks just under ``host_stall_threshold`` apart (30 ms here, not the default) are a
+    slow driver, not a stall: the whole silence counts."""
+    core = ActuatorDriverCore(dataclasses.replace(config, host_stall_threshold=0.03))
+    bridge = enabled_bridge(_ready_bridge(core))
     start = bridge.now
-    ticks(bridge, start + 3 * 0.02, step=0.0199)  # 60 ms > feedback_timeout, in gaps under 20 ms
+    ticks(bridge, start + 3 * 0.029, step=0.029)  # 87 ms > feedback_timeout, in gaps under 30 ms
     assert core.mode is DriverMode.FAULT
     assert core.snapshot(bridge.now).host_stalls == 0
 

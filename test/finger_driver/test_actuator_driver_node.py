@@ -644,6 +644,14 @@ def test_parameters_validated_as_a_whole_and_applied(rig: Rig) -> None:
     result = rig.driver.set_parameters([Parameter("command_timeout", value=0.2)])
     assert result[0].successful
     assert rig.driver._core is not None and rig.driver._core.config.command_timeout == 0.2
+    # A stall threshold near the receive timeout would take every wait for frames for a
+    # stall: refused, whichever of the two changes.
+    result = rig.driver.set_parameters([Parameter("host_stall_threshold", value=0.004)])
+    assert not result[0].successful and "idle_period" in result[0].reason
+    result = rig.driver.set_parameters([Parameter("idle_period", value=0.01)])
+    assert not result[0].successful and "host_stall_threshold" in result[0].reason
+    result = rig.driver.set_parameters([Parameter("host_stall_threshold", value=0.03)])
+    assert result[0].successful and rig.driver._core.config.host_stall_threshold == 0.03
 
 
 def run_until_logged(command: list[str], text: str, timeout: float = 20.0) -> tuple[bool, int]:

@@ -226,12 +226,15 @@ class ActuatorDriverConfig:
         missed_cycle_limit: consecutive cycles without a pair's feedback that fault its actuators.
         feedback_timeout: [s] no feedback of a pair for this long faults its actuators,
             counted only while the driver runs (see ``host_stall_threshold``).
-        host_stall_threshold: [s] a gap this long between two turns of the driver (frames
-            or ticks, normally 1 ms apart) is the host's stall, not the bridge's silence:
-            the driver could not listen, so the gap is not counted against
-            ``feedback_timeout`` (counted in ``host_stalls`` instead). A frozen host cannot
-            fault the bridge for it; the bridge's own command watchdog still turns the
-            drives off when the commands stopped for real, and the driver latches that.
+        host_stall_threshold: [s] a gap longer than this between two turns of the driver
+            (frames or ticks, normally ``idle_period`` = 1 ms apart) is the host's stall,
+            not the bridge's silence: the driver could not listen, so the gap beyond the
+            threshold is not counted against ``feedback_timeout`` (counted in
+            ``host_stalls`` instead). A frozen host cannot fault the bridge for it; the
+            bridge's own command watchdog still turns the drives off when the commands
+            stopped for real, and the driver latches that. Keep it well above the receive
+            timeout (the node requires at least 5 x ``idle_period``): a wait for frames is
+            listening, not a stall.
         heartbeat_timeout: [s] no heartbeat for this long is reported (warning, not a fault).
         enable_timeout: [s] the feedback must show all four drives on this soon after enabling
             (host stalls left out, as for ``feedback_timeout``).
@@ -1258,25 +1261,31 @@ class ActuatorDriverCore:
 
     # ----------------------------------------------------------------- ticks
     def _turn(self, now: float) -> None:
-        """One turn of the driver at ``now`` [s, monotonic]: a gap since the previous
-        turn beyond ``host_stall_threshold`` is a host stall, taken out of every pair's
-        silence and of the wait for the drives after enabling (those start times move on
-        by the gap, never past ``now``)."""
+        """One turn of the driver at ``now`` [s, monotonic]. A gap since the previous turn
+        longer than ``host_stall_threshold`` is a host stall: its part beyond the threshold
+        is taken out of every pair's silence and of the wait for the drives after enabling
+        (those start times move on by it, never past ``now``). The threshold itself still
+        counts, so turns that come regularly further apart than it (a misconfigured or
+        starved thread) still add up to a fault, only later."""
         last = self._last_turn
+        if last is not None and now < last:
+            return  # an older time (another caller's clock reading): no turn, no gap
         self._last_turn = now
         if last is None:
             return
         gap = now - last
-        if gap <= self.config.host_stall_threshold:
+        threshold = self.config.host_stall_threshold
+        if gap <= threshold:
             return
         counters = self._counters
         counters.host_stalls += 1
         counters.longest_host_stall = max(counters.longest_host_stall, gap)
+        credit = gap - threshold
         for pair in self._pairs:
             if pair.last_rx is not None:
-                pair.last_rx = min(now, pair.last_rx + gap)
+                pair.last_rx = min(now, pair.last_rx + credit)
         if self._enabled_since is not None:
-            self._enabled_since = min(now, self._enabled_since + gap)
+            self._enabled_since = min(now, self._enabled_since + credit)
 
     def on_tick(self, now: float, listening: bool = True) -> None:
         """Time-based checks, called between frames (when none is waiting).

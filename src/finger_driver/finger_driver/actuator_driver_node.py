@@ -217,10 +217,33 @@ def _residual_function(params: Mapping[str, Any]) -> Any:
         return None
 
 
+STALL_THRESHOLD_IDLE_FACTOR = 5.0
+"""``host_stall_threshold`` must be at least this many ``idle_period``: a receive wait
+that ends on its timeout is listening, not a stall."""
+
+
+def driver_config(params: Mapping[str, Any]) -> ActuatorDriverConfig:
+    """The core's configuration from a full parameter set, with the node's own cross-check
+    (``host_stall_threshold`` against ``idle_period``, which the core does not see).
+
+    Raises:
+        DriverConfigError: a value is missing or invalid.
+    """
+    config = ActuatorDriverConfig.from_params(params)
+    idle = float(params.get("idle_period", 0.001))
+    if config.host_stall_threshold < STALL_THRESHOLD_IDLE_FACTOR * idle:
+        raise DriverConfigError(
+            f"host_stall_threshold ({config.host_stall_threshold:g} s) must be at least "
+            f"{STALL_THRESHOLD_IDLE_FACTOR:g} x idle_period ({idle:g} s): a wait for frames is "
+            "listening, not a host stall"
+        )
+    return config
+
+
 def validate_params(params: Mapping[str, Any]) -> str | None:
     """Why a full parameter set is unacceptable, or ``None`` (no side effects)."""
     try:
-        ActuatorDriverConfig.from_params(params)
+        driver_config(params)
     except DriverConfigError as err:
         return str(err)
     return None
@@ -366,7 +389,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         """Open the bus and wait for the bridge and all four actuators."""
         params = values(self, ALL_PARAMS)
         try:
-            config = ActuatorDriverConfig.from_params(params)
+            config = driver_config(params)
         except DriverConfigError as err:
             self.get_logger().error(f"configure: {err} (pass config/hardware.yaml as a params file)")
             return TransitionCallbackReturn.FAILURE
@@ -505,7 +528,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
     # ----------------------------------------------------------- parameters
     def _apply_params(self, params: Mapping[str, Any]) -> None:
         """Post-set: the driver limits apply at once; bus parameters at the next configure."""
-        config = ActuatorDriverConfig.from_params(params)
+        config = driver_config(params)
         with self._lock:
             if self._core is not None:
                 self._core.config = config
