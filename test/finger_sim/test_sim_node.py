@@ -137,6 +137,30 @@ def test_ground_truth_topics_and_diagnostics(sim: Any, spin_until: Any) -> None:
     assert bridge is not None and bridge["boot_count"] == "1"
 
 
+def test_a_context_shut_down_under_the_running_loop_stops_nothing(sim: Any, spin_until: Any) -> None:
+    """SIGINT shuts rclpy down (its handler) before ``destroy_node`` stops the loop thread:
+    the ground truth published meanwhile is dropped, and the loop neither dies nor logs an
+    error with a traceback."""
+    import threading
+
+    import rclpy
+
+    node, probe, executor = sim
+    assert spin_until(executor, lambda: bool(probe.joints))
+    rclpy.try_shutdown(context=node.context)
+    passed = threading.Event()
+    count = [0]
+
+    def after(runner: Any) -> None:
+        count[0] += 1
+        if count[0] > 3 * node._truth_every:  # at least two ground-truth publications due
+            passed.set()
+
+    node.runner.add_cycle_hook(after)
+    assert passed.wait(5.0), "the loop stopped stepping"
+    assert node.runner.running and node.runner.error is None, node.runner.error
+
+
 def test_external_wrench_reaches_the_plant(sim: Any, spin_until: Any) -> None:
     node, probe, executor = sim
     message = WrenchStamped()

@@ -556,15 +556,21 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
         if cycle == self._last_truth_cycle or cycle % self._truth_every:
             return
         self._last_truth_cycle = cycle
-        sim_stamp = None
-        if self._clock_pub is not None:
-            sim_stamp = Time(nanoseconds=round(runner.plant.time * 1e9)).to_msg()
-            clock = Clock()
-            clock.clock = sim_stamp
-            self._clock_pub.publish(clock)
-            if runner.frozen:
-                return  # nothing moves before the lock step starts
-        self._publish_truth(sim_stamp)
+        try:
+            sim_stamp = None
+            if self._clock_pub is not None:
+                sim_stamp = Time(nanoseconds=round(runner.plant.time * 1e9)).to_msg()
+                clock = Clock()
+                clock.clock = sim_stamp
+                self._clock_pub.publish(clock)
+                if runner.frozen:
+                    return  # nothing moves before the lock step starts
+            self._publish_truth(sim_stamp)
+        except RuntimeError:  # rclpy's RCLError: the context is invalid
+            if self.context.ok():
+                raise
+            # SIGINT shut rclpy down before the node stopped this thread (destroy_node
+            # does, next): the publication is dropped, the loop goes on until then.
 
     def _publish_truth(self, sim_stamp: Any = None) -> None:
         truth = self.runner.ground_truth()
