@@ -161,6 +161,20 @@ def test_a_context_shut_down_under_the_running_loop_stops_nothing(sim: Any, spin
     assert node.runner.running and node.runner.error is None, node.runner.error
 
 
+def test_a_publication_error_with_a_live_context_stops_the_loop(sim: Any, spin_until: Any) -> None:
+    """The shutdown case above must not swallow a real error: with the context up, a
+    failing publication stops the loop and is kept as its error."""
+    node, probe, executor = sim
+    assert spin_until(executor, lambda: bool(probe.joints))
+
+    def broken(sim_stamp: Any = None) -> None:
+        raise RuntimeError("publisher broke")
+
+    node._publish_truth = broken
+    assert spin_until(executor, lambda: node.runner.error is not None, timeout=5.0)
+    assert "publisher broke" in str(node.runner.error)
+
+
 def test_external_wrench_reaches_the_plant(sim: Any, spin_until: Any) -> None:
     node, probe, executor = sim
     message = WrenchStamped()

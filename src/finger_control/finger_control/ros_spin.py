@@ -57,7 +57,7 @@ def spin_until_shutdown(
             except ExternalShutdownException:
                 return
             except RuntimeError:  # rclpy's RCLError derives from RuntimeError
-                if _shutting_down(context):
+                if shutting_down(context):
                     return
                 raise
     finally:
@@ -87,11 +87,12 @@ def take_waiting(
 
 
 SHUTDOWN_GRACE = 0.5
-"""[s] after an rclpy error in ``spin_once``, how long the context may take to report
-the shutdown that caused it before the error counts as real."""
+"""[s] after an rclpy error (in ``spin_once``, or a publication of the simulator's loop
+thread), how long the context may take to report the shutdown that caused it before the
+error counts as real."""
 
 
-def _shutting_down(context: Any, grace: float = SHUTDOWN_GRACE) -> bool:
+def shutting_down(context: Any, grace: float = SHUTDOWN_GRACE) -> bool:
     """Whether the context goes down within ``grace`` [s] (polled every 10 ms)."""
     deadline = time.monotonic() + grace
     while context.ok():

@@ -97,7 +97,7 @@ from finger_control.errors import FingerControlError
 from finger_control.node_config import CheckedParameters, check_names
 from finger_control.params_file import default_config_dir, load_params
 from finger_control.realtime import GC_PAUSES, quiet_gc, raise_priority
-from finger_control.ros_spin import run_node
+from finger_control.ros_spin import run_node, shutting_down
 from finger_driver.errors import FingerDriverError
 from finger_sim.errors import FingerSimError
 from finger_sim.faults import Fault, FaultKind, FaultSpecError, parse_faults
@@ -567,10 +567,12 @@ class SimNode(CheckedParameters, Node):  # type: ignore[misc]  # rclpy is untype
                     return  # nothing moves before the lock step starts
             self._publish_truth(sim_stamp)
         except RuntimeError:  # rclpy's RCLError: the context is invalid
-            if self.context.ok():
-                raise
             # SIGINT shut rclpy down before the node stopped this thread (destroy_node
-            # does, next): the publication is dropped, the loop goes on until then.
+            # does, next): the publication is dropped, the loop goes on until then. The
+            # context can still say ok for a moment while rcl shuts down, hence the grace;
+            # an error with a context that stays up is real and stops the loop.
+            if not shutting_down(self.context):
+                raise
 
     def _publish_truth(self, sim_stamp: Any = None) -> None:
         truth = self.runner.ground_truth()
