@@ -69,6 +69,33 @@ def test_handler_and_recv_exceptions_do_not_stop_the_loop() -> None:
     assert not pump.running
 
 
+def test_after_a_receive_error_the_pump_is_not_listening_until_a_wait_succeeds() -> None:
+    """The idle tick right after a receive error's back-off sees ``listening`` false (the
+    gap was the bus's, not a stalled host's); the next clean wait makes it true again."""
+    bus = FakeBus()
+    seen: list[bool] = []
+    holder: list[FramePump] = []
+
+    def on_idle(now: float) -> None:
+        if holder:
+            seen.append(holder[0].listening)
+
+    pump = FramePump(
+        bus,
+        on_message=lambda m, n: None,
+        on_idle=on_idle,
+        on_error=lambda e, w: None,
+        idle_period=0.001,
+        error_backoff=0.01,
+    )
+    holder.append(pump)
+    with pump:
+        assert wait_for(lambda: len(seen) >= 3) and all(seen)
+        bus.items.put(OSError("bus hiccup"))
+        assert wait_for(lambda: pump.recv_errors == 1)
+        assert wait_for(lambda: False in seen and seen[-1])
+
+
 def test_idle_runs_while_frames_keep_coming() -> None:
     bus = FakeBus()
     idles: list[float] = []

@@ -1303,9 +1303,10 @@ class ActuatorDriverCore:
 
         Args:
             now: [s] monotonic time.
-            listening: the driver has a bus to listen on. ``False`` (the bus is lost, the
-                turns slow down on purpose): the silence counts in full, and the first turn
-                after the bus is back is no stall.
+            listening: the driver's last receive wait listened (it has a bus, and no
+                receive error's back-off came before). ``False`` (the bus is lost and the
+                turns slow down on purpose, or the thread waited out a receive error): the
+                silence counts in full, and the next turn is no stall.
         """
         if listening:
             self._turn(now)

@@ -649,7 +649,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
                 return
             before = core.mode
             pump = self._pump
-            core.on_tick(now, listening=pump is not None and pump.connected)
+            core.on_tick(now, listening=pump is not None and pump.listening)
             self._after(before, now)
         for _, idle, _ in self._listeners:
             idle(now)

@@ -129,6 +129,13 @@ class FramePump:
         """Whether the pump has a bus (false between a loss and the reconnection)."""
         return self._bus is not None
 
+    @property
+    def listening(self) -> bool:
+        """Whether the thread's last receive wait listened: it has a bus and its last
+        ``recv`` did not raise (false during the back-off after a receive error, when the
+        gap before the next turn is the bus's, not a stalled host's)."""
+        return self._bus is not None and self._errors_in_row == 0
+
     def start(self) -> FramePump:
         """Start the thread (once). Returns ``self``."""
         self._thread.start()
