@@ -1283,8 +1283,9 @@ class ActuatorDriverCore:
         credit = gap - threshold
         for pair in self._pairs:
             if pair.last_rx is not None:
-                pair.last_rx = min(now, pair.last_rx + credit)
+                pair.last_rx += credit  # set at a turn (on_frame): no later than the last one
         if self._enabled_since is not None:
+            # Set by the command after a batch, which can come after the last turn.
             self._enabled_since = min(now, self._enabled_since + credit)
 
     def on_tick(self, now: float, listening: bool = True) -> None:
