@@ -613,6 +613,35 @@ def test_receive_thread_survives_a_handler_exception(rig: Rig, monkeypatch: pyte
     assert rig.fresh_diagnostics(lambda: rig.value("cycle", "handler_errors") == "3")
 
 
+def test_a_host_stall_is_counted_and_logged_once(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The receive thread stands still 60 ms in a frame handler once (the host held it
+    # off): counted as a host stall, not as the bridge's silence, and logged once.
+    core = rig.driver._core
+    assert core is not None
+    original = core.on_frame
+    calls = {"n": 0}
+
+    def stalling(can_id: int, data: bytes, now: float, defer: bool = False) -> Any:
+        calls["n"] += 1
+        if calls["n"] == 5:
+            time.sleep(0.06)
+        return original(can_id, data, now, defer)
+
+    monkeypatch.setattr(core, "on_frame", stalling)
+    assert rig.spin_until(lambda: rig.snapshot().host_stalls == 1)
+    warnings: list[str] = []
+
+    class Logger:
+        def warning(self, text: str, **_: Any) -> None:
+            warnings.append(text)
+
+    monkeypatch.setattr(rig.driver, "get_logger", Logger)
+    rig.driver.reports()
+    rig.driver.reports()  # nothing new: no second line
+    assert len(warnings) == 1 and warnings[0].startswith("1 host stall(s)"), warnings
+    assert rig.mode() is DriverMode.ENABLED  # no NO_FEEDBACK for the thread's own stall
+
+
 def test_watchdog_trip_while_enabled_is_a_fault(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
     # The bridge stops hearing the host (its frames vanish on the way): it trips its
     # watchdog, the heartbeat says so at once, and the driver latches the fault.

@@ -47,7 +47,7 @@ from finger_driver.protocol import (
 from finger_sim.bridge import CAN_ERR_BUSOFF, CAN_ERR_CRTL, BridgeConfig
 from finger_sim.can_hub import CanHub, CanHubError, HubBus
 from finger_sim.faults import Fault, FaultKind, FaultSpecError, parse_faults
-from finger_sim.sim_runner import SimBridgeRunner
+from finger_sim.sim_runner import RunnerStats, SimBridgeRunner
 
 WAIT = 5.0  # [s] longest wait for a frame to cross the transport
 
@@ -625,7 +625,6 @@ def test_a_jammed_plant_is_a_bridge_fault_until_reset(
 def test_diagnostic_reports() -> None:
     from finger_sim.bridge import BridgeStats
     from finger_sim.sim_report import ERROR, OK, WARN, diagnostic_reports
-    from finger_sim.sim_runner import RunnerStats
 
     stats = RunnerStats(100, 0.1, 0.1, 1.0, 0.99, 0, 0, 0.0001, 0.0005, 10, 300, 0)
     bridge = BridgeStats(*([0] * 12))
@@ -802,6 +801,24 @@ def test_in_real_time_the_plant_steps_right_after_the_feedback_not_on_the_answer
         assert all(e[0] == "send" for e in after[:first_step]), after[: first_step + 1]
 
 
+def _real_time_runner(config_dir: Path, bus: Any) -> SimBridgeRunner:
+    """A 1 kHz runner on ``bus`` (which it shuts down)."""
+    return SimBridgeRunner.from_config_dir(config_dir, bus, {"can.cycle_rate": 1000.0}, own_bus=True)
+
+
+def _run_until(runner: SimBridgeRunner, done: Callable[[RunnerStats], bool]) -> RunnerStats:
+    """Run ``runner`` in real time until ``done`` of its stats (or ``WAIT`` passed), shut
+    it down; its stats."""
+    try:
+        runner.start()
+        deadline = time.monotonic() + WAIT
+        while not done(runner.stats()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        runner.shutdown()
+    return runner.stats()
+
+
 class _OversleepingBus:
     """A virtual bus whose first waiting ``recv`` (a timeout above 0) from the tenth call
     on returns 0.3 s after its timeout (a loop thread that was not run when its wait
@@ -832,16 +849,8 @@ def test_a_receive_wait_that_overran_its_timeout_is_counted_and_logged(
     config_dir: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     bus = _OversleepingBus(f"oversleep-{time.monotonic_ns()}")
-    runner = SimBridgeRunner.from_config_dir(config_dir, bus, {"can.cycle_rate": 1000.0}, own_bus=True)
     with caplog.at_level("WARNING", logger="finger_sim.sim_runner"):
-        try:
-            runner.start()
-            deadline = time.monotonic() + WAIT
-            while runner.stats().overslept_receives == 0 and time.monotonic() < deadline:
-                time.sleep(0.05)
-        finally:
-            runner.shutdown()
-    stats = runner.stats()
+        stats = _run_until(_real_time_runner(config_dir, bus), lambda stats: stats.overslept_receives > 0)
     assert stats.overslept_receives == 1, stats
     assert 0.25 < stats.max_oversleep < 0.5, stats
     assert any("took" in r.getMessage() and "without one" in r.getMessage() for r in caplog.records)
@@ -873,14 +882,7 @@ class _StuckOnceBus(_OversleepingBus):
 def test_a_receive_wait_stuck_past_its_timeout_is_woken_and_the_loop_runs_on(config_dir: Path) -> None:
     bus = _StuckOnceBus(f"stuck-{time.monotonic_ns()}")
     runner = SimBridgeRunner.from_config_dir(config_dir, bus, {"can.cycle_rate": 1000.0}, own_bus=True)
-    try:
-        runner.start()
-        deadline = time.monotonic() + WAIT
-        while runner.stats().cycles < 200 and time.monotonic() < deadline:
-            time.sleep(0.05)
-    finally:
-        runner.shutdown()
-    stats = runner.stats()
+    stats = _run_until(runner, lambda stats: stats.cycles >= 200)
     assert bus.woken.is_set() and stats.woken_waits >= 1, stats
     assert stats.cycles >= 200, stats  # stuck for ever without the watchdog
 
@@ -897,3 +899,26 @@ def test_a_wake_ends_a_hub_bus_wait_with_no_frame_and_frames_still_come(hub: Can
         other.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
         message = waiting.recv(timeout=WAIT)
         assert message is not None and message.arbitration_id == 0x123
+
+
+class _StallingSendBus(_OversleepingBus):
+    """A virtual bus whose 20th ``send`` takes 40 ms (the loop thread held off its CPU)."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.calls += 1
+        if self.calls == 20:
+            time.sleep(0.04)
+        self.bus.send(msg, timeout)
+
+
+def test_a_cycle_started_late_in_real_time_is_logged(
+    config_dir: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    with caplog.at_level("WARNING", logger="finger_sim.sim_runner"):
+        runner = _real_time_runner(config_dir, _StallingSendBus(f"late-{time.monotonic_ns()}"))
+        stats = _run_until(runner, lambda stats: stats.cycles >= 100)
+    assert stats.max_lateness > 0.03, stats
+    lines = [r.getMessage() for r in caplog.records if "started" in r.getMessage()]
+    assert len(lines) == 1 and "ms late" in lines[0], lines
+    late_ms = float(lines[0].split("started ")[1].split(" ms")[0])
+    assert 30.0 < late_ms < 1e3 * stats.max_lateness + 0.1, (late_ms, stats)

@@ -115,3 +115,44 @@ def test_ft_saturation_and_forced_saturation(params: dict[str, Any]) -> None:
     np.testing.assert_allclose(np.abs(_wrench(params, counts)), ft.rated, atol=1e-3)
     ft.forced_saturation = False
     assert not ft.sample([0.0, 1.0, 0.0, 0.0, 0.0, 0.0])[1]
+
+
+def _numpy_counts(ft_params: dict[str, Any], w: np.ndarray, noise: np.ndarray) -> tuple[list[int], bool]:
+    """The sensor model of the module docstring in numpy, as a reference: the scalar sample
+    must give the same counts and flag, draw for draw."""
+    cal = np.array(ft_params["calibration"], dtype=float).reshape(6, 6)
+    cpu = np.array([ft_params["counts_per_force"]] * 3 + [ft_params["counts_per_torque"]] * 3)
+    rated = np.array([ft_params["rated_force"]] * 3 + [ft_params["rated_torque"]] * 3)
+    std = np.array([ft_params["noise_force"]] * 3 + [ft_params["noise_torque"]] * 3)
+    measured = w + np.array(ft_params["bias"]) + std * noise
+    saturated = bool(np.any(np.abs(measured) > rated))
+    counts = np.rint((cpu[:, None] * np.linalg.inv(cal)) @ np.clip(measured, -rated, rated))
+    return np.clip(counts, -32768, 32767).astype(int).tolist(), saturated
+
+
+@pytest.mark.parametrize("counts_per_force", [None, 1.0e5])
+def test_ft_sample_matches_the_numpy_model(params: dict[str, Any], counts_per_force: float | None) -> None:
+    cal = np.eye(6)
+    cal[0, 1], cal[4, 2], cal[2, 5] = 0.05, -0.01, 0.02
+    ft_params = {
+        "calibration": cal.ravel().tolist(),
+        "counts_per_force": counts_per_force or params["ft.counts_per_force"],  # 1e5: beyond int16
+        "counts_per_torque": params["ft.counts_per_torque"],
+        "rated_force": params["ft.rated_force"],
+        "rated_torque": params["ft.rated_torque"],
+        "noise_force": 0.05,
+        "noise_torque": 0.002,
+        "bias": [0.1, -0.2, 0.05, 0.001, -0.002, 0.003],
+    }
+    ft = ForceTorqueSensor(**ft_params, rng=np.random.default_rng(3))
+    draws = np.random.default_rng(3)
+    wrenches = np.random.default_rng(4).uniform(-1.5, 1.5, (400, 6)) * np.array(
+        [ft_params["rated_force"]] * 3 + [ft_params["rated_torque"]] * 3
+    )
+    flags = []
+    for w in wrenches:
+        expected = _numpy_counts(ft_params, w, draws.standard_normal(6))
+        counts, saturated = ft.sample(w.tolist())
+        assert (list(counts), saturated) == expected
+        flags.append(saturated)
+    assert 0 < sum(flags) < len(flags)  # both branches ran

@@ -281,6 +281,8 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         self._answer_time_mean = 0.0
         self._answer_time_max = 0.0
         self._publish_time_max = 0.0
+        self._host_stalls_logged = 0
+        """Host stalls already logged (:meth:`reports` logs the new ones)."""
         self._last_error_log = 0.0
         self._last_error_text = ""
         self._link = ""
@@ -812,6 +814,8 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         self._frame_time_max = 0.0
         self._answer_time_max = 0.0
         self._publish_time_max = 0.0
+        if snap is not None:
+            self._log_host_stalls(snap.host_stalls, snap.longest_host_stall)
         lifecycle = self._lifecycle + (" (deactivated by the fault)" if self._deactivated_by_fault else "")
         return actuator_reports(
             self.get_name(),
@@ -824,6 +828,20 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             heartbeat_timeout=float(self.get_parameter("heartbeat_timeout").value),
             link_lost=self._link,
         )
+
+    def _log_host_stalls(self, stalls: int, longest: float) -> None:
+        """One warning per report with new host stalls (``stalls`` counted by the core so
+        far, ``longest`` [s] since its start): the run's log then says when this process
+        stood still, which the last diagnostics before a fault may not show."""
+        if stalls < self._host_stalls_logged:  # a new core (configured again) counts afresh
+            self._host_stalls_logged = 0
+        new = stalls - self._host_stalls_logged
+        if new > 0:
+            self._host_stalls_logged = stalls
+            self.get_logger().warning(
+                f"{new} host stall(s) since the last report (the longest so far {longest * 1e3:.1f} ms): "
+                "the receive thread stood still; that time is not counted as the bridge's silence"
+            )
 
     def _publish_diag(self) -> None:
         self._diag_pub.publish(

@@ -148,14 +148,17 @@ class ForceTorqueSensor:
         except np.linalg.LinAlgError as err:
             raise SimConfigError("ft.calibration is singular") from err
         cpu = np.array([counts_per_force] * 3 + [counts_per_torque] * 3)
-        # counts = diag(cpu) @ inv(cal) @ w
-        self._to_counts = cpu[:, None] * inverse
-        self.rated = np.array([rated_force] * 3 + [rated_torque] * 3)
-        self._noise = np.array([noise_force] * 3 + [noise_torque] * 3)
-        self.bias = np.asarray(bias, dtype=float).copy()
+        # counts = diag(cpu) @ inv(cal) @ w, kept as plain rows: the sample runs once per
+        # F/T cycle on six numbers, where a plain loop is several times cheaper than
+        # numpy's calls, and more so on a cold cache (README, The simulator).
+        self._to_counts: tuple[tuple[float, ...], ...] = tuple(
+            tuple(float(v) for v in row) for row in cpu[:, None] * inverse
+        )
+        self.rated: tuple[float, ...] = (float(rated_force),) * 3 + (float(rated_torque),) * 3
+        self._noise: tuple[float, ...] = (float(noise_force),) * 3 + (float(noise_torque),) * 3
+        self.bias: list[float] = [float(v) for v in bias]
         self._rng = rng
         self.forced_saturation = False
-        self._buf = np.zeros(6)
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any], rng: np.random.Generator) -> ForceTorqueSensor:
@@ -185,15 +188,25 @@ class ForceTorqueSensor:
         Returns:
             Six int16 counts and whether the sensor is saturated.
         """
-        w = self._buf
-        w[:] = wrench
-        w += self.bias
-        w += self._noise * self._rng.standard_normal(6)
+        noise = self._rng.standard_normal(6).tolist()
+        w = [
+            wrench[i] + self.bias[i] + self._noise[i] * noise[i] for i in range(6)
+        ]
+        rated = self.rated
         if self.forced_saturation:
-            w[:] = np.where(w >= 0.0, self.rated, -self.rated)
+            w = [rated[i] if w[i] >= 0.0 else -rated[i] for i in range(6)]
             saturated = True
         else:
-            saturated = bool(np.any(np.abs(w) > self.rated))
-            np.clip(w, -self.rated, self.rated, out=w)
-        counts = np.clip(np.rint(self._to_counts @ w), INT16_MIN, INT16_MAX).astype(int).tolist()
+            saturated = False
+            for i in range(6):
+                if w[i] > rated[i]:
+                    w[i], saturated = rated[i], True
+                elif w[i] < -rated[i]:
+                    w[i], saturated = -rated[i], True
+        counts = [0, 0, 0, 0, 0, 0]
+        for i, row in enumerate(self._to_counts):
+            value = round(
+                row[0] * w[0] + row[1] * w[1] + row[2] * w[2] + row[3] * w[3] + row[4] * w[4] + row[5] * w[5]
+            )
+            counts[i] = INT16_MIN if value < INT16_MIN else INT16_MAX if value > INT16_MAX else value
         return (counts[0], counts[1], counts[2], counts[3], counts[4], counts[5]), saturated

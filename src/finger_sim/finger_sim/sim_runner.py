@@ -76,6 +76,7 @@ from finger_sim.bridge import Bridge, BridgeConfig, BridgeStats, WireFrame
 from finger_sim.can_hub import CanHub, CanHubError, HubBus
 from finger_sim.errors import FingerSimError, PlantSingularityError, SimConfigError
 from finger_sim.faults import Fault, FaultKind
+from finger_sim.log_throttle import ThrottledLog
 
 if TYPE_CHECKING:
     from finger_sim.plant import FingerPlant
@@ -94,6 +95,14 @@ WAKE_PERIOD = 0.02
 WAKE_MARGIN = 0.03
 """[s] a receive wait this far past its timeout is ended by the watchdog
 (``RunnerStats.woken_waits``)."""
+LATE_LOG_THRESHOLD = 0.01
+"""[s] in real time, a cycle that starts this late is logged (rate-limited, with its
+count): the simulator's process, or its CPU, stood still that long, and the bridge's
+frames of that time went out late. Ten 1 kHz cycles; the bridge's command watchdog is
+20 ms, the driver's feedback timeout 50 ms. A run's last diagnostics can come before
+such a stall (they go out once a second), so the log is what tells it afterwards."""
+LATE_LOG_INTERVAL = 1.0
+"""[s] shortest time between two of those lines (the others are counted in the next)."""
 
 FloatArray = NDArray[np.float64]
 
@@ -297,6 +306,7 @@ class SimBridgeRunner:
         self._overruns = 0
         self._slips = 0
         self._max_late = 0.0
+        self._late_log = ThrottledLog(LOG, LATE_LOG_INTERVAL)
         self._cost = 0.0
         self._rx = 0
         self._tx = 0
@@ -678,6 +688,14 @@ class SimBridgeRunner:
                 self._max_late = max(self._max_late, late)
                 if late > period:
                     self._overruns += 1
+                    if late > LATE_LOG_THRESHOLD and lockstep is None:
+                        self._late_log.event(
+                            "late",
+                            logging.WARNING,
+                            f"a bridge cycle started {late * 1e3:.1f} ms late "
+                            f"(wall clock {time.time():.3f} s): the simulator's process stood still "
+                            "(held off its CPU) that long, and its frames went out late",
+                        )
                 if late > self._max_lag:
                     self._slips += 1
                     deadline = now
@@ -713,6 +731,7 @@ class SimBridgeRunner:
             LOG.exception("simulation loop stopped")
         finally:
             stall.disarm()
+            self._late_log.flush()
             if self._serve is not None:
                 self._serve = None
                 assert hub is not None
