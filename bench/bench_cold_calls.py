@@ -102,7 +102,7 @@ def pieces() -> tuple[list[tuple[str, Callable[[], object]]], SimBridgeRunner]:
     shared = shared_params()
     start = (float(shared["experiment.x_start"]), float(shared["experiment.wall_y"]))
     pose = FiveBar(geometry).inverse(start)
-    measured = pose[[0, 2, 3, 4]]
+    measured = tuple(float(v) for v in pose[[0, 2, 3, 4]])  # as the node passes it
     ctl = ComplianceController(geometry, controller_settings(**CASES["joint_based+correction"]))
     now = [0.0]
 

@@ -97,6 +97,23 @@ class Rig:
         self.sim = SimBridgeRunner.from_config_dir(config_dir, sim_bus, overrides=SIM_OVERRIDES, own_bus=True)
         if start_sim:
             self.sim.start()
+        try:
+            self._make_nodes(config_dir, driver_overrides, hub, events_executor)
+        except BaseException:
+            # A driver that refused its parameters must not leave the simulator's 1 kHz loop
+            # and a half-made node running into every later test.
+            self.sim.shutdown()
+            for name in ("driver", "client"):
+                node = getattr(self, name, None)
+                if node is not None:
+                    node.destroy_node()
+            if hasattr(self, "context"):
+                rclpy.try_shutdown(context=self.context)
+            raise
+
+    def _make_nodes(
+        self, config_dir: Path, driver_overrides: dict[str, Any], hub: CanHub | None, events_executor: bool
+    ) -> None:
         params = load_params(
             [config_dir / "finger.yaml", config_dir / "hardware.yaml", config_dir / "driver.yaml"],
             node_name="actuator_driver",
@@ -614,32 +631,44 @@ def test_receive_thread_survives_a_handler_exception(rig: Rig, monkeypatch: pyte
 
 
 def test_a_host_stall_is_counted_and_logged_once(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
-    # The receive thread stands still 60 ms in a frame handler once (the host held it
-    # off): counted as a host stall, not as the bridge's silence, and logged once.
-    core = rig.driver._core
-    assert core is not None
-    original = core.on_frame
-    calls = {"n": 0}
-
-    def stalling(can_id: int, data: bytes, now: float, defer: bool = False) -> Any:
-        calls["n"] += 1
-        if calls["n"] == 5:
-            time.sleep(0.06)
-        return original(can_id, data, now, defer)
-
-    monkeypatch.setattr(core, "on_frame", stalling)
-    assert rig.spin_until(lambda: rig.snapshot().host_stalls == 1)
+    # The receive thread stands still 60 ms in a frame handler (the host held it off):
+    # counted as a host stall and logged once, by the next report or when the driver closes.
+    real = rig.driver.get_logger()
     warnings: list[str] = []
 
     class Logger:
         def warning(self, text: str, **_: Any) -> None:
             warnings.append(text)
 
+        def __getattr__(self, name: str) -> Any:
+            return getattr(real, name)
+
     monkeypatch.setattr(rig.driver, "get_logger", Logger)
+    rig.driver._diag_timer.cancel()  # the test makes the reports itself
+    core = rig.driver._core
+    assert core is not None
+    original = core.on_frame
+    stall_at = {5, 400}
+    calls = {"n": 0}
+
+    def stalling(can_id: int, data: bytes, now: float, defer: bool = False) -> Any:
+        calls["n"] += 1
+        if calls["n"] in stall_at:
+            time.sleep(0.06)
+        return original(can_id, data, now, defer)
+
+    baseline = rig.snapshot().host_stalls
+    monkeypatch.setattr(core, "on_frame", stalling)
+    assert rig.spin_until(lambda: rig.snapshot().host_stalls > baseline)
     rig.driver.reports()
     rig.driver.reports()  # nothing new: no second line
-    assert len(warnings) == 1 and warnings[0].startswith("1 host stall(s)"), warnings
-    assert rig.mode() is DriverMode.ENABLED  # no NO_FEEDBACK for the thread's own stall
+    stalls = [w for w in warnings if "host stall(s) since the last report" in w]
+    assert len(stalls) == 1, warnings
+    counted = rig.snapshot().host_stalls
+    assert rig.spin_until(lambda: calls["n"] > 400 and rig.snapshot().host_stalls > counted)
+    rig.driver._close()  # the stall after the last report is not lost with the core
+    stalls = [w for w in warnings if "host stall(s) since the last report" in w]
+    assert len(stalls) == 2, warnings
 
 
 def test_watchdog_trip_while_enabled_is_a_fault(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:

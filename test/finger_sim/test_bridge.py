@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import can
 import numpy as np
@@ -902,23 +902,37 @@ def test_a_wake_ends_a_hub_bus_wait_with_no_frame_and_frames_still_come(hub: Can
 
 
 class _StallingSendBus(_OversleepingBus):
-    """A virtual bus whose 20th ``send`` takes 40 ms (the loop thread held off its CPU)."""
+    """A virtual bus whose 100th, 200th and 300th ``send`` take 15, 60 and 20 ms (the loop
+    thread held off its CPU), and whose waits are plain."""
+
+    STALLS: ClassVar[dict[int, float]] = {100: 0.015, 200: 0.06, 300: 0.02}
+
+    def __init__(self, channel: str) -> None:
+        super().__init__(channel)
+        self.sends = 0
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self.bus.recv(timeout=timeout)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.calls += 1
-        if self.calls == 20:
-            time.sleep(0.04)
+        self.sends += 1
+        time.sleep(self.STALLS.get(self.sends, 0.0))
         self.bus.send(msg, timeout)
 
 
 def test_a_cycle_started_late_in_real_time_is_logged(
     config_dir: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
+    bus = _StallingSendBus(f"late-{time.monotonic_ns()}")
     with caplog.at_level("WARNING", logger="finger_sim.sim_runner"):
-        runner = _real_time_runner(config_dir, _StallingSendBus(f"late-{time.monotonic_ns()}"))
-        stats = _run_until(runner, lambda stats: stats.cycles >= 100)
-    assert stats.max_lateness > 0.03, stats
-    lines = [r.getMessage() for r in caplog.records if "started" in r.getMessage()]
-    assert len(lines) == 1 and "ms late" in lines[0], lines
-    late_ms = float(lines[0].split("started ")[1].split(" ms")[0])
-    assert 30.0 < late_ms < 1e3 * stats.max_lateness + 0.1, (late_ms, stats)
+        stats = _run_until(_real_time_runner(config_dir, bus), lambda stats: stats.cycles >= 500)
+    assert bus.sends > 300 and stats.max_lateness > 0.05, stats
+    late_ms = [
+        float(r.getMessage().split("started ")[1].split(" ms late")[0])
+        for r in caplog.records
+        if "ms late" in r.getMessage()
+    ]
+    # The first stall is logged at once; the two after it within the second are counted and
+    # written when the loop ends, as the worst of them (60 ms), not the last (20 ms).
+    assert len(late_ms) >= 2 and late_ms[-1] > 50.0, late_ms
+    assert max(late_ms) <= 1e3 * stats.max_lateness + 0.1, (late_ms, stats)

@@ -156,3 +156,25 @@ def test_ft_sample_matches_the_numpy_model(params: dict[str, Any], counts_per_fo
         assert (list(counts), saturated) == expected
         flags.append(saturated)
     assert 0 < sum(flags) < len(flags)  # both branches ran
+
+
+def test_ft_sample_at_the_edges(params: dict[str, Any]) -> None:
+    # Noise-free, bias-free, identity calibration, 2 counts/N: exactly rated is not
+    # saturated, a hair beyond is; half counts round to even, as numpy's rint does.
+    rated = params["ft.rated_force"]
+    ft = ForceTorqueSensor(
+        calibration=np.eye(6).ravel().tolist(),
+        counts_per_force=2.0,
+        counts_per_torque=2.0,
+        rated_force=rated,
+        rated_torque=params["ft.rated_torque"],
+        noise_force=0.0,
+        noise_torque=0.0,
+        bias=[0.0] * 6,
+        rng=np.random.default_rng(0),
+    )
+    counts, saturated = ft.sample([rated, -rated, 1.25, 0.75, -1.25, 0.0])
+    assert not saturated
+    assert counts == (round(2 * rated), -round(2 * rated), 2, 2, -2, 0)
+    assert ft.sample([rated * (1.0 + 1e-12), 0.0, 0.0, 0.0, 0.0, 0.0])[1]
+    assert ft.sample([0.0, -rated * (1.0 + 1e-12), 0.0, 0.0, 0.0, 0.0])[1]

@@ -417,6 +417,7 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             self._bus, self._core, self._bus_name = bus, core, f"{interface}:{channel}"
             self._link = ""
             self._ready.clear()
+            self._host_stalls_logged = 0  # a new core counts afresh
         self._pump = FramePump(
             bus,
             on_message=self._on_message,
@@ -517,7 +518,10 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
             pump.shutdown()
         with self._lock:
             bus, self._bus = self._bus, None
-            self._core = None
+            core, self._core = self._core, None
+            snap = None if core is None else core.snapshot(time.monotonic())
+        if snap is not None:  # the stalls since the last report, which would be lost with the core
+            self._log_host_stalls(snap.host_stalls, snap.longest_host_stall)
         if bus is not None:
             bus.shutdown()
         self._lifecycle = "unconfigured"
@@ -833,8 +837,6 @@ class ActuatorDriverNode(CheckedParameters, LifecycleNode):  # type: ignore[misc
         """One warning per report with new host stalls (``stalls`` counted by the core so
         far, ``longest`` [s] since its start): the run's log then says when this process
         stood still, which the last diagnostics before a fault may not show."""
-        if stalls < self._host_stalls_logged:  # a new core (configured again) counts afresh
-            self._host_stalls_logged = 0
         new = stalls - self._host_stalls_logged
         if new > 0:
             self._host_stalls_logged = stalls

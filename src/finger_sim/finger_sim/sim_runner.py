@@ -666,10 +666,6 @@ class SimBridgeRunner:
         boost_current_thread()  # above the node's executor when the process runs real-time
         period = self._period
         clock = time.monotonic
-        self._wall_start = clock()
-        self._sim_start = self._time
-        self._samples = [(self._wall_start, self._time)]
-        deadline = self._wall_start
         lockstep = self._lockstep
         min_gap = self._min_gap
         stall = StallDump()
@@ -677,10 +673,15 @@ class SimBridgeRunner:
         try:
             if hub is not None and hub.running:
                 try:
-                    hub.serve_here()
+                    hub.serve_here()  # waits for the hub's thread to hand over: not a late cycle
                     self._serve = hub.serve
                 except CanHubError as err:  # served elsewhere: wait on the bus's queue
                     LOG.warning("the loop thread does not serve the CAN hub: %s", err)
+            self._wall_start = clock()
+            self._sim_start = self._time
+            self._samples = [(self._wall_start, self._time)]
+            deadline = self._wall_start
+            worst_late = 0.0  # [s] the latest cycle start since the last logged line
             while not self._stop.is_set():
                 stall.arm()
                 now = clock()
@@ -689,13 +690,16 @@ class SimBridgeRunner:
                 if late > period:
                     self._overruns += 1
                     if late > LATE_LOG_THRESHOLD and lockstep is None:
-                        self._late_log.event(
+                        # The line names the worst since the last one (the others are counted).
+                        worst_late = max(worst_late, late)
+                        if self._late_log.event(
                             "late",
                             logging.WARNING,
-                            f"a bridge cycle started {late * 1e3:.1f} ms late "
+                            f"a bridge cycle started {worst_late * 1e3:.1f} ms late "
                             f"(wall clock {time.time():.3f} s): the simulator's process stood still "
                             "(held off its CPU) that long, and its frames went out late",
-                        )
+                        ):
+                            worst_late = 0.0
                 if late > self._max_lag:
                     self._slips += 1
                     deadline = now
