@@ -681,7 +681,7 @@ class SimBridgeRunner:
             self._sim_start = self._time
             self._samples = [(self._wall_start, self._time)]
             deadline = self._wall_start
-            worst_late = 0.0  # [s] the latest cycle start since the last logged line
+            worst_late, worst_at = 0.0, 0.0  # [s] the latest cycle start since the last line, and when
             while not self._stop.is_set():
                 stall.arm()
                 now = clock()
@@ -690,14 +690,16 @@ class SimBridgeRunner:
                 if late > period:
                     self._overruns += 1
                     if late > LATE_LOG_THRESHOLD and lockstep is None:
-                        # The line names the worst since the last one (the others are counted).
-                        worst_late = max(worst_late, late)
+                        # The line names the worst since the last one, and when it began (the
+                        # others are counted).
+                        if late > worst_late:
+                            worst_late, worst_at = late, time.time() - late
                         if self._late_log.event(
                             "late",
                             logging.WARNING,
-                            f"a bridge cycle started {worst_late * 1e3:.1f} ms late "
-                            f"(wall clock {time.time():.3f} s): the simulator's process stood still "
-                            "(held off its CPU) that long, and its frames went out late",
+                            f"a bridge cycle started {worst_late * 1e3:.1f} ms late (due at wall clock "
+                            f"{worst_at:.3f} s): the simulator's process stood still (held off its CPU) "
+                            "that long, and its frames went out late",
                         ):
                             worst_late = 0.0
                 if late > self._max_lag:
