@@ -26,9 +26,14 @@ compliance_controller:
       weights: [1.0, 1.0, 1.0, 1.0]  # [1] weighting M of the drives' share of the tip load, joints 1, 3, 4, 5
                                  # (seed 001 section 7.2, eq 12): a heavier drive carries less, the tip
                                  # force is kept; all equal = the springs' own torques (docs/REDUNDANCY.md)
-    velocity_cutoff: 1000.0      # [Hz] damp with the differentiated fused pose (0: use /joint_states velocities;
-                                 # a 50 Hz or even 300 Hz low-pass lagged the ~110 Hz tip mode of the plant
-                                 # without motor speed droop enough to destabilise it)
+    velocity_cutoff: 150.0       # [Hz] damp with the differentiated fused pose through this low-pass (0: use
+                                 # /joint_states velocities). On the plant with motor speed droop the loop model
+                                 # (finger_control.stability) is stable from 25 to 1000 Hz at 500 Hz and 1 kHz,
+                                 # but a lower cutoff costs stiffness range: the largest stable diagonal K falls
+                                 # 7 % from 1000 to 150 Hz, 11 % at 100 Hz. 150 Hz cut the torque's cycle-to-cycle
+                                 # jitter by 45 % against 1000 Hz in lock step (bench/bench_velocity_cutoff.py)
+                                 # and with it the wall force's peaks in real time (README, Measured). Without
+                                 # droop every cutoff is unstable.
     stiffness_pose: planned      # planned (the task's equilibrium, on the wall while pressing) | measured:
                                  # where the joint k are synthesised; measured adds G^T diag(e) dk/du under
                                  # load (3.7 % at 3 N on the sim, planned 0.1 %). Read-only.

@@ -33,7 +33,7 @@ def default_maps():  # type: ignore[no-untyped-def]
 def test_setup_reads_the_configured_loop() -> None:
     assert SETUP.model.rate == 1000.0  # can.cycle_rate
     assert SETUP.model.damping == (0.03, 0.03, 0.03, 0.03)
-    assert SETUP.model.velocity_cutoff == 1000.0
+    assert SETUP.model.velocity_cutoff == 150.0
     assert SETUP.bounds.k_min == 0.1 and SETUP.bounds.k_max == 100.0
     assert load_setup(CONFIG, rate=500.0, droop=False).model.plant.speed_droop == (0.0,) * 4
 
