@@ -29,9 +29,10 @@ compliance_controller:
     velocity_cutoff: 150.0       # [Hz] damp with the differentiated fused pose through this low-pass (0: use
                                  # /joint_states velocities). On the plant with motor speed droop the loop model
                                  # (finger_control.stability) is stable from 25 to 1000 Hz at 500 Hz and 1 kHz,
-                                 # but a lower cutoff costs stiffness range: the largest stable diagonal K falls
-                                 # 7 % from 1000 to 150 Hz, 11 % at 100 Hz. 150 Hz cut the torque's cycle-to-cycle
-                                 # jitter by 45 % against 1000 Hz in lock step (bench/bench_velocity_cutoff.py)
+                                 # but a lower cutoff costs stiffness range: the largest stable K along a wide
+                                 # diagonal falls 10 % from 1000 to 150 Hz, 16 % at 100 Hz (joint-based). 150 Hz
+                                 # cut the torque's cycle-to-cycle jitter by 45-55 % against 1000 Hz in lock step
+                                 # (bench/bench_velocity_cutoff.py)
                                  # and with it the wall force's peaks in real time (README, Measured). Without
                                  # droop every cutoff is unstable.
     stiffness_pose: planned      # planned (the task's equilibrium, on the wall while pressing) | measured:

@@ -33,8 +33,9 @@ pattern is infeasible the other sides of the joints inside are tried.
 
 Per cycle (:class:`DeadZoneGuard`, only when a torque is inside its zone:
 on the noisy pots of ``bench/bench_controller_cycle.py`` in about 40 % of
-the cycles, since the damping of the differentiated pots alone moves the
-torques by several dead zones): the problem is strictly convex on the null
+the cycles, measured with the controller's ``velocity_cutoff`` at 1000 Hz, since
+the damping of the differentiated pots alone moves the torques by several dead
+zones; 150 Hz, the default since, halves that damping noise): the problem is strictly convex on the null
 space, so the first candidate that satisfies the Karush-Kuhn-Tucker
 conditions (every bound holds, the multipliers of the active ones are >= 0)
 is the optimum; the last cycle's active set is tried first, then the single
@@ -60,7 +61,7 @@ load inside the band* whose push is smallest (remembered, so the hysteresis
 holds it; a load outside the band always keeps its sign); when none admits
 one, nothing is pushed that cycle. The bound holds the total with its damping: the
 damping of the differentiated pots carries +-0.1 N*m of noise on the
-simulator, and a bound on the load alone (damping added after, tried) left
+simulator (at a 1000 Hz ``velocity_cutoff``), and a bound on the load alone (damping added after, tried) left
 the commanded torques crossing zero with it and joint 3's gear 6 % of the
 wall task inside its backlash gap (``bench/bench_prestress.py``); the price is
 the null-space torque that cancels that noise on the joints near zero.
