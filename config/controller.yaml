@@ -32,9 +32,8 @@ compliance_controller:
                                  # but a lower cutoff costs stiffness range: the largest stable K along a wide
                                  # diagonal falls 10 % from 1000 to 150 Hz, 16 % at 100 Hz (joint-based). 150 Hz
                                  # cut the torque's cycle-to-cycle jitter by 45-55 % against 1000 Hz in lock step
-                                 # (bench/bench_velocity_cutoff.py)
-                                 # and with it the wall force's peaks in real time (README, Measured). Without
-                                 # droop every cutoff is unstable.
+                                 # (bench/bench_velocity_cutoff.py), and with it the wall force's peaks in real
+                                 # time (README, Measured). Without droop every cutoff is unstable.
     stiffness_pose: planned      # planned (the task's equilibrium, on the wall while pressing) | measured:
                                  # where the joint k are synthesised; measured adds G^T diag(e) dk/du under
                                  # load (3.7 % at 3 N on the sim, planned 0.1 %). Read-only.

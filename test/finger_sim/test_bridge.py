@@ -881,8 +881,7 @@ class _StuckOnceBus(_OversleepingBus):
 
 def test_a_receive_wait_stuck_past_its_timeout_is_woken_and_the_loop_runs_on(config_dir: Path) -> None:
     bus = _StuckOnceBus(f"stuck-{time.monotonic_ns()}")
-    runner = SimBridgeRunner.from_config_dir(config_dir, bus, {"can.cycle_rate": 1000.0}, own_bus=True)
-    stats = _run_until(runner, lambda stats: stats.cycles >= 200)
+    stats = _run_until(_real_time_runner(config_dir, bus), lambda stats: stats.cycles >= 200)
     assert bus.woken.is_set() and stats.woken_waits >= 1, stats
     assert stats.cycles >= 200, stats  # stuck for ever without the watchdog
 

@@ -35,8 +35,9 @@ Per cycle (:class:`DeadZoneGuard`, only when a torque is inside its zone:
 on the noisy pots of ``bench/bench_controller_cycle.py`` in about 40 % of
 the cycles, measured with the controller's ``velocity_cutoff`` at 1000 Hz, since
 the damping of the differentiated pots alone moves the torques by several dead
-zones; 150 Hz, the default since, halves that damping noise): the problem is strictly convex on the null
-space, so the first candidate that satisfies the Karush-Kuhn-Tucker
+zones; at 150 Hz, the default since, the torque's cycle-to-cycle jitter is about
+half as large, ``bench/bench_velocity_cutoff.py``): the problem is strictly convex
+on the null space, so the first candidate that satisfies the Karush-Kuhn-Tucker
 conditions (every bound holds, the multipliers of the active ones are >= 0)
 is the optimum; the last cycle's active set is tried first, then the single
 bounds of the joints inside, then the pairs with one of them (an optimum

@@ -189,9 +189,7 @@ class ForceTorqueSensor:
             Six int16 counts and whether the sensor is saturated.
         """
         noise = self._rng.standard_normal(6).tolist()
-        w = [
-            wrench[i] + self.bias[i] + self._noise[i] * noise[i] for i in range(6)
-        ]
+        w = [wrench[i] + self.bias[i] + self._noise[i] * noise[i] for i in range(6)]
         rated = self.rated
         if self.forced_saturation:
             w = [rated[i] if w[i] >= 0.0 else -rated[i] for i in range(6)]
