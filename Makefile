@@ -3,7 +3,12 @@
 #   make test   ruff, mypy and every test
 # Both create .venv when it is missing and install the pinned dependencies.
 
-PYTHON ?= python3
+# The interpreter .venv is made from: the system's CPython 3.11 when it can make a venv, else
+# python3 on PATH (PYTHON=... overrides; an existing .venv is kept: `make clean` to remake it).
+# Debian's /usr/bin/python3.11 has libpython linked in; a build with a shared libpython (pyenv's
+# here) costs the stack 10-15 % more CPU at 1 kHz and update() 10-25 % more (README *Installing*).
+SYSTEM_PYTHON := /usr/bin/python3.11
+PYTHON ?= $(shell $(SYSTEM_PYTHON) -c 'import venv, ensurepip' >/dev/null 2>&1 && echo $(SYSTEM_PYTHON) || echo python3)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 DEPS_STAMP := $(VENV)/.deps-installed

@@ -1079,7 +1079,7 @@ class ComplianceController:
         ctx = self._ctx
         if law.needs_trajectory:
             ctx.q, ctx.q2 = self._independent(mm, vel, q, t, suspect=fused.suspect, rates=rates)
-            ctx.traj = self._trajectory(task, t, penetration, point, phi_d)
+            ctx.traj = self._trajectory(task, t, penetration, point, qd=qd, phi_d=phi_d)
         ctx.err, ctx.rates, ctx.K, ctx.zone = err4, rates, K, settings.deadband_compensation
         plan = None
         hold_k = False
@@ -1194,35 +1194,39 @@ class ComplianceController:
         return qi, (t1, t3, w1, w3)
 
     def _trajectory(
-        self, task: HybridTask, t: float, penetration: float, point: TaskPoint, phi_d: Quad
+        self, task: HybridTask, t: float, penetration: float, point: TaskPoint, *, qd: Q5 | None, phi_d: Quad
     ) -> tuple[float, float, float, float, float, float]:
         """The task's (theta1, theta3) targets and their rates and accelerations at ``t``.
 
-        Central differences over ``TRAJECTORY_STEP`` of the inverse kinematics of the task's
-        desired tip (a known function of time; its smooth steps have continuous
-        accelerations): rates [rad/s] and accelerations [rad/s^2]; zero where the plan
-        stands still or a neighbour point is unreachable.
+        The desired tip's velocity ``u'`` [m/s] and acceleration ``u''`` [m/s^2] by central
+        differences over ``TRAJECTORY_STEP`` of the task's path (a known function of time;
+        its smooth steps have continuous accelerations), mapped to the joints by ``G``
+        (eq 30) and ``H`` (eq 35) at the desired pose ``qd``: ``theta' = G u'``,
+        ``theta'' = G u'' + u'^T H u'`` [rad/s, rad/s^2]. Two task points and one ``G, H``
+        cost less than the two further inverse kinematics of differencing the joint angles.
+        Zero where the plan stands still, or where the desired tip is unreachable (``qd``
+        None: the held targets stand still).
         """
         h = TRAJECTORY_STEP
         pm = task.point(t - h, penetration)
         pp = task.point(t + h, penetration)
+        x, y = point.x, point.y
         q1, q3 = phi_d[0], phi_d[1]
-        if pm.x == point.x and pm.y == point.y and pp.x == point.x and pp.y == point.y:
+        if qd is None or (pm.x == x and pm.y == y and pp.x == x and pp.y == y):
             return q1, q3, 0.0, 0.0, 0.0, 0.0
-        try:
-            qm = self._kin.inverse(pm.x, pm.y)
-            qp = self._kin.inverse(pp.x, pp.y)
-        except FingerKinematicsError:
-            return q1, q3, 0.0, 0.0, 0.0, 0.0
-        dm1, dm3 = _rem(qm[0] - q1, _TWO_PI), _rem(qm[2] - q3, _TWO_PI)
-        dp1, dp3 = _rem(qp[0] - q1, _TWO_PI), _rem(qp[2] - q3, _TWO_PI)
+        g, hh = self._kin.derivatives(qd)
+        vx = (pp.x - pm.x) / (2.0 * h)
+        vy = (pp.y - pm.y) / (2.0 * h)
+        ax = (pp.x - 2.0 * x + pm.x) / (h * h)
+        ay = (pp.y - 2.0 * y + pm.y) / (h * h)
+        vxx, vxy2, vyy = vx * vx, 2.0 * vx * vy, vy * vy
         return (
             q1,
             q3,
-            (dp1 - dm1) / (2.0 * h),
-            (dp3 - dm3) / (2.0 * h),
-            (dp1 + dm1) / (h * h),
-            (dp3 + dm3) / (h * h),
+            g[0] * vx + g[1] * vy,
+            g[2] * vx + g[3] * vy,
+            g[0] * ax + g[1] * ay + hh[0] * vxx + hh[1] * vxy2 + hh[2] * vyy,
+            g[2] * ax + g[3] * ay + hh[3] * vxx + hh[4] * vxy2 + hh[5] * vyy,
         )
 
     def _restart(self, tip: tuple[float, float], t: float) -> None:

@@ -38,9 +38,13 @@ is the same law on the numpy reference (:meth:`ClosedChainDynamics.terms_at`,
 weights. ``bench/bench_dynamics.py`` times ``ComplianceController.update`` at
 a median 43-44 us per law against 30 us for the joint-based scheme (165-204 us
 with the numpy law; 2-core Xeon, load average 2.3-2.7);
-``bench/bench_controller_cycle.py`` gives the p99s. Of a cycle's ~43 us, the
-law is ~12 us, the task trajectory's central differences (two inverse
-kinematics) ~8 us, the controller's common path the rest.
+``bench/bench_controller_cycle.py`` gives the p99s. Of a cycle's ~43 us there,
+the law was ~12 us, the task trajectory ~8 us (two more inverse kinematics),
+the controller's common path the rest. The trajectory now takes two task
+points and ``G``, ``H`` at the desired pose instead (:meth:`ComplianceController._trajectory`):
+on the AMD EPYC VM (Debian's Python 3.11.2) 7.0 us, where one inverse costs
+2.1 us and ``G, H`` 3.1 us (each timed alone, by hand), the law 8.6 us; the median
+cycle there is 54-57 us (``bench/bench_controller_cycle.py``).
 
 Units: SI; actuator order joints 1, 3, 4, 5.
 """
