@@ -7,10 +7,10 @@ finger_stack:
                                  # max(60 s, 4 x duration), and a run cut by that bound fails)
     layout: one_process          # one_process (driver + F/T reader + controller in one process) | separate
     lockstep: true               # the simulated finger waits for each cycle's answer (deterministic; RTF <= 1).
-                                 # Real time (--real-time) at 1 kHz on this 2-core VM holds 30 s runs quiet, but
-                                 # with a busy core, or over 10 minutes, a stall of either process by the host
-                                 # (100-330 ms with a busy core) ends it (README, Measured); lock step holds
-                                 # whatever the load.
+                                 # Real time (--real-time) at 1 kHz depends on the host: on an AMD EPYC VM
+                                 # 10-minute runs held every target, quiet and with a busy core; on a Xeon VM a
+                                 # stall of either process by the host (100-330 ms with a busy core) ended them
+                                 # (README, Measured). Lock step holds whatever the load.
     realtime_priority: 50        # SCHED_FIFO priority of the inner loop and the simulator (0 = off);
                                  # refused without privileges, then logged and run at normal priority
     pin_cpus: false              # true: the simulator on the first CPU, the inner-loop process on the second

@@ -204,3 +204,31 @@ def test_with_a_drive_out_the_guard_checks_the_three_drive_loop() -> None:
     on_three = guard.check(high, out=3)
     joint = guard.check(replace(high, scheme=Scheme.JOINT_BASED), out=3)
     assert (on_three.ok, on_three.reason) == (joint.ok, joint.reason)
+
+
+def test_the_dynamics_law_plans_no_stiffness_pose_and_the_next_law_plans_afresh() -> None:
+    """The dynamics laws read no stiffness-pose plan, so none is made (``needs_stiffness_pose``);
+    the joint-based law after them plans at its own cycle's desired tip, not at an old plan."""
+    base = settings(**FREE)
+    ctl = ComplianceController(GEOMETRY, base, dynamics_model=MODEL)
+    q0 = FINGER.inverse((-0.010, 0.085))
+    pots = (q0[0], q0[2], q0[3], q0[4])
+    t = 0.0
+    for n in range(100):
+        t = n * 1e-3
+        ctl.update(pots, None, None, t)
+    assert ctl._plan is not None  # joint-based: planned
+    old_plan = ctl._plan
+    ctl.apply_settings(replace(base, scheme=Scheme.DYNAMICS), t)
+    for n in range(100, 800):  # past the blend (ramp_time) into the plain dynamics law
+        t = n * 1e-3
+        ctl.update(pots, None, None, t)
+    assert not ctl._law.needs_stiffness_pose
+    assert ctl._plan is None
+    ctl.apply_settings(base, t)
+    t += 1e-3
+    ctl.update(pots, None, None, t)
+    plan = ctl._plan
+    assert plan is not None and plan is not old_plan
+    desired = ctl._desired
+    assert desired is not None and (plan[0], plan[1]) == desired  # free space: the plan is the desired tip

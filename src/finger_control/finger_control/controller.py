@@ -375,6 +375,8 @@ class _Law(Protocol):
     needs_closure_rows: bool
     #: the law needs the measured pose and the task's joint-space trajectory (``_Cycle.q``, ``traj``).
     needs_trajectory: bool
+    #: the law schedules on ``stiffness_pose`` (``_Cycle.gp``, ``hp``, ``errp``); the dynamics laws do not.
+    needs_stiffness_pose: bool
 
     def compute(self, ctx: _Cycle) -> LawOutput: ...
 
@@ -396,6 +398,7 @@ class JointBasedLaw:
     """
 
     needs_trajectory = False
+    needs_stiffness_pose = True
 
     def __init__(self, config: LawConfig, settings: ControllerSettings) -> None:
         self.config = config
@@ -541,6 +544,7 @@ class OperationalLaw:
     needs_hessian = False
     needs_closure_rows = False
     needs_trajectory = False
+    needs_stiffness_pose = True
 
     def __init__(self, config: LawConfig) -> None:
         self.config = config
@@ -611,6 +615,7 @@ class BlendedLaw:
         self.needs_hessian = old.needs_hessian or new.needs_hessian
         self.needs_closure_rows = old.needs_closure_rows or new.needs_closure_rows
         self.needs_trajectory = old.needs_trajectory or new.needs_trajectory
+        self.needs_stiffness_pose = old.needs_stiffness_pose or new.needs_stiffness_pose
         self._ramp = ScalarRamp(0.0, duration)
         self._ramp.retarget(1.0, t0)
         self._s = 0.0
@@ -1083,7 +1088,11 @@ class ComplianceController:
         ctx.err, ctx.rates, ctx.K, ctx.zone = err4, rates, K, settings.deadband_compensation
         plan = None
         hold_k = False
-        if settings.stiffness_pose != "measured":
+        pose_law = law.needs_stiffness_pose
+        if not pose_law:
+            self._plan = None  # nothing scheduled (dynamics laws); a later law plans afresh
+            self._plan_fresh = False
+        elif settings.stiffness_pose != "measured":
             tset = settings.task
             ucy = (py if py < tset.wall_y else tset.wall_y) if tset.presses() else py
             plan = self._plan
@@ -1102,7 +1111,7 @@ class ComplianceController:
         ctx.hold_k = hold_k
         if plan is not None:
             ctx.gp, ctx.hp, ctx.errp = plan[4], plan[5], plan[6]
-        else:  # measured (or the plan is unreachable)
+        elif pose_law:  # measured (or the plan is unreachable)
             if need_h:
                 ctx.gp, ctx.hp = kin.derivatives(q)
             else:

@@ -43,8 +43,10 @@ the law was ~12 us, the task trajectory ~8 us (two more inverse kinematics),
 the controller's common path the rest. The trajectory now takes two task
 points and ``G``, ``H`` at the desired pose instead (:meth:`ComplianceController._trajectory`):
 on the AMD EPYC VM (Debian's Python 3.11.2) 7.0 us, where one inverse costs
-2.1 us and ``G, H`` 3.1 us (each timed alone, by hand), the law 8.6 us; the median
-cycle there is 54-57 us (``bench/bench_controller_cycle.py``).
+2.1 us and ``G, H`` 3.1 us (each timed alone, by hand), the law 8.6 us. The
+controller also skips the stiffness-pose plan for this law (``needs_stiffness_pose``
+False: nothing here reads it). The median cycle there is 51-55 us
+(``bench/bench_controller_cycle.py``; 57-59 us before these two changes).
 
 Units: SI; actuator order joints 1, 3, 4, 5.
 """
@@ -82,6 +84,7 @@ class DynamicsSchemeLaw:
 
     needs_hessian = False
     needs_trajectory = True
+    needs_stiffness_pose = False
 
     def __init__(self, config: LawConfig, dynamics: ClosedChainDynamics) -> None:
         self.config = config

@@ -50,6 +50,7 @@ class ThreeActuatorLaw:
     """
 
     needs_trajectory = False
+    needs_stiffness_pose = True
 
     def __init__(self, config: LawConfig, out: int) -> None:
         self.config = config
