@@ -5,8 +5,8 @@
 
 # The interpreter .venv is made from: the system's CPython 3.11 when it can make a venv, else
 # python3 on PATH (PYTHON=... overrides; an existing .venv is kept: `make clean` to remake it).
-# Debian's /usr/bin/python3.11 has libpython linked in; a build with a shared libpython (pyenv's
-# here) costs the stack 10-15 % more CPU at 1 kHz and update() 10-25 % more (README *Installing*).
+# Measured here: pyenv's 3.11.7 (libpython shared, Debian's linked in: the likely reason) costs
+# the stack 15-20 % more CPU at 1 kHz and update() 10-25 % more than Debian's (README *Installing*).
 SYSTEM_PYTHON := /usr/bin/python3.11
 PYTHON ?= $(shell $(SYSTEM_PYTHON) -c 'import venv, ensurepip' >/dev/null 2>&1 && echo $(SYSTEM_PYTHON) || echo python3)
 VENV ?= .venv

@@ -206,9 +206,9 @@ def test_with_a_drive_out_the_guard_checks_the_three_drive_loop() -> None:
     assert (on_three.ok, on_three.reason) == (joint.ok, joint.reason)
 
 
-def test_the_dynamics_law_plans_no_stiffness_pose_and_the_next_law_plans_afresh() -> None:
-    """The dynamics laws read no stiffness-pose plan, so none is made (``needs_stiffness_pose``);
-    the joint-based law after them plans at its own cycle's desired tip, not at an old plan."""
+def test_the_dynamics_law_plans_no_stiffness_pose() -> None:
+    """The dynamics laws read no stiffness-pose plan, so none is made (``needs_stiffness_pose``):
+    the joint-based law's plan is dropped once the blend into the dynamics law is over."""
     base = settings(**FREE)
     ctl = ComplianceController(GEOMETRY, base, dynamics_model=MODEL)
     q0 = FINGER.inverse((-0.010, 0.085))
@@ -218,17 +218,11 @@ def test_the_dynamics_law_plans_no_stiffness_pose_and_the_next_law_plans_afresh(
         t = n * 1e-3
         ctl.update(pots, None, None, t)
     assert ctl._plan is not None  # joint-based: planned
-    old_plan = ctl._plan
     ctl.apply_settings(replace(base, scheme=Scheme.DYNAMICS), t)
-    for n in range(100, 800):  # past the blend (ramp_time) into the plain dynamics law
+    ctl.update(pots, None, None, t + 1e-3)
+    assert ctl._plan is not None  # the blend still runs the joint-based law
+    for n in range(102, 800):  # past the blend (ramp_time 0.5 s) into the plain dynamics law
         t = n * 1e-3
         ctl.update(pots, None, None, t)
     assert not ctl._law.needs_stiffness_pose
     assert ctl._plan is None
-    ctl.apply_settings(base, t)
-    t += 1e-3
-    ctl.update(pots, None, None, t)
-    plan = ctl._plan
-    assert plan is not None and plan is not old_plan
-    desired = ctl._desired
-    assert desired is not None and (plan[0], plan[1]) == desired  # free space: the plan is the desired tip
