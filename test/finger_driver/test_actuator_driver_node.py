@@ -949,8 +949,12 @@ def test_an_absurd_effort_command_is_clamped_counted_and_slew_limited(make_rig: 
     assert max(steps) <= 2 * 0.002 + 1e-9  # two commands may land in one simulated cycle
     snap = rig.snapshot()
     assert snap.commands_over_limit >= 1 and snap.slew_limited >= 5
-    assert rig.fresh_diagnostics(lambda: int(rig.value("command", "rejected_and_clamped") or 0) >= 1)
-    assert int(rig.value("command", "slew_limited") or 0) >= 5
+    # One report with both counts: a report composed before the snapshot can still arrive after it
+    # (it waited in the subscription's queue), so wait on both, not on the first and then read the second.
+    assert rig.fresh_diagnostics(
+        lambda: int(rig.value("command", "rejected_and_clamped") or 0) >= 1
+        and int(rig.value("command", "slew_limited") or 0) >= 5
+    ), (rig.value("command", "rejected_and_clamped"), rig.value("command", "slew_limited"))
     assert rig.mode() is DriverMode.ENABLED
 
 
