@@ -46,7 +46,7 @@ on the AMD EPYC VM (Debian's Python 3.11.2) 7.0 us, where one inverse costs
 2.1 us and ``G, H`` 3.1 us (each timed alone, by hand), the law 8.6 us. The
 controller also skips the stiffness-pose plan for this law (``needs_stiffness_pose``
 False: nothing here reads it). The median cycle there is 51-55 us
-(``bench/bench_controller_cycle.py``; 57-59 us before these two changes).
+(``bench/bench_controller_cycle.py``; 53-59 us in one run before these two changes).
 
 Units: SI; actuator order joints 1, 3, 4, 5.
 """
