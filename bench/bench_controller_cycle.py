@@ -1,6 +1,7 @@
 """Cost of one ``ComplianceController.update()`` per scheme: p50 / p99 / max over 20000 cycles (no ROS).
 
-Run: ``nice -n 19 .venv/bin/python bench/bench_controller_cycle.py [--cycles 20000]`` from the checkout.
+Run: ``nice -n 19 .venv/bin/python bench/bench_controller_cycle.py [--cycles 20000] [--repeats 3]``
+from the checkout.
 
 The replay: the wall task of config/controller.yaml made the worst case for
 the cycle, sliding back and forth without dwell (``back_and_forth``,
@@ -28,6 +29,12 @@ way, no contact; the configured ``stiffness_pose``), once more with unequal
 while they last: a stiffness ramp (K retargeted every 1.5 s, ``ramp_time`` 0.5 s) and a
 law blend (the preload switch toggled every 1.5 s), timed over the cycles
 inside a ramp or blend only.
+
+``--repeats`` rounds run every scheme in turn, round after round; each row
+prints its median round (the p50s of all its rounds in brackets). On a
+shared VM the host slows a process for seconds at a time now and then (one
+row of a single round came out 30 % slower than the rest here), and a round
+robin keeps such a spell to one round of one row.
 """
 
 from __future__ import annotations
@@ -166,6 +173,12 @@ def run(
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=20000, help="cycles per scheme (default 20000)")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="rounds over all the schemes, interleaved; a row gives the median of its rounds (default 3)",
+    )
     args = parser.parse_args()
     print(f"machine: {describe_machine(f'numpy {np.__version__}')}")
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
@@ -198,15 +211,28 @@ def main() -> int:
     for label, law, changes in dyn_cases:
         dyn = replace(controller_settings().dynamics, law=law)
         rows.append((label, free_slide_settings(dynamics=dyn, **changes), free_inputs))
-    for label, settings, replay in rows:
-        times, _, reads, first, status = run(settings, replay)
-        a = np.asarray(times)
-        worst = (max(worst[0], float(np.percentile(a, 50))), max(worst[1], float(np.percentile(a, 99))))
+    # Round-robin over the rows, so that a slow spell of the host (seconds long on a shared VM)
+    # falls on one round of a row, not on all of it; each row then reports its median round.
+    rounds: list[list[tuple[list[float], list[float], float, str]]] = [[] for _ in rows]
+    for _ in range(max(1, args.repeats)):
+        for row, (_, settings, replay) in enumerate(rows):
+            times, _, reads, first, status = run(settings, replay)
+            rounds[row].append((times, reads, first, status))
+    for (label, settings, _), got in zip(rows, rounds, strict=True):
+        p50s = [float(np.percentile(times, 50)) for times, _, _, _ in got]
+        p99s = [float(np.percentile(times, 99)) for times, _, _, _ in got]
+        mid = sorted(range(len(got)), key=lambda k: p50s[k])[len(got) // 2]
+        times, reads, first, status = got[mid]
+        worst = (max(worst[0], p50s[mid]), max(worst[1], statistics.median(p99s)))
+        spread = f" (rounds p50 {min(p50s):.1f}-{max(p50s):.1f})" if len(got) > 1 else ""
         print(
-            f"  {label:38s} {settings.stiffness_pose:8s} {_stats(times)}; first cycle {first:6.0f} us; "
-            f"state read p50 {np.percentile(reads, 50):5.1f} us; {status}"
+            f"  {label:38s} {settings.stiffness_pose:8s} {_stats(times)}{spread}; "
+            f"first cycle {first:6.0f} us; state read p50 {np.percentile(reads, 50):5.1f} us; {status}"
         )
-    print(f"  worst p50 {worst[0]:.1f} us, worst p99 {worst[1]:.1f} us over the schemes above")
+    print(
+        f"  worst p50 {worst[0]:.1f} us, worst p99 {worst[1]:.1f} us over the schemes above "
+        f"(each row its median round of {max(1, args.repeats)}; p99: the median of the rounds')"
+    )
 
     print("\n== transients (slower while they last): cycles inside a ramp or blend only")
     base = slide_settings()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from finger_control.chain_dynamics import ChainModel
-from finger_control.controller import TRAJECTORY_STEP, ComplianceController, LawConfig
+from finger_control.controller import ComplianceController, LawConfig
 from finger_control.controller_settings import PARAMETERS, ControllerConfigError, ControllerSettings, Scheme
 from finger_control.dynamics_laws import DynamicsLaw
 from finger_control.dynamics_settings import DynamicsSettings
@@ -115,12 +115,12 @@ def test_trajectory_is_the_tasks_joint_motion() -> None:
 
         qm, q, qp = q2(t - h), q2(t), q2(t + h)
         np.testing.assert_allclose(traj[0:2], q, atol=1e-12)
-        # Central differences over TRAJECTORY_STEP err by ~h^2/6 q''' (~1e-4 rad/s at the slide's start).
-        np.testing.assert_allclose(traj[2:4], (qp - qm) / (2 * h), rtol=1e-3, atol=2e-4)
-        np.testing.assert_allclose(traj[4:6], (qp - 2 * q + qm) / (h * h), rtol=1e-2, atol=2e-2)
+        # The law's are exact (the task's own derivatives); these differences err by ~h^2/6 q'''.
+        np.testing.assert_allclose(traj[2:4], (qp - qm) / (2 * h), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(traj[4:6], (qp - 2 * q + qm) / (h * h), rtol=1e-3, atol=2e-3)
         checked += 1
     assert checked == 6
-    assert abs(ctl._ctx.traj[2]) > 0.1 and TRAJECTORY_STEP == 1e-3  # moving
+    assert abs(ctl._ctx.traj[2]) > 0.1  # moving
 
 
 def _torques(s: ControllerSettings, cycles: int = 300) -> np.ndarray:

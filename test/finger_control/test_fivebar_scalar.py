@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +111,31 @@ def test_jacobian_and_hessian_against_finite_differences(finger: FiveBar, kin: S
             np.testing.assert_allclose((gp - gm) / (2 * step), H[:, :, axis], rtol=1e-4, atol=1e-2)
 
 
+def test_inverse_motion_is_g_and_h_along_the_path(finger: FiveBar, kin: ScalarFiveBar) -> None:
+    """theta1', theta3' = rows 1, 3 of G u' and theta1'', theta3'' of G u'' + u'^T H u' (eqs 30, 35),
+    and both equal differences of the inverse kinematics along u(t) = u0 + u' t + u'' t^2 / 2."""
+    rng = np.random.default_rng(12)
+    h = 1e-5  # [s]
+    for x, y in _tips(finger, 80, seed=13):
+        vx, vy, ax, ay = (float(v) for v in rng.normal(0.0, 0.05, 4))
+        q, w1, w3, a1, a3 = kin.inverse_motion(x, y, vx, vy, ax, ay)
+        assert q == kin.inverse(x, y)
+        g, hh = kin.derivatives(q)
+        G, H = np.array(jacobian_rows(g)), np.array(hessian_planes(hh))
+        v, a = np.array([vx, vy]), np.array([ax, ay])
+        np.testing.assert_allclose([w1, w3], (G @ v)[:2], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose([a1, a3], (G @ a + H @ v @ v)[:2], rtol=1e-10, atol=1e-10)
+
+        def joints(t: float, x: float = x, y: float = y, v: np.ndarray = v, a: np.ndarray = a) -> np.ndarray:
+            u = np.array([x, y]) + v * t + 0.5 * a * t * t
+            qq = kin.inverse(float(u[0]), float(u[1]))
+            return np.array([qq[0], qq[2]])
+
+        qm, q0, qp = joints(-h), joints(0.0), joints(h)
+        np.testing.assert_allclose([w1, w3], (qp - qm) / (2 * h), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose([a1, a3], (qp - 2 * q0 + qm) / (h * h), rtol=1e-3, atol=1e-3)
+
+
 def test_errors_match_the_reference(finger: FiveBar, kin: ScalarFiveBar) -> None:
     g = finger.geometry
     far = (g.l1 + g.l2 + 0.01, 0.0)
@@ -137,14 +163,54 @@ def test_errors_match_the_reference(finger: FiveBar, kin: ScalarFiveBar) -> None
     assert failures > 20
 
 
+@pytest.mark.parametrize("bound", [2.5, 4.0, 10.0])
+def test_condition_check_matches_the_condition_number(geometry: FiveBarGeometry, bound: float) -> None:
+    """forward and inverse refuse a pose exactly when the reference's cond exceeds max_condition
+    (the scalar test compares |s5 J|_F^2 with (c + 1/c) |det|, no condition number; bounds that cut
+    through the workspace, so both sides are seen)."""
+    geo = replace(geometry, max_condition=bound)
+    ref, kin = FiveBar(geo), ScalarFiveBar(geo)
+    wide = FiveBar(replace(geometry, max_condition=1e9))
+    rng = np.random.default_rng(11)
+    seen = {True: 0, False: 0}
+    for _ in range(1500):
+        t1, t3 = (float(v) for v in rng.uniform(-math.pi, math.pi, 2))
+        try:
+            q = wide.forward((t1, t3))
+        except FingerKinematicsError:
+            continue  # cannot close, or another mode: not the condition
+        ok = ref.condition_number(q) <= bound
+        if abs(ref.condition_number(q) - bound) < 1e-9 * bound:
+            continue  # on the bound itself the two sides of the rounding may differ
+        seen[ok] += 1
+        if ok:
+            assert kin.forward(t1, t3)[0] == pytest.approx(tuple(ref.forward((t1, t3))), abs=1e-14)
+            tip = wide.tip(q)
+            assert kin.inverse(float(tip[0]), float(tip[1])) == pytest.approx(tuple(q), abs=1e-9)
+        else:
+            with pytest.raises(FingerKinematicsError, match="singular") as mine:
+                kin.forward(t1, t3)
+            with pytest.raises(FingerKinematicsError) as theirs:
+                ref.forward((t1, t3))
+            assert str(mine.value) == str(theirs.value)
+            tip = wide.tip(q)
+            with pytest.raises(FingerKinematicsError, match="singular"):
+                kin.inverse(float(tip[0]), float(tip[1]))
+    assert seen[True] > 20 and seen[False] > 20
+
+
 def test_flat_synthesis_matches_the_reference(finger: FiveBar, kin: ScalarFiveBar) -> None:
     rng = np.random.default_rng(3)
     checked = infeasible = 0
-    for x, y in _tips(finger, 200, seed=7):
+    equal = 0
+    for n, (x, y) in enumerate(_tips(finger, 200, seed=7)):
         g, h = kin.derivatives(kin.inverse(x, y))
         K = (float(rng.uniform(2000, 6000)), float(rng.uniform(-200, 200)), float(rng.uniform(300, 900)))
         tau = tuple(float(v) for v in rng.uniform(-0.2, 0.2, 4))
         w = tuple(float(v) for v in rng.uniform(0.5, 2.0, 4))
+        if n % 3 == 1:
+            w = (w[0],) * 4  # equal weights: the path without W (k40 does not depend on w)
+            equal += 1
         Km = np.array([[K[0], K[1]], [K[1], K[2]]])
         G, H = np.array(jacobian_rows(g)), np.array(hessian_planes(h))
         try:
@@ -159,7 +225,7 @@ def test_flat_synthesis_matches_the_reference(finger: FiveBar, kin: ScalarFiveBa
         # eq 34 with these k and tau gives K back.
         np.testing.assert_allclose(operational_stiffness(G, H, k, tau), Km, rtol=1e-7, atol=1e-6)
         checked += 1
-    assert checked > 50
+    assert checked > 50 and equal > 20
 
 
 def test_prestress_tracker_follows_the_enumeration(kin: ScalarFiveBar) -> None:

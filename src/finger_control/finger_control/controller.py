@@ -82,11 +82,19 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
 * *Closed-form kinematics* (:mod:`finger_control.fivebar_scalar`): inverse
   and forward kinematics, ``G`` (eq 30) and ``H`` (eq 35) on floats, each
   forward solution with the closure rates at it, and no repeated condition
-  check (a pose that came out of ``forward`` / ``inverse`` passed it there).
+  check (a pose that came out of ``forward`` / ``inverse`` passed it there);
+  the check itself compares ``|s5 J|_F^2`` with ``(c_max + 1 / c_max) |det|``
+  (no condition number, no square root).
 * *Estimation* warm-starts from the previous estimate whose forward solution
   and closure Jacobian are kept, so a cycle costs one forward kinematics
   and two 2x2 solves; its closure rates also give the joint rates. The
   leave-one-out isolation runs only when the residual exceeds its threshold.
+* *The dynamics scheme's trajectory* (seed 001 eqs 17, 18, 29, 30 take
+  ``q2'_d`` and ``q2''_d``): the task's exact velocity and acceleration
+  (:meth:`finger_control.hybrid_task.HybridTask.motion`) through
+  :meth:`finger_control.fivebar_scalar.ScalarFiveBar.inverse_motion`, which
+  differentiates each 2R chain twice in time with the inverse kinematics of
+  the desired tip (no ``G``, no ``H``, no further inverse kinematics).
 * *Only what the law needs*: no ``G`` at the measured pose at all (the
   prestress needs only the null space of ``G^T``, which is that of the
   closure rows the estimate already has: ``G = C J^-1``); ``G`` and ``H`` at
@@ -114,7 +122,7 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   (eq 40 with the bounds, written out, ``k40`` returned at once when inside
   them); the *prestress* push only in the cycles with a total torque short
   of its bound (the sides from the loads every cycle, four comparisons), by
-  the first candidate that is optimal, the last active set first
+  the first candidate that is optimal, the last two active sets first
   (:meth:`finger_control.dead_zone.DeadZoneGuard.hold`, 13-15 us when it pushes).
 * *Reporting is lazy*: :attr:`ComplianceController.state` is built the first
   time it is read after an update, from values the cycle kept (the realised
@@ -151,7 +159,7 @@ from finger_control.dynamics_settings import DynamicsSettings
 from finger_control.errors import FingerKinematicsError, StiffnessInfeasibleError
 from finger_control.estimation import EstimationError, FusedPose, JointEstimate, JointStateEstimator
 from finger_control.fivebar_scalar import G8, H12, Q5, ScalarFiveBar, hessian_planes, jacobian_rows
-from finger_control.hybrid_task import HybridTask, TaskPhase, TaskPoint
+from finger_control.hybrid_task import HybridTask, TaskMotion, TaskPhase, TaskPoint
 from finger_control.joint_synthesis import synthesize_flat
 from finger_control.kinematics import FiveBar, FiveBarGeometry
 from finger_control.load_distribution import distribute, inverse_relative_weights
@@ -174,8 +182,6 @@ _rem = math.remainder
 MAX_DT = 0.05
 #: Linear zone of the dead-zone pre-compensation, as a fraction of the dead zone (see _compensate).
 DEADBAND_LINEAR_FRACTION = 0.05
-#: Half-width of the central differences of the task's joint-space trajectory (dynamics scheme) [s].
-TRAJECTORY_STEP = 1e-3
 _MSG_INFEASIBLE = "desired stiffness not realisable at this pose: keeping the previous joint stiffness"
 
 
@@ -300,7 +306,10 @@ class _Cycle:
             through the same low-pass), set with ``q``.
         traj: the task's joint-space trajectory at this cycle, ``(theta1_d,
             theta3_d, theta1_d', theta3_d', theta1_d'', theta3_d'')`` [rad,
-            rad/s, rad/s^2] (set for laws with ``needs_trajectory``).
+            rad/s, rad/s^2]: the targets and the joint motion of the task's
+            exact tip motion (``ScalarFiveBar.inverse_motion``), zero rates where
+            the task stands still or its tip is unreachable (set for laws with
+            ``needs_trajectory``).
     """
 
     __slots__ = ("K", "c", "err", "errp", "gp", "hold_k", "hp", "q", "q2", "rates", "traj", "zone")
@@ -1017,10 +1026,12 @@ class ComplianceController:
         settings = self._settings
         kin = self._kin
 
-        # 1. estimation (non-finite input: the sum is not finite either)
-        if vel is not _ZERO4 and not _finite4(vel):
+        # 1. estimation (non-finite input: the sum is not finite either; _finite4 written out)
+        sv = vel[0] + vel[1] + vel[2] + vel[3]
+        if sv - sv != 0.0 and not _finite4(vel):
             return self._fault(t, f"no pose from the pots: joint velocities not finite: {list(vel)}", None)
-        if not _finite4(mm):
+        sm = mm[0] + mm[1] + mm[2] + mm[3]
+        if sm - sm != 0.0 and not _finite4(mm):
             return self._fault(
                 t,
                 f"no pose from the pots: measured must be four finite pot angles [rad], got {list(mm)}",
@@ -1056,19 +1067,35 @@ class ComplianceController:
         penetration = f_target / K.yy + self._corr
         task = self._task
         assert task is not None
-        point = task.point(t, penetration)
+        law = self._law
+        motion: TaskMotion | None = None
+        moving = False
+        if law.needs_trajectory:
+            motion = task.motion(t, penetration)
+            point = motion.point
+            moving = motion.vx != 0.0 or motion.vy != 0.0 or motion.ax != 0.0 or motion.ay != 0.0
+        else:
+            point = task.point(t, penetration)
         if self._corr != 0.0 or settings.force.feedback_gain > 0.0:
             self._update_correction(point, f_target, fy_meas, dt)  # acts from the next cycle on
         px, py = point.x, point.y
         self._desired = (px, py)
         message = ""
         qd: Q5 | None = None
+        traj: tuple[float, float, float, float] | None = None  # theta1', theta3', theta1'', theta3''
         memo = self._target_memo
-        if memo is not None and memo[0] == px and memo[1] == py and self._phi_d is memo[3]:
+        if not moving and memo is not None and memo[0] == px and memo[1] == py and self._phi_d is memo[3]:
             qd, phi_d = memo[2], memo[3]  # the same desired tip (hold, dwell): the same targets
         else:
             try:
-                qd = kin.inverse(px, py)
+                if moving:  # the trajectory's joint motion with the targets (dynamics scheme)
+                    assert motion is not None
+                    qd, w1d, w3d, a1d, a3d = kin.inverse_motion(
+                        px, py, motion.vx, motion.vy, motion.ax, motion.ay
+                    )
+                    traj = (w1d, w3d, a1d, a3d)
+                else:
+                    qd = kin.inverse(px, py)
                 phi_d = (qd[0], qd[2], qd[3], qd[4])
                 self._target_memo = (px, py, qd, phi_d)
             except FingerKinematicsError as err:
@@ -1076,15 +1103,23 @@ class ComplianceController:
                 phi_d = self._phi_d if self._phi_d is not None else (q[0], q[2], q[3], q[4])
                 self._target_memo = None
         self._phi_d = phi_d
-        err4 = _joint_errors(phi_d, q[0], q[2], q[3], q[4])
+        # _joint_errors written out (the remainder is the identity inside (-pi, pi), the usual case)
+        e0, e1, e2, e3 = phi_d[0] - q[0], phi_d[1] - q[2], phi_d[2] - q[3], phi_d[3] - q[4]
+        if -_PI < e0 < _PI and -_PI < e1 < _PI and -_PI < e2 < _PI and -_PI < e3 < _PI:
+            err4: Quad = (e0, e1, e2, e3)
+        else:
+            err4 = _joint_errors(phi_d, q[0], q[2], q[3], q[4])
 
         # 4. the pose the stiffness is scheduled on
-        law = self._law
         need_h = law.needs_hessian
         ctx = self._ctx
-        if law.needs_trajectory:
+        if motion is not None:
             ctx.q, ctx.q2 = self._independent(mm, vel, q, t, suspect=fused.suspect, rates=rates)
-            ctx.traj = self._trajectory(task, t, penetration, point, qd=qd, phi_d=phi_d)
+            # The task's joint-space trajectory: still (or held, unreachable) without a joint motion.
+            if traj is None:
+                ctx.traj = (phi_d[0], phi_d[1], 0.0, 0.0, 0.0, 0.0)
+            else:
+                ctx.traj = (phi_d[0], phi_d[1], traj[0], traj[1], traj[2], traj[3])
         ctx.err, ctx.rates, ctx.K, ctx.zone = err4, rates, K, settings.deadband_compensation
         plan = None
         hold_k = False
@@ -1202,42 +1237,6 @@ class ComplianceController:
         self._q2_prev = (t, t1, t3)
         return qi, (t1, t3, w1, w3)
 
-    def _trajectory(
-        self, task: HybridTask, t: float, penetration: float, point: TaskPoint, *, qd: Q5 | None, phi_d: Quad
-    ) -> tuple[float, float, float, float, float, float]:
-        """The task's (theta1, theta3) targets and their rates and accelerations at ``t``.
-
-        The desired tip's velocity ``u'`` [m/s] and acceleration ``u''`` [m/s^2] by central
-        differences over ``TRAJECTORY_STEP`` of the task's path (a known function of time;
-        its smooth steps have continuous accelerations), mapped to the joints by ``G``
-        (eq 30) and ``H`` (eq 35) at the desired pose ``qd``: ``theta' = G u'``,
-        ``theta'' = G u'' + u'^T H u'`` [rad/s, rad/s^2]. Two task points and one ``G, H``
-        cost less than the two further inverse kinematics of differencing the joint angles.
-        Zero where the plan stands still, or where the desired tip is unreachable (``qd``
-        None: the held targets stand still).
-        """
-        h = TRAJECTORY_STEP
-        pm = task.point(t - h, penetration)
-        pp = task.point(t + h, penetration)
-        x, y = point.x, point.y
-        q1, q3 = phi_d[0], phi_d[1]
-        if qd is None or (pm.x == x and pm.y == y and pp.x == x and pp.y == y):
-            return q1, q3, 0.0, 0.0, 0.0, 0.0
-        g, hh = self._kin.derivatives(qd)
-        vx = (pp.x - pm.x) / (2.0 * h)
-        vy = (pp.y - pm.y) / (2.0 * h)
-        ax = (pp.x - 2.0 * x + pm.x) / (h * h)
-        ay = (pp.y - 2.0 * y + pm.y) / (h * h)
-        vxx, vxy2, vyy = vx * vx, 2.0 * vx * vy, vy * vy
-        return (
-            q1,
-            q3,
-            g[0] * vx + g[1] * vy,
-            g[2] * vx + g[3] * vy,
-            g[0] * ax + g[1] * ay + hh[0] * vxx + hh[1] * vxy2 + hh[2] * vyy,
-            g[2] * ax + g[3] * ay + hh[3] * vxx + hh[4] * vxy2 + hh[5] * vyy,
-        )
-
     def _restart(self, tip: tuple[float, float], t: float) -> None:
         """(Re)start: the task from the measured tip, the torque scale from 0, a fresh law."""
         settings = self._settings
@@ -1303,15 +1302,19 @@ class ComplianceController:
     def _compensate(self, tau: Quad, scale: float) -> Quad:
         """Scale (soft start), then pre-compensate the drives' dead zone, then clip to the limits.
 
-        A command ``c`` becomes ``c + db * sat(c / (db / 4))``: ``c + db sign(c)``
-        (the exact inverse of the dead zone) for ``|c| >= db / 4``, linear
-        through zero below, so there is no switching at zero torque.
+        A command ``c`` becomes ``c + db * sat(c / (f db))`` with ``f`` =
+        ``DEADBAND_LINEAR_FRACTION``: ``c + db sign(c)`` (the exact inverse of
+        the dead zone) for ``|c| >= f db``, linear through zero below, so there
+        is no switching at zero torque [N*m].
         """
         s = self._settings
         dbs = s.deadband_compensation
         lims = s.torque_limit
         eps = self._db_eps
-        c0, c1, c2, c3 = tau[0] * scale, tau[1] * scale, tau[2] * scale, tau[3] * scale
+        if scale == 1.0:  # the soft start is over (the usual case)
+            c0, c1, c2, c3 = tau
+        else:
+            c0, c1, c2, c3 = tau[0] * scale, tau[1] * scale, tau[2] * scale, tau[3] * scale
         db = dbs[0]
         if db > 0.0:
             r = c0 / (eps * db)

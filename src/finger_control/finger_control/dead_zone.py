@@ -232,6 +232,8 @@ def _sets(inside: tuple[int, ...]) -> tuple[tuple[int, ...], ...]:
 
 
 _SETS = {inside: _sets(inside) for n in range(1, 5) for inside in itertools.combinations(range(4), n)}
+#: The joints of a bit mask (bit i: joint i), increasing.
+_JOINTS_OF = tuple(tuple(i for i in range(4) if mask >> i & 1) for mask in range(16))
 
 
 class DeadZoneGuard:
@@ -241,10 +243,13 @@ class DeadZoneGuard:
     told of (the sides of the next cycle); a new one per (re)start of the law.
     """
 
-    __slots__ = ("_active", "_prev", "_sides")
+    __slots__ = ("_active", "_before", "_prev", "_sides")
 
     def __init__(self) -> None:
         self._active: tuple[int, ...] = ()
+        #: the active set before the last one that differed (tried second: the optimum often
+        #: alternates between two sets from cycle to cycle).
+        self._before: tuple[int, ...] = ()
         #: the torques of the last cycle [N*m] (see :meth:`remember`).
         self._prev: Quad | None = None
         #: the sides of the last cycle of :meth:`hold` (None before the first).
@@ -318,7 +323,7 @@ class DeadZoneGuard:
         when ``sides`` admits no push: the first pattern that admits one, or
         with ``smallest`` the one whose push is smallest.
         """
-        last = self._active
+        last, before = self._active, self._before
         best: tuple[float, Quad, Signs, tuple[int, ...]] | None = None
         flip = inside if flippable is None else flippable
         for flips in itertools.product((1, -1), repeat=len(flip)):
@@ -332,32 +337,47 @@ class DeadZoneGuard:
             found: tuple[Quad, tuple[int, ...]] | None = None
             if b[0] <= 0.0 and b[1] <= 0.0 and b[2] <= 0.0 and b[3] <= 0.0:
                 found = (0.0, 0.0, 0.0, 0.0), ()  # the other sides hold already: no push
-            elif last:
-                d = _kkt(P, b, lo, s, last)
-                if d is not None:
-                    found = d, last
-            if found is None:
-                for active in _SETS[inside]:
-                    if active == last:
-                        continue
-                    d = _kkt(P, b, lo, s, active)
+            else:
+                # The optimum is unique (strictly convex on the null space), so the order the
+                # candidates are tried in changes only the time: the last two sets first.
+                if last:
+                    d = _kkt(P, b, lo, s, last)
                     if d is not None:
-                        found = d, active
-                        break
+                        found = d, last
+                if found is None and before and before != last:
+                    d = _kkt(P, b, lo, s, before)
+                    if d is not None:
+                        found = d, before
+                if found is None:
+                    for active in _SETS[inside]:
+                        if active in (last, before):
+                            continue
+                        d = _kkt(P, b, lo, s, active)
+                        if d is not None:
+                            found = d, active
+                            break
             if found is None:
                 continue
             d, active = found
             if s is sides or not smallest:
-                self._active = active
+                self._remember_active(active)
                 return (tau[0] + d[0], tau[1] + d[1], tau[2] + d[2], tau[3] + d[3]), s
             norm = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + d[3] * d[3]
             if best is None or norm < best[0]:
                 best = norm, d, s, active
         if best is not None:
-            _, d, s, self._active = best
+            _, d, s, active = best
+            self._remember_active(active)
             return (tau[0] + d[0], tau[1] + d[1], tau[2] + d[2], tau[3] + d[3]), s
-        self._active = ()
+        self._remember_active(())
         return tau, None
+
+    def _remember_active(self, active: tuple[int, ...]) -> None:
+        """The active set of this cycle; the last one moves to ``_before`` when it differs."""
+        if active != self._active:
+            if self._active:
+                self._before = self._active
+            self._active = active
 
     def load_sides(self, load: Quad, bound: Quad, preferred: Signs | None) -> Signs:
         """The side of each actuator from its load (see the module docstring), no state change.
@@ -365,21 +385,16 @@ class DeadZoneGuard:
         A load at least ``bound_i`` from zero gives its sign; one inside the band
         the side of the last :meth:`hold`, else ``preferred``, else its own sign.
         """
-        prev = self._sides
-        out = [1, 1, 1, 1]
-        for i in range(4):
-            v = load[i]
-            if v >= bound[i]:
-                continue
-            if -v >= bound[i]:
-                out[i] = -1
-            elif prev is not None:
-                out[i] = prev[i]
-            elif preferred is not None:
-                out[i] = preferred[i]
-            elif v < 0.0:
-                out[i] = -1
-        return out[0], out[1], out[2], out[3]
+        fb = self._sides if self._sides is not None else preferred  # the side of a load inside its band
+        v0, v1, v2, v3 = load
+        b0, b1, b2, b3 = bound
+        # Written out per actuator (the cycle's path): outside the band its sign, else fb, else its own sign.
+        return (
+            1 if v0 >= b0 else (-1 if -v0 >= b0 else (fb[0] if fb is not None else (-1 if v0 < 0.0 else 1))),
+            1 if v1 >= b1 else (-1 if -v1 >= b1 else (fb[1] if fb is not None else (-1 if v1 < 0.0 else 1))),
+            1 if v2 >= b2 else (-1 if -v2 >= b2 else (fb[2] if fb is not None else (-1 if v2 < 0.0 else 1))),
+            1 if v3 >= b3 else (-1 if -v3 >= b3 else (fb[3] if fb is not None else (-1 if v3 < 0.0 else 1))),
+        )
 
     def hold(self, c: G8, tau: Quad, load: Quad, bound: Quad, preferred: Signs | None = None) -> Quad:
         """``tau + delta``: every torque at least ``bound_i`` from zero on its load's side.
@@ -405,15 +420,19 @@ class DeadZoneGuard:
         s = self.load_sides(load, bound, preferred)
         s0, s1, s2, s3 = s
         t0, t1, t2, t3 = tau
+        b0, b1, b2, b3 = bound
         self._sides = s
-        if s0 * t0 >= bound[0] and s1 * t1 >= bound[1] and s2 * t2 >= bound[2] and s3 * t3 >= bound[3]:
+        # The joints short of their bound, and of those the ones whose load is inside its band
+        # (only a side the load leaves open may move), as bit masks of joints 0..3.
+        short = (s0 * t0 < b0) + 2 * (s1 * t1 < b1) + 4 * (s2 * t2 < b2) + 8 * (s3 * t3 < b3)
+        if not short:
             return tau
-        inside = tuple(i for i in range(4) if s[i] * tau[i] < bound[i])
         P = projector(c)
         if P is None:
             return tau
-        # Only a side the load leaves open (its load inside the band) may move.
-        flippable = tuple(i for i in inside if -bound[i] < load[i] < bound[i])
+        v0, v1, v2, v3 = load
+        open_ = (-b0 < v0 < b0) + 2 * (-b1 < v1 < b1) + 4 * (-b2 < v2 < b2) + 8 * (-b3 < v3 < b3)
+        inside, flippable = _JOINTS_OF[short], _JOINTS_OF[short & open_]
         held, used = self._search(P, tau, bound, s, inside, smallest=True, flippable=flippable)
         if used is not None:
             self._sides = used

@@ -2,8 +2,9 @@
 
 Per cycle, with ``q2 = (theta1, theta3)`` and its rates as the pots of joints
 1 and 3 measure them, the pose ``q`` the nominal closure gives there, and the
-task's joint-space trajectory ``q2_d``, ``q2'_d``, ``q2''_d`` (the controller
-differentiates the task's desired tip through the inverse kinematics), the law of ``dynamics.law``
+task's joint-space trajectory ``q2_d``, ``q2'_d``, ``q2''_d`` (the controller maps
+the task's exact tip velocity and acceleration through the inverse kinematics,
+:meth:`finger_control.fivebar_scalar.ScalarFiveBar.inverse_motion`), the law of ``dynamics.law``
 (:func:`finger_control.dynamics_laws.control_torques`: eq 17, 18, 29 or 30)
 on eq 7 of the nominal model (:mod:`finger_control.chain_dynamics`, the
 plant's masses from the config), with:
@@ -40,13 +41,16 @@ a median 43-44 us per law against 30 us for the joint-based scheme (165-204 us
 with the numpy law; 2-core Xeon, load average 2.3-2.7);
 ``bench/bench_controller_cycle.py`` gives the p99s. Of a cycle's ~43 us there,
 the law was ~12 us, the task trajectory ~8 us (two more inverse kinematics),
-the controller's common path the rest. The trajectory now takes two task
-points and ``G``, ``H`` at the desired pose instead (:meth:`ComplianceController._trajectory`):
-on the AMD EPYC VM (Debian's Python 3.11.2) 7.0 us, where one inverse costs
-2.1 us and ``G, H`` 3.1 us (each timed alone, by hand), the law 8.6 us. The
-controller also skips the stiffness-pose plan for this law (``needs_stiffness_pose``
-False: nothing here reads it). The median cycle there is 51-55 us
-(``bench/bench_controller_cycle.py``; 53-59 us in one run before these two changes).
+the controller's common path the rest. The trajectory's joint rates and
+accelerations now come with the desired tip's inverse kinematics from the
+task's exact velocity and acceleration
+(:meth:`finger_control.fivebar_scalar.ScalarFiveBar.inverse_motion`: each 2R
+chain differentiated twice in time, no ``G``, no ``H``), and the controller
+skips the stiffness-pose plan for this law (``needs_stiffness_pose`` False:
+nothing here reads it). On the AMD EPYC VM (Debian's Python 3.11.2) the
+median cycle is 43-45 us per law (``bench/bench_controller_cycle.py``, p99
+75-87 us), against 54-55 us with central differences and ``G``, ``H`` (run
+alternately, best of four).
 
 Units: SI; actuator order joints 1, 3, 4, 5.
 """
@@ -155,8 +159,13 @@ class DynamicsSchemeLaw:
         else:
             fb = distribute(p1, p3, s1, s3, fb1, fb3, iw, None)
             u0, u1, u2, u3 = c
-        lim = self.config.torque_limit
-        tau: Quad = (_clip(u0, lim[0]), _clip(u1, lim[1]), _clip(u2, lim[2]), _clip(u3, lim[3]))
+        l0, l1, l2, l3 = self.config.torque_limit
+        tau: Quad = (
+            l0 if u0 > l0 else (-l0 if u0 < -l0 else u0),
+            l1 if u1 > l1 else (-l1 if u1 < -l1 else u1),
+            l2 if u2 > l2 else (-l2 if u2 < -l2 else u2),
+            l3 if u3 > l3 else (-l3 if u3 < -l3 else u3),
+        )
         # the joint stiffness the feedback makes on joints 1, 3: K_P, or Gb K_P (computed torque)
         k_base = (g11 * kp1, 0.5 * (g12 * kp3 + g12 * kp1), g22 * kp3) if ct else (kp1, 0.0, kp3)
         k: Quad = (k_base[0], k_base[2], 0.0, 0.0)

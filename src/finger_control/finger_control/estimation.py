@@ -126,7 +126,7 @@ _MASKS: tuple[Quad, Quad, Quad, Quad] = (
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _rem = math.remainder
-_hypot = math.hypot
+_sqrt = math.sqrt
 
 
 class FusedPose(NamedTuple):
@@ -174,10 +174,23 @@ class JointStateEstimator:
 
     def __init__(self, finger: FiveBar, settings: EstimationSettings | None = None) -> None:
         self.finger = finger
-        self.settings = settings or EstimationSettings()
+        self._settings = settings or EstimationSettings()
         self._kin = ScalarFiveBar(finger.geometry)
+        #: the settings the cycle reads, unpacked once: tolerance [rad] (and squared), threshold [rad],
+        #: iterations, halvings + 1.
+        cfg = self._settings
+        self._tol = cfg.tolerance
+        self._tol2 = cfg.tolerance * cfg.tolerance
+        self._thr = cfg.residual_threshold
+        self._iterations = range(1, int(cfg.max_iterations) + 1)
+        self._tries = range(int(cfg.max_halvings) + 1)
         #: the last fit's (theta1, theta3) and its forward solution with the closure rates there.
         self._cache: tuple[float, float, Q5, Rates4] | None = None
+
+    @property
+    def settings(self) -> EstimationSettings:
+        """The tolerances (fixed for the estimator's life: a change makes a new estimator)."""
+        return self._settings
 
     # ------------------------------------------------------------ public API
     def estimate(self, measured: ArrayLike, initial: ArrayLike | None = None) -> JointEstimate:
@@ -212,7 +225,7 @@ class JointStateEstimator:
         Raises:
             EstimationError: no fit reaches a closable pose.
         """
-        thr = self.settings.residual_threshold
+        thr = self._thr
         full = None
         if initial is not None:
             full = self._fit(mm, _ALL, initial[0], initial[1])
@@ -226,7 +239,7 @@ class JointStateEstimator:
 
     def _isolate(self, mm: Quad, initial: tuple[float, float] | None, full: _Fit | None) -> FusedPose:
         """Leave one out: which pot, if any, explains the residual? (the rare path)"""
-        thr = self.settings.residual_threshold
+        thr = self._thr
         starts: list[tuple[float, float]] = []
         if full is not None:
             starts.append((full[0][0], full[0][2]))
@@ -325,8 +338,7 @@ class JointStateEstimator:
     def _fit(self, mm: Quad, mask: Quad, p1: float, p3: float) -> _Fit | None:
         """Weighted Gauss-Newton from (p1, p3); None when no closable pose is reached."""
         kin = self._kin
-        cfg = self.settings
-        tol = cfg.tolerance
+        tol, tol2 = self._tol, self._tol2
         cached = self._cache
         if cached is not None and cached[0] == p1 and cached[1] == p3:
             q, rates = cached[2], cached[3]
@@ -337,10 +349,18 @@ class JointStateEstimator:
                 return None
         m0, m1, m2, m3 = mm
         w0, w1, w2, w3 = mask
-        r0, r1, r2, r3 = _residual(m0, m1, m2, m3, q)
-        cost = w0 * r0 * r0 + w1 * r1 * r1 + w2 * r2 * r2 + w3 * r3 * r3
+        every = mask is _ALL  # all weights 1: the cost is the plain sum of squares
+        # Measured minus fitted, wrapped to (-pi, pi]: the wrap is the identity when the sum of
+        # squares is below 9 rad^2 (every residual then within 3 rad), the usual case.
+        r0, r1, r2, r3 = m0 - q[0], m1 - q[2], m2 - q[3], m3 - q[4]
+        cost = r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3
+        if not cost < 9.0:
+            r0, r1, r2, r3 = _wrap(r0), _wrap(r1), _wrap(r2), _wrap(r3)
+            cost = r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3
+        if not every:
+            cost = w0 * r0 * r0 + w1 * r1 * r1 + w2 * r2 * r2 + w3 * r3 * r3
         iters = 0
-        for iters in range(1, int(cfg.max_iterations) + 1):  # noqa: B007 - the count is reported
+        for iters in self._iterations:  # noqa: B007 - the count is reported
             dphi1, dphi3, dpsi1, dpsi3 = rates
             # Weighted normal equations with the actuated rows of the closure Jacobian
             # (1, 0), (0, 1), (dpsi1, dpsi3 - 1), (dphi1 - dpsi1, dphi3 - dpsi3).
@@ -357,19 +377,26 @@ class JointStateEstimator:
                 return None
             d1 = (s11 * g0 - s01 * g1) / det
             d3 = (s00 * g1 - s01 * g0) / det
-            size = _hypot(d1, d3)
-            if size <= tol:
+            size2 = d1 * d1 + d3 * d3
+            if size2 <= tol2:
                 break
+            size = _sqrt(size2)
             step = 1.0
             accepted = False
-            for _ in range(int(cfg.max_halvings) + 1):
+            for _ in self._tries:
                 try:
                     q_new, rates_new = kin.forward(p1 + step * d1, p3 + step * d3)
                 except FingerKinematicsError:
                     step *= 0.5
                     continue
-                n0, n1, n2, n3 = _residual(m0, m1, m2, m3, q_new)
-                cost_new = w0 * n0 * n0 + w1 * n1 * n1 + w2 * n2 * n2 + w3 * n3 * n3
+                # The residual and cost as at the start, written out (the cycle's path: no call).
+                n0, n1, n2, n3 = m0 - q_new[0], m1 - q_new[2], m2 - q_new[3], m3 - q_new[4]
+                cost_new = n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3
+                if not cost_new < 9.0:
+                    n0, n1, n2, n3 = _wrap(n0), _wrap(n1), _wrap(n2), _wrap(n3)
+                    cost_new = n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3
+                if not every:
+                    cost_new = w0 * n0 * n0 + w1 * n1 * n1 + w2 * n2 * n2 + w3 * n3 * n3
                 if cost_new <= cost or step * size <= tol:
                     accepted = True
                     break
@@ -388,15 +415,6 @@ class JointStateEstimator:
 def _wrap(a: float) -> float:
     w = _rem(a, _TWO_PI)
     return w + _TWO_PI if w <= -_PI else w
-
-
-def _residual(m0: float, m1: float, m2: float, m3: float, q: Q5) -> Quad:
-    """Measured minus fitted angle of joints 1, 3, 4, 5, wrapped to (-pi, pi] [rad]."""
-    r0, r1, r2, r3 = m0 - q[0], m1 - q[2], m2 - q[3], m3 - q[4]
-    # The wrap is the identity in range (the usual case: residuals are small).
-    if -_PI < r0 <= _PI and -_PI < r1 <= _PI and -_PI < r2 <= _PI and -_PI < r3 <= _PI:
-        return r0, r1, r2, r3
-    return _wrap(r0), _wrap(r1), _wrap(r2), _wrap(r3)
 
 
 def _rms(res: Quad, mask: Quad) -> float:

@@ -18,7 +18,10 @@ sines and cosines:
   by implicit differentiation of the two 2R chains, as
   ``FiveBar._inverse_derivatives``;
 * :meth:`ScalarFiveBar.inverse_derivatives`: the inverse kinematics with
-  ``G`` and ``H`` there, sharing the sines and cosines.
+  ``G`` and ``H`` there, sharing the sines and cosines;
+* :meth:`ScalarFiveBar.inverse_motion`: the inverse kinematics with the
+  rates and accelerations of theta1, theta3 for a tip velocity and
+  acceleration (the ``dynamics`` scheme's trajectory), without ``G``, ``H``.
 
 Angle wraps are skipped for angles already in ``(-pi, pi]``, where they are
 the identity, and the working-mode test is three sign comparisons; for the
@@ -113,7 +116,8 @@ class ScalarFiveBar:
         self.geometry = geometry
         g = geometry
         #: constants of the formulas, unpacked once per call: l1 .. l5 [m], d = l2 - l5 [m],
-        #: base3 [m], l1^2, l2^2, 2 l1 l2, l3^2, l4^2, 2 l3 l4 [m^2], max_condition, coupler sign.
+        #: base3 [m], l1^2, l2^2, 2 l1 l2, l3^2, l4^2, 2 l3 l4 [m^2], max_condition, coupler sign,
+        #: l1 l2 / d, l2 l3 / d [m], max_condition + 1 / max_condition (the condition check of forward).
         self._k: tuple[float, ...] = (
             g.l1,
             g.l2,
@@ -131,6 +135,9 @@ class ScalarFiveBar:
             2.0 * g.l3 * g.l4,
             g.max_condition,
             float(g.coupler),
+            g.l1 * g.l2 / (g.l2 - g.l5),
+            g.l2 * g.l3 / (g.l2 - g.l5),
+            g.max_condition + 1.0 / g.max_condition,
         )
         #: the working mode as (sin theta2 >= 0, sin theta4 >= 0, sin theta5 >= 0).
         self._mode = (g.left_elbow > 0, g.right_elbow > 0, g.coupler > 0)
@@ -193,18 +200,27 @@ class ScalarFiveBar:
         mode = self._mode
         if (s2 >= 0.0) is not mode[0] or (s4 >= 0.0) is not mode[1] or (s5 >= 0.0) is not mode[2]:
             self._mode_error((t1, t2, t3, t4, t5), "forward kinematics")
-        phi = t1 + t2
         spt = _sin(t3 + t4 - t1)
-        cond = _condition(k, s5, c1, s1, spt, s4, _cos(phi), _sin(phi))
-        if not cond <= k[14]:
-            self._singular_error((t1, t2, t3, t4, t5), cond, "forward kinematics")
+        # cond(d(x, y)/d(theta1, theta3)) < max_condition without the condition number: s5 J (the
+        # matrix of _condition) has |det| = |l1 s5 k3 s2| and |s5 J|_F^2 = (l1 s5)^2 + k1^2 + k3^2
+        # + 2 l1 s5 k1 cos theta2 (k1 = l1 l2 sin(theta3 + theta4 - theta1) / d, k3 = l2 l3 sin
+        # theta4 / d); for its singular values |.|_F^2 / |det| = c + 1/c, increasing in the
+        # condition number c >= 1, so c < c_max exactly when |.|_F^2 < (c_max + 1/c_max) |det|.
+        # No square root, no division; a singular pose (det = 0) fails. _inverse does the same.
+        l1s5 = l1 * s5
+        k1 = k[16] * spt
+        k3 = k[17] * s4
+        adet = abs(l1s5 * k3 * s2)
+        if not l1s5 * l1s5 + k1 * k1 + k3 * k3 + 2.0 * l1s5 * k1 * _cos(t2) < k[18] * adet:
+            q = (t1, t2, t3, t4, t5)
+            self._singular_error(q, self.condition(q), "forward kinematics")
         ds5 = d * s5
         l4s5 = l4 * s5
         rates = (
             l1 * spt / ds5,
             -l3 * s4 / ds5,
-            l1 * _sin(phi - t1) / l4s5,
-            -l3 * _sin(phi - t3) / l4s5,
+            l1 * s2 / l4s5,
+            -l3 * _sin(t1 + t2 - t3) / l4s5,
         )
         return (t1, t2, t3, t4, t5), rates
 
@@ -244,13 +260,65 @@ class ScalarFiveBar:
         )
         return q, g, h
 
+    def inverse_motion(  # noqa: PLR0917 (closed-form scalar algebra, positional on purpose)
+        self, x: float, y: float, vx: float, vy: float, ax: float, ay: float
+    ) -> tuple[Q5, float, float, float, float]:
+        """:meth:`inverse` of the tip (x, y) [m], and the rates and accelerations of theta1, theta3
+        that move the tip at (vx, vy) [m/s] with (ax, ay) [m/s^2].
+
+        Returns:
+            ``(q, theta1', theta3', theta1'', theta3'')`` [rad, rad/s, rad/s^2]: the
+            first two rows of ``G u'`` and ``G u'' + u'^T H u'`` (eqs 30, 35), without
+            ``G`` and ``H``: each 2R chain differentiated twice in time. Left chain
+            ``u = l1 e(theta1) + l2 e(Phi)`` (``e(a) = (cos a, sin a)``, ``n(a) =
+            (-sin a, cos a)``): ``l1 n(theta1) theta1' + l2 n(Phi) Phi' = u'`` and
+            ``l1 n(theta1) theta1'' + l2 n(Phi) Phi'' = u'' + l1 e(theta1) theta1'^2 +
+            l2 e(Phi) Phi'^2``, each solved by cross products (determinant ``l1 l2 sin
+            theta2``); joint 5 then moves at ``p5' = u' - l5 n(Phi) Phi'``, ``p5'' = u''
+            - l5 n(Phi) Phi'' + l5 e(Phi) Phi'^2``, and the right chain ``p5 = base3 + l3
+            e(theta3) + l4 e(psi)`` is solved the same way.
+
+        Raises:
+            FingerKinematicsError: as :meth:`inverse`.
+        """
+        q, c1, s1, cf, sf, s2, s4 = self._inverse(x, y)
+        k = self._k
+        l1, l2, l3, l4, l5 = k[0], k[1], k[2], k[3], k[4]
+        t3 = q[2]
+        psi = t3 + q[3]
+        c3, s3, cp, sp = _cos(t3), _sin(t3), _cos(psi), _sin(psi)
+        ia, ib = l1 * s2, l2 * s2
+        w1 = (vx * cf + vy * sf) / ia
+        wf = -(c1 * vx + s1 * vy) / ib
+        # u'' + l1 e(theta1) theta1'^2 + l2 e(Phi) Phi'^2
+        k1, kf = l1 * w1 * w1, l2 * wf * wf
+        rx = ax + k1 * c1 + kf * cf
+        ry = ay + k1 * s1 + kf * sf
+        a1 = (rx * cf + ry * sf) / ia
+        af = -(c1 * rx + s1 * ry) / ib
+        # joint 5: p5' and p5''
+        lw = l5 * wf
+        px = vx + lw * sf
+        py = vy - lw * cf
+        la, lww = l5 * af, l5 * wf * wf
+        qx = ax + la * sf + lww * cf
+        qy = ay - la * cf + lww * sf
+        i3, i4 = l3 * s4, l4 * s4
+        w3 = (px * cp + py * sp) / i3
+        wp = -(c3 * px + s3 * py) / i4
+        k3, kp = l3 * w3 * w3, l4 * wp * wp
+        rx = qx + k3 * c3 + kp * cp
+        ry = qy + k3 * s3 + kp * sp
+        a3 = (rx * cp + ry * sp) / i3
+        return q, w1, w3, a1, a3
+
     def _inverse(self, x: float, y: float) -> tuple[Q5, float, float, float, float, float, float]:
         """The pose and cos/sin of theta1, cos/sin of Phi, sin theta2, sin theta4 (shared with G, H)."""
         k = self._k
         l1, l2, l3, l4, l5 = k[0], k[1], k[2], k[3], k[4]
         # Left chain (l1, l2) to the tip.
         r2 = x * x + y * y
-        c = (r2 - k[8] - k[9]) / k[10]
+        c = c2 = (r2 - k[8] - k[9]) / k[10]  # cos theta2
         if not -1.0 < c < 1.0:
             self._reach_error(x, y, r2, l1, l2, "left chain (l1, l2)")
         e = math.acos(c) if self._mode[0] else -math.acos(c)
@@ -283,11 +351,14 @@ class ScalarFiveBar:
         mode = self._mode
         if (s2 >= 0.0) is not mode[0] or (s4 >= 0.0) is not mode[1] or (s5 >= 0.0) is not mode[2]:
             self._mode_error((t1, t2, t3, t4, t5), "inverse kinematics")
-        c1, s1 = _cos(t1), _sin(t1)
-        cond = _condition(k, s5, c1, s1, _sin(t3 + t4 - t1), s4, cf, sf)
-        if not cond <= k[14]:
-            self._singular_error((t1, t2, t3, t4, t5), cond, "inverse kinematics")
-        return (t1, t2, t3, t4, t5), c1, s1, cf, sf, s2, s4
+        l1s5 = l1 * s5
+        k1 = k[16] * _sin(t3 + t4 - t1)
+        k3 = k[17] * s4
+        adet = abs(l1s5 * k3 * s2)
+        if not l1s5 * l1s5 + k1 * k1 + k3 * k3 + 2.0 * l1s5 * k1 * c2 < k[18] * adet:
+            q = (t1, t2, t3, t4, t5)
+            self._singular_error(q, self.condition(q), "inverse kinematics")
+        return (t1, t2, t3, t4, t5), _cos(t1), _sin(t1), cf, sf, s2, s4
 
     # -------------------------------------------------------------- checks
     def condition(self, q: Q5) -> float:

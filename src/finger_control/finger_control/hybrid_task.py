@@ -41,7 +41,7 @@ from enum import StrEnum
 from typing import NamedTuple
 
 from finger_control.errors import FingerControlError
-from finger_control.stiffness_ramp import smooth_step
+from finger_control.stiffness_ramp import smooth_step, smooth_step_rates
 
 
 class TaskConfigError(FingerControlError, ValueError):
@@ -210,6 +210,24 @@ class TaskPoint(NamedTuple):
     pressing: bool
 
 
+class TaskMotion(NamedTuple):
+    """The desired fingertip at one instant with its velocity and acceleration.
+
+    Attributes:
+        point: the desired point (:meth:`HybridTask.point`).
+        vx: desired x' [m/s, base frame].
+        vy: desired y' [m/s, base frame].
+        ax: desired x'' [m/s^2, base frame].
+        ay: desired y'' [m/s^2, base frame].
+    """
+
+    point: TaskPoint
+    vx: float
+    vy: float
+    ax: float
+    ay: float
+
+
 class HybridTask:
     """The task's desired tip position as a function of time.
 
@@ -227,6 +245,16 @@ class HybridTask:
         self.t0 = float(t0)
         self._slide = settings.slide_duration()
 
+    def _goal(self, penetration: float) -> tuple[float, float]:
+        """Where the approach ends [m, base frame]: the hold point, the free slide's start, or the
+        wall slide's start ``penetration`` [m] inside the wall."""
+        cfg = self.settings
+        if cfg.mode is TaskMode.HOLD:
+            return cfg.hold_x, cfg.hold_y
+        if cfg.mode is TaskMode.FREE_SLIDE:
+            return cfg.x_start, cfg.hold_y
+        return cfg.x_start, cfg.wall_y + penetration
+
     def point(self, t: float, penetration: float) -> TaskPoint:
         """The desired tip at ``t`` [s].
 
@@ -241,12 +269,7 @@ class HybridTask:
         """
         cfg = self.settings
         tau = t - self.t0
-        if cfg.mode is TaskMode.HOLD:
-            gx, gy = cfg.hold_x, cfg.hold_y
-        elif cfg.mode is TaskMode.FREE_SLIDE:
-            gx, gy = cfg.x_start, cfg.hold_y
-        else:
-            gx, gy = cfg.x_start, cfg.wall_y + penetration
+        gx, gy = self._goal(penetration)
         if tau < cfg.approach_time:
             s = smooth_step(tau / cfg.approach_time)
             sx, sy = self.start
@@ -274,3 +297,38 @@ class HybridTask:
             s = smooth_step(r / self._slide)
             return TaskPoint(a + s * (b - a), gy, TaskPhase.SLIDE, press)
         return TaskPoint(b, gy, TaskPhase.DWELL, press)
+
+    def motion(self, t: float, penetration: float) -> TaskMotion:
+        """:meth:`point` with the desired tip's velocity [m/s] and acceleration [m/s^2] at ``t``.
+
+        The exact derivatives of the timeline in time, ``penetration`` held
+        constant: a smooth step ``p = p0 + s(tau / T) (p1 - p0)`` moves at
+        ``s'(tau / T) (p1 - p0) / T`` and accelerates at ``s''(tau / T) (p1 - p0) / T^2``
+        (:func:`smooth_step_rates`); dwell and hold stand still. Used by the
+        ``dynamics`` scheme's feed-forward (seed 001 eqs 17, 18, 29, 30 take
+        ``q2'_d`` and ``q2''_d``).
+        """
+        pt = self.point(t, penetration)
+        cfg = self.settings
+        tau = t - self.t0
+        if tau < cfg.approach_time:
+            gx, gy = self._goal(penetration)
+            T = cfg.approach_time
+            ds, dds = smooth_step_rates(tau / T)
+            sx, sy = self.start
+            v, a = ds / T, dds / (T * T)
+            return TaskMotion(pt, v * (gx - sx), v * (gy - sy), a * (gx - sx), a * (gy - sy))
+        if pt.phase is not TaskPhase.SLIDE:
+            return TaskMotion(pt, 0.0, 0.0, 0.0, 0.0)
+        tau -= cfg.approach_time
+        tau -= cfg.dwell_time
+        x0, x1 = cfg.x_start, cfg.x_end
+        T = self._slide
+        if cfg.back_and_forth:
+            period = T + cfg.dwell_time
+            n = math.floor(tau / period)
+            tau -= n * period
+            if n % 2 != 0:
+                x0, x1 = x1, x0
+        ds, dds = smooth_step_rates(tau / T)
+        return TaskMotion(pt, ds / T * (x1 - x0), 0.0, dds / (T * T) * (x1 - x0), 0.0)

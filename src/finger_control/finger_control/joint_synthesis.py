@@ -137,14 +137,24 @@ def synthesize_flat(  # noqa: PLR0917 (closed-form scalar algebra, positional on
     n_norm = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
     if not n_norm > RANK_RTOL * a_norm2**1.5:
         return _reference_flat(g, h, K, tau, weights, k_min, k_max)
-    # M = A W^-1 A^T (symmetric 3x3).
-    w0, w1, w2, w3 = 1.0 / weights[0], 1.0 / weights[1], 1.0 / weights[2], 1.0 / weights[3]
-    m00 = w0 * c00 * c00 + w1 * c10 * c10 + w2 * c20 * c20 + w3 * c30 * c30
-    m01 = w0 * c00 * c01 + w1 * c10 * c11 + w2 * c20 * c21 + w3 * c30 * c31
-    m02 = w0 * c00 * c02 + w1 * c10 * c12 + w2 * c20 * c22 + w3 * c30 * c32
-    m11 = w0 * c01 * c01 + w1 * c11 * c11 + w2 * c21 * c21 + w3 * c31 * c31
-    m12 = w0 * c01 * c02 + w1 * c11 * c12 + w2 * c21 * c22 + w3 * c31 * c32
-    m22 = w0 * c02 * c02 + w1 * c12 * c12 + w2 * c22 * c22 + w3 * c32 * c32
+    # M = A W^-1 A^T (symmetric 3x3). Equal weights W = w I (the usual case): k40 = A^T (A A^T)^-1 r
+    # whatever w, so M = A A^T and no division (the same floats as w = 1 gives).
+    equal = weights[0] == weights[1] == weights[2] == weights[3]
+    if equal:
+        m00 = c00 * c00 + c10 * c10 + c20 * c20 + c30 * c30
+        m01 = c00 * c01 + c10 * c11 + c20 * c21 + c30 * c31
+        m02 = c00 * c02 + c10 * c12 + c20 * c22 + c30 * c32
+        m11 = c01 * c01 + c11 * c11 + c21 * c21 + c31 * c31
+        m12 = c01 * c02 + c11 * c12 + c21 * c22 + c31 * c32
+        m22 = c02 * c02 + c12 * c12 + c22 * c22 + c32 * c32
+    else:
+        w0, w1, w2, w3 = 1.0 / weights[0], 1.0 / weights[1], 1.0 / weights[2], 1.0 / weights[3]
+        m00 = w0 * c00 * c00 + w1 * c10 * c10 + w2 * c20 * c20 + w3 * c30 * c30
+        m01 = w0 * c00 * c01 + w1 * c10 * c11 + w2 * c20 * c21 + w3 * c30 * c31
+        m02 = w0 * c00 * c02 + w1 * c10 * c12 + w2 * c20 * c22 + w3 * c30 * c32
+        m11 = w0 * c01 * c01 + w1 * c11 * c11 + w2 * c21 * c21 + w3 * c31 * c31
+        m12 = w0 * c01 * c02 + w1 * c11 * c12 + w2 * c21 * c22 + w3 * c31 * c32
+        m22 = w0 * c02 * c02 + w1 * c12 * c12 + w2 * c22 * c22 + w3 * c32 * c32
     # Adjugate solve of M y = r.
     i00 = m11 * m22 - m12 * m12
     i01 = m02 * m12 - m01 * m22
@@ -159,14 +169,16 @@ def synthesize_flat(  # noqa: PLR0917 (closed-form scalar algebra, positional on
     y1 = (i01 * r0 + i11 * r1 + i12 * r2) / det
     y2 = (i02 * r0 + i12 * r1 + i22 * r2) / det
     # eq 40: k40 = W^-1 A^T y.
-    k0 = (c00 * y0 + c01 * y1 + c02 * y2) / weights[0]
-    k1 = (c10 * y0 + c11 * y1 + c12 * y2) / weights[1]
-    k2 = (c20 * y0 + c21 * y1 + c22 * y2) / weights[2]
-    k3 = (c30 * y0 + c31 * y1 + c32 * y2) / weights[3]
-    u0, u1, u2, u3 = n0 / n_norm, n1 / n_norm, n2 / n_norm, n3 / n_norm
+    k0 = c00 * y0 + c01 * y1 + c02 * y2
+    k1 = c10 * y0 + c11 * y1 + c12 * y2
+    k2 = c20 * y0 + c21 * y1 + c22 * y2
+    k3 = c30 * y0 + c31 * y1 + c32 * y2
+    if not equal:
+        k0, k1, k2, k3 = k0 / weights[0], k1 / weights[1], k2 / weights[2], k3 / weights[3]
     # Fast exit: k40 itself admissible (t = 0 is the admissible t of smallest magnitude).
     if k_min <= k0 <= k_max and k_min <= k1 <= k_max and k_min <= k2 <= k_max and k_min <= k3 <= k_max:
         return k0, k1, k2, k3
+    u0, u1, u2, u3 = n0 / n_norm, n1 / n_norm, n2 / n_norm, n3 / n_norm
     # The admissible segment of the solution line k40 + t n (n normalised).
     t_lo, t_hi = -math.inf, math.inf
     if not abs(u0) < 1e-12:

@@ -41,6 +41,18 @@ def smooth_step(tau: float) -> float:
     return tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
 
 
+def smooth_step_rates(tau: float) -> tuple[float, float]:
+    """``s'(tau)`` and ``s''(tau)`` of :func:`smooth_step` (dimensionless; 0 outside (0, 1)).
+
+    ``s' = 30 tau^2 (1 - tau)^2``, ``s'' = 60 tau (1 - tau) (1 - 2 tau)``: both
+    vanish at the ends, so the task's velocity and acceleration are continuous.
+    """
+    if tau <= 0.0 or tau >= 1.0:
+        return 0.0, 0.0
+    r = 1.0 - tau
+    return 30.0 * tau * tau * r * r, 60.0 * tau * r * (1.0 - 2.0 * tau)
+
+
 class Stiffness2(NamedTuple):
     """A symmetric 2x2 tip stiffness by its three independent entries [N/m], base frame.
 
