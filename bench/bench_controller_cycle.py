@@ -31,10 +31,11 @@ law blend (the preload switch toggled every 1.5 s), timed over the cycles
 inside a ramp or blend only.
 
 ``--repeats`` rounds run every scheme in turn, round after round; each row
-prints its median round (the p50s of all its rounds in brackets). On a
-shared VM the host slows a process for seconds at a time now and then (one
-row of a single round came out 30 % slower than the rest here), and a round
-robin keeps such a spell to one round of one row.
+prints the statistics of its median round (by p50; the lower of the two
+middle ones for an even count), and in brackets the range of its rounds'
+p50s. On a shared VM the host slows a process for a second or so now and
+then (one row of a single round came out 30-50 % slower than its other
+rounds here), and a round robin keeps such a spell to one round of one row.
 """
 
 from __future__ import annotations
@@ -122,6 +123,8 @@ def make_inputs(settings: ControllerSettings, cycles: int, seed: int = 1) -> Inp
 
 
 def _stats(us: list[float]) -> str:
+    if not us:
+        return "no cycles (--cycles too short for a transient)"
     a = np.asarray(us)
     return (
         f"p50 {np.percentile(a, 50):6.1f}  p99 {np.percentile(a, 99):6.1f}  max {a.max():7.1f}  "
@@ -220,10 +223,9 @@ def main() -> int:
             rounds[row].append((times, reads, first, status))
     for (label, settings, _), got in zip(rows, rounds, strict=True):
         p50s = [float(np.percentile(times, 50)) for times, _, _, _ in got]
-        p99s = [float(np.percentile(times, 99)) for times, _, _, _ in got]
-        mid = sorted(range(len(got)), key=lambda k: p50s[k])[len(got) // 2]
+        mid = sorted(range(len(got)), key=lambda k: p50s[k])[(len(got) - 1) // 2]  # the lower median
         times, reads, first, status = got[mid]
-        worst = (max(worst[0], p50s[mid]), max(worst[1], statistics.median(p99s)))
+        worst = (max(worst[0], p50s[mid]), max(worst[1], float(np.percentile(times, 99))))
         spread = f" (rounds p50 {min(p50s):.1f}-{max(p50s):.1f})" if len(got) > 1 else ""
         print(
             f"  {label:38s} {settings.stiffness_pose:8s} {_stats(times)}{spread}; "
@@ -231,7 +233,7 @@ def main() -> int:
         )
     print(
         f"  worst p50 {worst[0]:.1f} us, worst p99 {worst[1]:.1f} us over the schemes above "
-        f"(each row its median round of {max(1, args.repeats)}; p99: the median of the rounds')"
+        f"(each row its median round of {max(1, args.repeats)})"
     )
 
     print("\n== transients (slower while they last): cycles inside a ramp or blend only")

@@ -111,6 +111,48 @@ def test_jacobian_and_hessian_against_finite_differences(finger: FiveBar, kin: S
             np.testing.assert_allclose((gp - gm) / (2 * step), H[:, :, axis], rtol=1e-4, atol=1e-2)
 
 
+def test_condition_check_at_the_bound_is_the_condition_numbers(geometry: FiveBarGeometry) -> None:
+    """On poses bisected onto cond = max_condition (to a few ulps), forward accepts exactly those
+    whose condition number (:meth:`ScalarFiveBar.condition`, the former check) is within the bound."""
+    bound = 4.0
+    geo = replace(geometry, max_condition=bound)
+    kin, wide = ScalarFiveBar(geo), ScalarFiveBar(replace(geometry, max_condition=1e9))
+    rng = np.random.default_rng(14)
+    pairs = 0
+    accepted = rejected = 0
+    while pairs < 40:
+        t1, t3 = (float(v) for v in rng.uniform(-math.pi, math.pi, 2))
+        t3b = t3 + float(rng.uniform(-0.5, 0.5))
+        try:
+            ca = wide.condition(wide.forward(t1, t3)[0]) - bound
+            cb = wide.condition(wide.forward(t1, t3b)[0]) - bound
+        except FingerKinematicsError:
+            continue
+        if ca * cb >= 0.0:
+            continue
+        lo, hi = (t3, t3b) if ca < 0.0 else (t3b, t3)
+        try:
+            for _ in range(80):  # onto the bound
+                mid = 0.5 * (lo + hi)
+                if wide.condition(wide.forward(t1, mid)[0]) <= bound:
+                    lo = mid
+                else:
+                    hi = mid
+        except FingerKinematicsError:
+            continue
+        pairs += 1
+        for t in (lo, hi, math.nextafter(lo, hi), math.nextafter(hi, lo)):
+            q = wide.forward(t1, t)[0]
+            if kin.condition(q) <= bound:
+                assert kin.forward(t1, t)[0] == q
+                accepted += 1
+            else:
+                with pytest.raises(FingerKinematicsError, match="singular"):
+                    kin.forward(t1, t)
+                rejected += 1
+    assert accepted > 20 and rejected > 20
+
+
 def test_inverse_motion_is_g_and_h_along_the_path(finger: FiveBar, kin: ScalarFiveBar) -> None:
     """theta1', theta3' = rows 1, 3 of G u' and theta1'', theta3'' of G u'' + u'^T H u' (eqs 30, 35),
     and both equal differences of the inverse kinematics along u(t) = u0 + u' t + u'' t^2 / 2."""

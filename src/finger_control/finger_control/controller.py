@@ -84,7 +84,7 @@ How the cycle is made fast (tens of microseconds in CPython, measured by
   forward solution with the closure rates at it, and no repeated condition
   check (a pose that came out of ``forward`` / ``inverse`` passed it there);
   the check itself compares ``|s5 J|_F^2`` with ``(c_max + 1 / c_max) |det|``
-  (no condition number, no square root).
+  (no condition number, no square root, except within 1e-9 of the bound).
 * *Estimation* warm-starts from the previous estimate whose forward solution
   and closure Jacobian are kept, so a cycle costs one forward kinematics
   and two 2x2 solves; its closure rates also give the joint rates. The

@@ -49,8 +49,9 @@ chain differentiated twice in time, no ``G``, no ``H``), and the controller
 skips the stiffness-pose plan for this law (``needs_stiffness_pose`` False:
 nothing here reads it). On the AMD EPYC VM (Debian's Python 3.11.2) the
 median cycle is 43-45 us per law (``bench/bench_controller_cycle.py``, p99
-75-87 us), against 54-55 us with central differences and ``G``, ``H`` (run
-alternately, best of four).
+66-87 us), against 54-55 us before the control-loop issue's last cuts, this
+one among them (the old and the new checkout run alternately, best of four;
+README, *The compliance controller*).
 
 Units: SI; actuator order joints 1, 3, 4, 5.
 """

@@ -24,9 +24,13 @@ sines and cosines:
   acceleration (the ``dynamics`` scheme's trajectory), without ``G``, ``H``.
 
 Angle wraps are skipped for angles already in ``(-pi, pi]``, where they are
-the identity, and the working-mode test is three sign comparisons; for the
-same floats every result equals :class:`FiveBar`'s to the last bit except the
-closure rates (same formulas, summed in another order).
+the identity, the working-mode test is three sign comparisons, and the
+condition check compares the squared Frobenius norm with the determinant
+(the condition number only near the bound, see :meth:`ScalarFiveBar.forward`);
+for the same floats every result equals :class:`FiveBar`'s to the last bit
+except the closure rates (same formulas, summed in another order) and the
+condition check within rounding of ``max_condition`` (there the scalar
+condition number decides, equal to the reference's to 1e-12 relative).
 
 Flat layouts (actuator order joints 1, 3, 4, 5):
 
@@ -117,7 +121,8 @@ class ScalarFiveBar:
         g = geometry
         #: constants of the formulas, unpacked once per call: l1 .. l5 [m], d = l2 - l5 [m],
         #: base3 [m], l1^2, l2^2, 2 l1 l2, l3^2, l4^2, 2 l3 l4 [m^2], max_condition, coupler sign,
-        #: l1 l2 / d, l2 l3 / d [m], max_condition + 1 / max_condition (the condition check of forward).
+        #: l1 l2 / d, l2 l3 / d [m], max_condition + 1 / max_condition less 1e-9 of it (the
+        #: condition check of forward).
         self._k: tuple[float, ...] = (
             g.l1,
             g.l2,
@@ -137,7 +142,7 @@ class ScalarFiveBar:
             float(g.coupler),
             g.l1 * g.l2 / (g.l2 - g.l5),
             g.l2 * g.l3 / (g.l2 - g.l5),
-            g.max_condition + 1.0 / g.max_condition,
+            (g.max_condition + 1.0 / g.max_condition) * (1.0 - 1e-9),
         )
         #: the working mode as (sin theta2 >= 0, sin theta4 >= 0, sin theta5 >= 0).
         self._mode = (g.left_elbow > 0, g.right_elbow > 0, g.coupler > 0)
@@ -201,19 +206,20 @@ class ScalarFiveBar:
         if (s2 >= 0.0) is not mode[0] or (s4 >= 0.0) is not mode[1] or (s5 >= 0.0) is not mode[2]:
             self._mode_error((t1, t2, t3, t4, t5), "forward kinematics")
         spt = _sin(t3 + t4 - t1)
-        # cond(d(x, y)/d(theta1, theta3)) < max_condition without the condition number: s5 J (the
-        # matrix of _condition) has |det| = |l1 s5 k3 s2| and |s5 J|_F^2 = (l1 s5)^2 + k1^2 + k3^2
-        # + 2 l1 s5 k1 cos theta2 (k1 = l1 l2 sin(theta3 + theta4 - theta1) / d, k3 = l2 l3 sin
-        # theta4 / d); for its singular values |.|_F^2 / |det| = c + 1/c, increasing in the
-        # condition number c >= 1, so c < c_max exactly when |.|_F^2 < (c_max + 1/c_max) |det|.
-        # No square root, no division; a singular pose (det = 0) fails. _inverse does the same.
+        # cond(d(x, y)/d(theta1, theta3)) <= max_condition, first without the condition number:
+        # s5 J (the matrix of _condition) has |det| = |l1 s5 k3 s2| and |s5 J|_F^2 = (l1 s5)^2 +
+        # k1^2 + k3^2 + 2 l1 s5 k1 cos theta2 (k1 = l1 l2 sin(theta3 + theta4 - theta1) / d, k3 =
+        # l2 l3 sin theta4 / d); for its singular values |.|_F^2 / |det| = c + 1/c, increasing in
+        # the condition number c >= 1, so c < c_max exactly when |.|_F^2 < (c_max + 1/c_max) |det|.
+        # A pose clearly inside (by 1e-9 relative, far above rounding) passes on that; any other
+        # takes the condition number itself (_check_condition), so the decision is _condition's
+        # to the bit. No square root, no division on the usual path. _inverse does the same.
         l1s5 = l1 * s5
         k1 = k[16] * spt
         k3 = k[17] * s4
         adet = abs(l1s5 * k3 * s2)
         if not l1s5 * l1s5 + k1 * k1 + k3 * k3 + 2.0 * l1s5 * k1 * _cos(t2) < k[18] * adet:
-            q = (t1, t2, t3, t4, t5)
-            self._singular_error(q, self.condition(q), "forward kinematics")
+            self._check_condition((t1, t2, t3, t4, t5), "forward kinematics")
         ds5 = d * s5
         l4s5 = l4 * s5
         rates = (
@@ -356,8 +362,7 @@ class ScalarFiveBar:
         k3 = k[17] * s4
         adet = abs(l1s5 * k3 * s2)
         if not l1s5 * l1s5 + k1 * k1 + k3 * k3 + 2.0 * l1s5 * k1 * c2 < k[18] * adet:
-            q = (t1, t2, t3, t4, t5)
-            self._singular_error(q, self.condition(q), "inverse kinematics")
+            self._check_condition((t1, t2, t3, t4, t5), "inverse kinematics")  # as in forward
         return (t1, t2, t3, t4, t5), _cos(t1), _sin(t1), cf, sf, s2, s4
 
     # -------------------------------------------------------------- checks
@@ -368,6 +373,12 @@ class ScalarFiveBar:
         return _condition(
             self._k, _sin(t5), _cos(t1), _sin(t1), _sin(t3 + t4 - t1), _sin(t4), _cos(phi), _sin(phi)
         )
+
+    def _check_condition(self, q: Q5, what: str) -> None:
+        """Raise when cond(d(x, y)/d(theta1, theta3)) at ``q`` exceeds max_condition (the rare path)."""
+        cond = self.condition(q)
+        if not cond <= self._k[14]:
+            self._singular_error(q, cond, what)
 
     def _singular_error(self, q: Q5, cond: float, what: str) -> None:
         bound = self._k[14]
