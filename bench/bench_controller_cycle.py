@@ -36,11 +36,16 @@ middle ones for an even count), and in brackets the range of its rounds'
 p50s. On a shared VM the host slows a process for a second or so now and
 then (one row of a single round came out 30-50 % slower than its other
 rounds here), and a round robin keeps such a spell to one round of one row.
+In slower hours every round is slow: the host reference printed before and
+after (a fixed float loop, best of five, independent of the project's code)
+took 76-84 ns per iteration at this VM's quicker moments and up to 138 ns in
+its slower ones.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import sys
@@ -122,6 +127,25 @@ def make_inputs(settings: ControllerSettings, cycles: int, seed: int = 1) -> Inp
     return out
 
 
+def host_reference() -> float:
+    """The host's speed now: a fixed pure-Python float loop, ns per iteration (best of 5).
+
+    Independent of the project's code, so it stays comparable across versions; printed before
+    and after the bench, because on a shared VM the same interpreter runs this loop 1.5-1.8x
+    slower in some hours than in others (and every figure of the bench with it).
+    """
+    best = float("inf")
+    sin = math.sin
+    for _ in range(5):
+        t0 = time.perf_counter()
+        x, acc = 0.1, 0.0
+        for _ in range(100_000):
+            acc += sin(x) * 1.0001 - x * 0.5
+            x += 1e-6
+        best = min(best, time.perf_counter() - t0)
+    return best / 100_000 * 1e9
+
+
 def _stats(us: list[float]) -> str:
     if not us:
         return "no cycles (--cycles too short for a transient)"
@@ -186,6 +210,7 @@ def main() -> int:
     print(f"machine: {describe_machine(f'numpy {np.__version__}')}")
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
     print(f"nice {os.nice(0)}, load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"host reference before: {host_reference():.1f} ns per iteration of a fixed float loop")
     n = args.cycles
     print(
         f"\n== ComplianceController.update(), {n} cycles per scheme, wall task back and forth without dwell, "
@@ -256,6 +281,7 @@ def main() -> int:
             f"  {label:38s} in transient: {_stats(trans)}; all cycles p50 {np.percentile(times, 50):5.1f} us"
         )
     print(f"\nload average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"host reference after: {host_reference():.1f} ns per iteration of a fixed float loop")
     return 0
 
 
