@@ -112,14 +112,15 @@ def test_jacobian_and_hessian_against_finite_differences(finger: FiveBar, kin: S
 
 
 def test_condition_check_at_the_bound_is_the_condition_numbers(geometry: FiveBarGeometry) -> None:
-    """On poses bisected onto cond = max_condition (to a few ulps), forward accepts exactly those
-    whose condition number (:meth:`ScalarFiveBar.condition`, the former check) is within the bound."""
+    """On poses bisected onto cond = max_condition (to a few ulps), forward and inverse accept exactly
+    those whose condition number (:meth:`ScalarFiveBar.condition`, the former check) is within the bound."""
     bound = 4.0
     geo = replace(geometry, max_condition=bound)
     kin, wide = ScalarFiveBar(geo), ScalarFiveBar(replace(geometry, max_condition=1e9))
     rng = np.random.default_rng(14)
     pairs = 0
     accepted = rejected = 0
+    inv_seen = {True: 0, False: 0}
     while pairs < 40:
         t1, t3 = (float(v) for v in rng.uniform(-math.pi, math.pi, 2))
         t3b = t3 + float(rng.uniform(-0.5, 0.5))
@@ -150,7 +151,18 @@ def test_condition_check_at_the_bound_is_the_condition_numbers(geometry: FiveBar
                 with pytest.raises(FingerKinematicsError, match="singular"):
                     kin.forward(t1, t)
                 rejected += 1
+            # inverse decides on its own pose of the same tip, by the same rule
+            x, y = wide.tip(q[0], q[1])
+            qi = wide.inverse(x, y)
+            if kin.condition(qi) <= bound:
+                assert kin.inverse(x, y) == qi
+                inv_seen[True] += 1
+            else:
+                with pytest.raises(FingerKinematicsError, match="singular"):
+                    kin.inverse(x, y)
+                inv_seen[False] += 1
     assert accepted > 20 and rejected > 20
+    assert inv_seen[True] > 20 and inv_seen[False] > 20
 
 
 def test_inverse_motion_is_g_and_h_along_the_path(finger: FiveBar, kin: ScalarFiveBar) -> None:
