@@ -38,8 +38,10 @@ then (one row of a single round came out 30-50 % slower than its other
 rounds here), and a round robin keeps such a spell to one round of one row.
 In slower hours every round is slow: the host reference printed before and
 after (a fixed float loop, best of five, independent of the project's code)
-took 76-84 ns per iteration at this VM's quicker moments and up to 138 ns in
-its slower ones.
+took 75-84 ns per iteration at this VM's quicker moments and up to 138 ns in
+its slower ones. It is a hint, not a correction: once it read 75-77 ns while
+the rows ran 10-30 % slower than at the quick moments (a tiny loop does not
+feel what slows a cycle's larger code, e.g. a neighbour's use of the caches).
 """
 
 from __future__ import annotations
