@@ -199,6 +199,33 @@ def run(
     return times, trans, reads, first, status
 
 
+def scheme_rows(n: int) -> list[tuple[str, ControllerSettings, Inputs]]:
+    """The bench's schemes: label, settings and a replay of ``n`` cycles each (module docstring)."""
+    inputs = make_inputs(slide_settings(), n)
+    ft = {"force": replace(controller_settings().force, feedback_gain=0.002)}
+    schemes: list[tuple[str, dict[str, Any]]] = [
+        ("joint_based + preload correction", CASES["joint_based+correction"]),
+        ("joint_based, no preload correction", CASES["joint_based, no correction"]),
+        ("operational (former)", CASES["operational (former)"]),
+        ("joint_based + correction + F/T force", {**CASES["joint_based+correction"], **ft}),
+    ]
+    rows: list[tuple[str, ControllerSettings, Inputs]] = [
+        (label, slide_settings(**changes, stiffness_pose=pose), inputs)
+        for label, changes in schemes
+        for pose in ("planned", "measured")
+    ]
+    free_inputs = make_inputs(free_slide_settings(), n)
+    unequal = {"load_weights": (1.0, 1.0, 2.0, 2.0)}
+    dyn_cases: list[tuple[str, DynamicsLaw, dict[str, Any]]] = [
+        (f"dynamics {law.value} (eq {law.equation})", law, {}) for law in DynamicsLaw
+    ]
+    dyn_cases.append(("dynamics amended_pd, weights 1,1,2,2", DynamicsLaw.AMENDED_PD, unequal))
+    for label, law, changes in dyn_cases:
+        dyn = replace(controller_settings().dynamics, law=law)
+        rows.append((label, free_slide_settings(dynamics=dyn, **changes), free_inputs))
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=20000, help="cycles per scheme (default 20000)")
@@ -218,29 +245,9 @@ def main() -> int:
         f"\n== ComplianceController.update(), {n} cycles per scheme, wall task back and forth without dwell, "
         "pots with ADC noise"
     )
-    inputs = make_inputs(slide_settings(), n)
-    ft = {"force": replace(controller_settings().force, feedback_gain=0.002)}
-    schemes: list[tuple[str, dict[str, Any]]] = [
-        ("joint_based + preload correction", CASES["joint_based+correction"]),
-        ("joint_based, no preload correction", CASES["joint_based, no correction"]),
-        ("operational (former)", CASES["operational (former)"]),
-        ("joint_based + correction + F/T force", {**CASES["joint_based+correction"], **ft}),
-    ]
+    rows = scheme_rows(n)
+    inputs = rows[0][2]  # the wall slide's replay, the transients' too
     worst = (0.0, 0.0)
-    rows: list[tuple[str, ControllerSettings, Inputs]] = [
-        (label, slide_settings(**changes, stiffness_pose=pose), inputs)
-        for label, changes in schemes
-        for pose in ("planned", "measured")
-    ]
-    free_inputs = make_inputs(free_slide_settings(), n)
-    unequal = {"load_weights": (1.0, 1.0, 2.0, 2.0)}
-    dyn_cases: list[tuple[str, DynamicsLaw, dict[str, Any]]] = [
-        (f"dynamics {law.value} (eq {law.equation})", law, {}) for law in DynamicsLaw
-    ]
-    dyn_cases.append(("dynamics amended_pd, weights 1,1,2,2", DynamicsLaw.AMENDED_PD, unequal))
-    for label, law, changes in dyn_cases:
-        dyn = replace(controller_settings().dynamics, law=law)
-        rows.append((label, free_slide_settings(dynamics=dyn, **changes), free_inputs))
     # Round-robin over the rows, so that a slow spell of the host (seconds long on a shared VM)
     # falls on one round of a row, not on all of it; each row then reports its median round.
     rounds: list[list[tuple[list[float], list[float], float, str]]] = [[] for _ in rows]

@@ -1026,12 +1026,10 @@ class ComplianceController:
         settings = self._settings
         kin = self._kin
 
-        # 1. estimation (non-finite input: the sum is not finite either; _finite4 written out)
-        sv = vel[0] + vel[1] + vel[2] + vel[3]
-        if sv - sv != 0.0 and not _finite4(vel):
+        # 1. estimation (non-finite input: the sum is not finite either)
+        if vel is not _ZERO4 and not _finite4(vel):
             return self._fault(t, f"no pose from the pots: joint velocities not finite: {list(vel)}", None)
-        sm = mm[0] + mm[1] + mm[2] + mm[3]
-        if sm - sm != 0.0 and not _finite4(mm):
+        if not _finite4(mm):
             return self._fault(
                 t,
                 f"no pose from the pots: measured must be four finite pot angles [rad], got {list(mm)}",
@@ -1103,12 +1101,7 @@ class ComplianceController:
                 phi_d = self._phi_d if self._phi_d is not None else (q[0], q[2], q[3], q[4])
                 self._target_memo = None
         self._phi_d = phi_d
-        # _joint_errors written out (the remainder is the identity inside (-pi, pi), the usual case)
-        e0, e1, e2, e3 = phi_d[0] - q[0], phi_d[1] - q[2], phi_d[2] - q[3], phi_d[3] - q[4]
-        if -_PI < e0 < _PI and -_PI < e1 < _PI and -_PI < e2 < _PI and -_PI < e3 < _PI:
-            err4: Quad = (e0, e1, e2, e3)
-        else:
-            err4 = _joint_errors(phi_d, q[0], q[2], q[3], q[4])
+        err4 = _joint_errors(phi_d, q[0], q[2], q[3], q[4])
 
         # 4. the pose the stiffness is scheduled on
         need_h = law.needs_hessian

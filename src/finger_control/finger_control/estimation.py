@@ -350,13 +350,7 @@ class JointStateEstimator:
         m0, m1, m2, m3 = mm
         w0, w1, w2, w3 = mask
         every = mask is _ALL  # all weights 1: the cost is the plain sum of squares
-        # Measured minus fitted, wrapped to (-pi, pi]: the wrap is the identity when the sum of
-        # squares is below 9 rad^2 (every residual then within 3 rad), the usual case.
-        r0, r1, r2, r3 = m0 - q[0], m1 - q[2], m2 - q[3], m3 - q[4]
-        cost = r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3
-        if not cost < 9.0:
-            r0, r1, r2, r3 = _wrap(r0), _wrap(r1), _wrap(r2), _wrap(r3)
-            cost = r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3
+        r0, r1, r2, r3, cost = _residual(m0, m1, m2, m3, q)
         if not every:
             cost = w0 * r0 * r0 + w1 * r1 * r1 + w2 * r2 * r2 + w3 * r3 * r3
         iters = 0
@@ -389,12 +383,7 @@ class JointStateEstimator:
                 except FingerKinematicsError:
                     step *= 0.5
                     continue
-                # The residual and cost as at the start, written out (the cycle's path: no call).
-                n0, n1, n2, n3 = m0 - q_new[0], m1 - q_new[2], m2 - q_new[3], m3 - q_new[4]
-                cost_new = n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3
-                if not cost_new < 9.0:
-                    n0, n1, n2, n3 = _wrap(n0), _wrap(n1), _wrap(n2), _wrap(n3)
-                    cost_new = n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3
+                n0, n1, n2, n3, cost_new = _residual(m0, m1, m2, m3, q_new)
                 if not every:
                     cost_new = w0 * n0 * n0 + w1 * n1 * n1 + w2 * n2 * n2 + w3 * n3 * n3
                 if cost_new <= cost or step * size <= tol:
@@ -415,6 +404,18 @@ class JointStateEstimator:
 def _wrap(a: float) -> float:
     w = _rem(a, _TWO_PI)
     return w + _TWO_PI if w <= -_PI else w
+
+
+def _residual(m0: float, m1: float, m2: float, m3: float, q: Q5) -> tuple[float, float, float, float, float]:
+    """Measured minus fitted angle of joints 1, 3, 4, 5, wrapped to (-pi, pi] [rad], and their
+    plain sum of squares [rad^2]. The wrap is the identity when that sum is below 9 rad^2 (every
+    residual then within 3 rad), the usual case: one comparison instead of eight."""
+    r0, r1, r2, r3 = m0 - q[0], m1 - q[2], m2 - q[3], m3 - q[4]
+    ss = r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3
+    if ss < 9.0:
+        return r0, r1, r2, r3, ss
+    r0, r1, r2, r3 = _wrap(r0), _wrap(r1), _wrap(r2), _wrap(r3)
+    return r0, r1, r2, r3, r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3
 
 
 def _rms(res: Quad, mask: Quad) -> float:

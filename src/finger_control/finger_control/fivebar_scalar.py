@@ -292,16 +292,7 @@ class ScalarFiveBar:
         l1, l2, l3, l4, l5 = k[0], k[1], k[2], k[3], k[4]
         t3 = q[2]
         psi = t3 + q[3]
-        c3, s3, cp, sp = _cos(t3), _sin(t3), _cos(psi), _sin(psi)
-        ia, ib = l1 * s2, l2 * s2
-        w1 = (vx * cf + vy * sf) / ia
-        wf = -(c1 * vx + s1 * vy) / ib
-        # u'' + l1 e(theta1) theta1'^2 + l2 e(Phi) Phi'^2
-        k1, kf = l1 * w1 * w1, l2 * wf * wf
-        rx = ax + k1 * c1 + kf * cf
-        ry = ay + k1 * s1 + kf * sf
-        a1 = (rx * cf + ry * sf) / ia
-        af = -(c1 * rx + s1 * ry) / ib
+        w1, wf, a1, af = _chain_motion(l1, c1, s1, l2, cf, sf, s2, vx, vy, ax, ay)
         # joint 5: p5' and p5''
         lw = l5 * wf
         px = vx + lw * sf
@@ -309,13 +300,7 @@ class ScalarFiveBar:
         la, lww = l5 * af, l5 * wf * wf
         qx = ax + la * sf + lww * cf
         qy = ay - la * cf + lww * sf
-        i3, i4 = l3 * s4, l4 * s4
-        w3 = (px * cp + py * sp) / i3
-        wp = -(c3 * px + s3 * py) / i4
-        k3, kp = l3 * w3 * w3, l4 * wp * wp
-        rx = qx + k3 * c3 + kp * cp
-        ry = qy + k3 * s3 + kp * sp
-        a3 = (rx * cp + ry * sp) / i3
+        w3, _, a3, _ = _chain_motion(l3, _cos(t3), _sin(t3), l4, _cos(psi), _sin(psi), s4, px, py, qx, qy)
         return q, w1, w3, a1, a3
 
     def _inverse(self, x: float, y: float) -> tuple[Q5, float, float, float, float, float, float]:
@@ -452,6 +437,35 @@ class ScalarFiveBar:
             _cos(t4),
             hessian,
         )
+
+
+def _chain_motion(  # noqa: PLR0917 (closed-form scalar algebra, positional on purpose)
+    la: float,
+    ca: float,
+    sa: float,
+    lb: float,
+    cb: float,
+    sb: float,
+    sab: float,
+    vx: float,
+    vy: float,
+    ax: float,
+    ay: float,
+) -> tuple[float, float, float, float]:
+    """The rates and accelerations (a', b', a'', b'') [rad/s, rad/s^2] of a 2R chain
+    ``p = la e(a) + lb e(b)`` [m] whose end moves at (vx, vy) [m/s] with (ax, ay) [m/s^2].
+
+    ``(ca, sa)``, ``(cb, sb)`` are cos/sin of the absolute angles a, b and ``sab = sin(b - a)``.
+    ``la n(a) a' + lb n(b) b' = p'`` and ``la n(a) a'' + lb n(b) b'' = p'' + la e(a) a'^2 +
+    lb e(b) b'^2``, each solved by cross products (determinant ``la lb sab``).
+    """
+    ia, ib = la * sab, lb * sab
+    wa = (vx * cb + vy * sb) / ia
+    wb = -(ca * vx + sa * vy) / ib
+    ka, kb = la * wa * wa, lb * wb * wb
+    rx = ax + ka * ca + kb * cb
+    ry = ay + ka * sa + kb * sb
+    return wa, wb, (rx * cb + ry * sb) / ia, -(ca * rx + sa * ry) / ib
 
 
 def _derivs(  # noqa: PLR0917 (closed-form scalar algebra, positional on purpose)
